@@ -1,0 +1,1 @@
+"""The robot model: mode shapes, kinematics, dynamics, impact and the slow/fast split."""

@@ -1,0 +1,54 @@
+"""Capture of an external object at the end-effector (DESIGN 3, eqs 30-38).
+
+The object (mass mo, inertia Io) is captured at t_impact and from then on moves
+rigidly with the payload, its centre of mass at the end-effector point. In
+generalized coordinates, with J_E mapping q' to [end-effector velocity; payload rate]:
+
+    H*(q) = H(q) + J_E^T diag(mo, mo, Io) J_E                      (post-impact inertia)
+    H*(q) q'+ = H(q) q'- + J_E^T [mo vo; Io wo]                    (velocity jump, q unchanged)
+
+and the post-impact robot is the robot whose payload is mE + mo, IE + Io.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..params import ImpactParams, RobotParams
+from .robot import Model
+
+
+def post_impact_robot(robot: RobotParams, impact: ImpactParams) -> RobotParams:
+    """The combined robot-plus-object system: payload mE + mo, IE + Io."""
+    return robot.with_payload(impact.mass, impact.inertia)
+
+
+def object_impulse(model: Model, q, impact: ImpactParams) -> np.ndarray:
+    """J_E^T [mo vo; Io wo]: the object's momentum as a generalized impulse [n]."""
+    JE = model.payload_jacobian(q)
+    m = np.array([impact.mass * impact.velocity[0], impact.mass * impact.velocity[1],
+                  impact.inertia * impact.angular_velocity])
+    return JE.T @ m
+
+
+def velocity_jump(robot: RobotParams, impact: ImpactParams, q, qd_minus) -> np.ndarray:
+    """Generalized velocities just after capture, q'+ [n] (momentum conservation)."""
+    pre = Model(robot)
+    post = Model(post_impact_robot(robot, impact))
+    H = pre.mass_matrix(q)
+    Hs = post.mass_matrix(q)
+    rhs = H @ np.asarray(qd_minus, dtype=float) + object_impulse(pre, q, impact)
+    return np.linalg.solve(Hs, rhs)
+
+
+def object_momentum(model: Model, q, impact: ImpactParams) -> np.ndarray:
+    """[Px, Py, Lz] of the free object just before capture, its centre at the end-effector."""
+    xe, ye = model.task_state(q)[3:]
+    mo, (vx, vy) = impact.mass, impact.velocity
+    return np.array([mo * vx, mo * vy, mo * (xe * vy - ye * vx) + impact.inertia * impact.angular_velocity])
+
+
+def object_energy(impact: ImpactParams) -> float:
+    """Kinetic energy of the free object [J]."""
+    vx, vy = impact.velocity
+    return 0.5 * impact.mass * (vx * vx + vy * vy) + 0.5 * impact.inertia * impact.angular_velocity**2

@@ -1,0 +1,419 @@
+"""Compiled (numba) kernel of the flexible-arm space robot: kinematics, H, c, q''.
+
+Everything here works on a packed parameter vector ``p`` (see :func:`pack`
+in :mod:`srfm_cli.model.robot`) so that the integrator, the controllers and the
+Python API call the same compiled code.
+
+Method. Every point of a beam is r(x) = sum_k b_k(x) R_k(q) with the basis
+b = [1, x, psi_1 .. psi_N] (eqs 4, 6), so its Jacobian is sum_k b_k(x) G_k(q),
+G_k = dR_k/dq, and its velocity-product acceleration is sum_k b_k(x) h_k(q, q'),
+h_k = (d/dt G_k) q'. The beam integrals of eqs 13 and 15 then reduce to the
+constant mass-weighted Gram matrix M = rho int b b^T dx of the basis, computed
+once; with its Cholesky factor M = L L^T each beam acts as nb "virtual points"
+J~_m = sum_k L_km G_k, exactly (to round-off). The equations of motion follow
+from d'Alembert's principle body by body:
+
+    H = sum m J^T J + sum I g g^T,    c = sum m J^T (dJ/dt q')
+
+(the rotation-rate Jacobians g of hub and payload are constant, eqs 14 and 16),
+which is the Lagrangian form H q'' + c + K q = tau of eq 19.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+HEADER = 16
+# header slots
+P_N, P_MB, P_IB, P_LB, P_ALPHA, P_L1, P_L2, P_MH, P_IH, P_ME, P_IE = range(11)
+
+
+@njit(cache=True)
+def offsets(N):
+    """Offsets into p: (gram1, chol1, mom1, tip1, slope1, gram2, chol2, mom2, tip2, slope2, K, D, end)."""
+    nb = N + 2
+    o = HEADER
+    g1 = o
+    c1 = g1 + nb * nb
+    m1 = c1 + nb * nb
+    t1 = m1 + nb
+    s1 = t1 + nb
+    g2 = s1 + N
+    c2 = g2 + nb * nb
+    m2 = c2 + nb * nb
+    t2 = m2 + nb
+    s2 = t2 + nb
+    k = s2 + N
+    d = k + 2 * N
+    end = d + 2 * N
+    return g1, c1, m1, t1, s1, g2, c2, m2, t2, s2, k, d, end
+
+
+@njit(cache=True)
+def geometry(p, q, qd, G1, h1, R1, G2, h2, R2, JH, hH, rH, JE, hE, rE, gH, gE):
+    """Fill the basis coefficients R_k, their Jacobians G_k and accelerations h_k of both beams,
+    and the point Jacobians of hub (JH, hH, rH) and payload (JE, hE, rE), rotation Jacobians gH, gE.
+    """
+    N = int(p[P_N])
+    nb = N + 2
+    n = 5 + 2 * N
+    g1o, c1o, m1o, t1o, s1o, g2o, c2o, m2o, t2o, s2o, ko, do, end = offsets(N)
+    Lb = p[P_LB]
+    alpha = p[P_ALPHA]
+    th0 = q[2]
+    phi0 = th0 + alpha
+    phi1 = phi0 + q[3]
+    phi2 = phi1 + q[4]
+    w0 = qd[2]
+    w1 = w0 + qd[3]
+    w2 = w1 + qd[4]
+    c0, s0 = np.cos(phi0), np.sin(phi0)
+    c1, sn1 = np.cos(phi1), np.sin(phi1)
+    c2, sn2 = np.cos(phi2), np.sin(phi2)
+    # unit vectors e_i along, n_i normal to each frame
+    e1x, e1y, n1x, n1y = c1, sn1, -sn1, c1
+    e2x, e2y, n2x, n2y = c2, sn2, -sn2, c2
+
+    G1[:] = 0.0
+    G2[:] = 0.0
+    JH[:] = 0.0
+    JE[:] = 0.0
+    gH[:] = 0.0
+    gE[:] = 0.0
+    # ---- beam 1: R0 = o2, R1 = e1, R_{1+j} = d1_j n1 (eq 4)
+    R1[0, 0] = q[0] + Lb * c0
+    R1[0, 1] = q[1] + Lb * s0
+    G1[0, 0, 0] = 1.0
+    G1[0, 1, 1] = 1.0
+    G1[0, 0, 2] = -Lb * s0
+    G1[0, 1, 2] = Lb * c0
+    h1[0, 0] = -Lb * w0 * w0 * c0
+    h1[0, 1] = -Lb * w0 * w0 * s0
+    R1[1, 0] = e1x
+    R1[1, 1] = e1y
+    for col in (2, 3):
+        G1[1, 0, col] = n1x
+        G1[1, 1, col] = n1y
+    h1[1, 0] = -w1 * w1 * e1x
+    h1[1, 1] = -w1 * w1 * e1y
+    for j in range(N):
+        k = 2 + j
+        ic = 5 + j
+        d = q[ic]
+        dd = qd[ic]
+        R1[k, 0] = d * n1x
+        R1[k, 1] = d * n1y
+        G1[k, 0, ic] = n1x
+        G1[k, 1, ic] = n1y
+        for col in (2, 3):
+            G1[k, 0, col] = -d * e1x
+            G1[k, 1, col] = -d * e1y
+        h1[k, 0] = -d * w1 * w1 * n1x - 2.0 * dd * w1 * e1x
+        h1[k, 1] = -d * w1 * w1 * n1y - 2.0 * dd * w1 * e1y
+    # hub point: basis at x = L1 (eq 5)
+    rH[:] = 0.0
+    hH[:] = 0.0
+    for k in range(nb):
+        t = p[t1o + k]
+        rH[0] += t * R1[k, 0]
+        rH[1] += t * R1[k, 1]
+        hH[0] += t * h1[k, 0]
+        hH[1] += t * h1[k, 1]
+        for col in range(n):
+            JH[0, col] += t * G1[k, 0, col]
+            JH[1, col] += t * G1[k, 1, col]
+    # tip slope of link 1, s = u1'(L1)
+    s = 0.0
+    sd = 0.0
+    for j in range(N):
+        s += p[s1o + j] * q[5 + j]
+        sd += p[s1o + j] * qd[5 + j]
+    # ---- beam 2: frame turned by [[1, -s], [s, 1]] (eq 6)
+    R2[0, 0] = rH[0]
+    R2[0, 1] = rH[1]
+    h2[0, 0] = hH[0]
+    h2[0, 1] = hH[1]
+    for col in range(n):
+        G2[0, 0, col] = JH[0, col]
+        G2[0, 1, col] = JH[1, col]
+    # R = e2 + s n2
+    R2[1, 0] = e2x + s * n2x
+    R2[1, 1] = e2y + s * n2y
+    for col in (2, 3, 4):
+        G2[1, 0, col] = n2x - s * e2x
+        G2[1, 1, col] = n2y - s * e2y
+    for j in range(N):
+        G2[1, 0, 5 + j] = p[s1o + j] * n2x
+        G2[1, 1, 5 + j] = p[s1o + j] * n2y
+    h2[1, 0] = -w2 * w2 * e2x - 2.0 * sd * w2 * e2x - s * w2 * w2 * n2x
+    h2[1, 1] = -w2 * w2 * e2y - 2.0 * sd * w2 * e2y - s * w2 * w2 * n2y
+    # R = a n2 - a s e2, a = d2_j
+    for j in range(N):
+        k = 2 + j
+        ic = 5 + N + j
+        a = q[ic]
+        ad = qd[ic]
+        f = a * s
+        fd = ad * s + a * sd
+        R2[k, 0] = a * n2x - f * e2x
+        R2[k, 1] = a * n2y - f * e2y
+        G2[k, 0, ic] = n2x - s * e2x
+        G2[k, 1, ic] = n2y - s * e2y
+        for col in (2, 3, 4):
+            G2[k, 0, col] = -a * e2x - f * n2x
+            G2[k, 1, col] = -a * e2y - f * n2y
+        for m in range(N):
+            G2[k, 0, 5 + m] = -a * p[s1o + m] * e2x
+            G2[k, 1, 5 + m] = -a * p[s1o + m] * e2y
+        h2[k, 0] = -2.0 * ad * w2 * e2x - a * w2 * w2 * n2x - (2.0 * ad * sd * e2x + 2.0 * fd * w2 * n2x - f * w2 * w2 * e2x)
+        h2[k, 1] = -2.0 * ad * w2 * e2y - a * w2 * w2 * n2y - (2.0 * ad * sd * e2y + 2.0 * fd * w2 * n2y - f * w2 * w2 * e2y)
+    # payload point: basis at x = L2 (eq 7)
+    rE[:] = 0.0
+    hE[:] = 0.0
+    for k in range(nb):
+        t = p[t2o + k]
+        rE[0] += t * R2[k, 0]
+        rE[1] += t * R2[k, 1]
+        hE[0] += t * h2[k, 0]
+        hE[1] += t * h2[k, 1]
+        for col in range(n):
+            JE[0, col] += t * G2[k, 0, col]
+            JE[1, col] += t * G2[k, 1, col]
+    # rotation rates of hub (eq 14) and payload (eq 16)
+    gH[2] = 1.0
+    gH[3] = 1.0
+    gE[2] = 1.0
+    gE[3] = 1.0
+    gE[4] = 1.0
+    for j in range(N):
+        gH[5 + j] = p[s1o + j]
+        gE[5 + j] = p[s1o + j]
+        gE[5 + N + j] = p[s2o + j]
+
+
+@njit(cache=True, fastmath=True)
+def _add_virtual_points(H, c, G, h, p, co, nb, n):
+    # H += sum_m Jm^T Jm, c += sum_m Jm^T am with Jm = sum_k L_km G_k (upper triangle of H)
+    Jm = np.empty((2, n))
+    for m in range(nb):
+        Jm[:] = 0.0
+        a0 = 0.0
+        a1 = 0.0
+        for k in range(m, nb):
+            lkm = p[co + k * nb + m]
+            if lkm != 0.0:
+                for col in range(n):
+                    Jm[0, col] += lkm * G[k, 0, col]
+                    Jm[1, col] += lkm * G[k, 1, col]
+                a0 += lkm * h[k, 0]
+                a1 += lkm * h[k, 1]
+        for i in range(n):
+            ji0 = Jm[0, i]
+            ji1 = Jm[1, i]
+            if ji0 == 0.0 and ji1 == 0.0:
+                continue
+            c[i] += ji0 * a0 + ji1 * a1
+            for j in range(i, n):
+                H[i, j] += ji0 * Jm[0, j] + ji1 * Jm[1, j]
+
+
+@njit(cache=True, fastmath=True)
+def _add_point(H, c, J, hv, m, n):
+    for i in range(n):
+        ji0 = J[0, i]
+        ji1 = J[1, i]
+        if ji0 == 0.0 and ji1 == 0.0:
+            continue
+        c[i] += m * (ji0 * hv[0] + ji1 * hv[1])
+        for j in range(i, n):
+            H[i, j] += m * (ji0 * J[0, j] + ji1 * J[1, j])
+
+
+@njit(cache=True, fastmath=True)
+def _add_rotation(H, g, inertia, n):
+    for i in range(n):
+        if g[i] != 0.0:
+            for j in range(i, n):
+                H[i, j] += inertia * g[i] * g[j]
+
+
+@njit(cache=True)
+def alloc(N):
+    """Work arrays for :func:`geometry`, as a tuple."""
+    nb = N + 2
+    n = 5 + 2 * N
+    return (
+        np.empty((nb, 2, n)), np.empty((nb, 2)), np.empty((nb, 2)),
+        np.empty((nb, 2, n)), np.empty((nb, 2)), np.empty((nb, 2)),
+        np.empty((2, n)), np.empty(2), np.empty(2),
+        np.empty((2, n)), np.empty(2), np.empty(2),
+        np.empty(n), np.empty(n),
+    )
+
+
+@njit(cache=True)
+def mass_bias(p, q, qd, H, c):
+    """Fill H(q) [n x n] and c(q, q') [n] (velocity-product forces), eq 19 without K q."""
+    N = int(p[P_N])
+    nb = N + 2
+    n = 5 + 2 * N
+    G1, h1, R1, G2, h2, R2, JH, hH, rH, JE, hE, rE, gH, gE = alloc(N)
+    geometry(p, q, qd, G1, h1, R1, G2, h2, R2, JH, hH, rH, JE, hE, rE, gH, gE)
+    o = offsets(N)
+    H[:] = 0.0
+    c[:] = 0.0
+    H[0, 0] = p[P_MB]
+    H[1, 1] = p[P_MB]
+    H[2, 2] = p[P_IB]
+    _add_virtual_points(H, c, G1, h1, p, o[1], nb, n)
+    _add_virtual_points(H, c, G2, h2, p, o[6], nb, n)
+    _add_point(H, c, JH, hH, p[P_MH], n)
+    _add_point(H, c, JE, hE, p[P_ME], n)
+    _add_rotation(H, gH, p[P_IH], n)
+    _add_rotation(H, gE, p[P_IE], n)
+    for i in range(n):
+        for j in range(i):
+            H[i, j] = H[j, i]
+
+
+@njit(cache=True)
+def elastic_forces(p, q, qd, out):
+    """out = K q + D q' (zero on the rigid rows) [N, N m]."""
+    N = int(p[P_N])
+    o = offsets(N)
+    out[:5] = 0.0
+    for j in range(2 * N):
+        out[5 + j] = p[o[10] + j] * q[5 + j] + p[o[11] + j] * qd[5 + j]
+
+
+@njit(cache=True)
+def cholesky_solve(A, b, x):
+    """Solve A x = b for symmetric positive definite A (A is overwritten by its factor).
+
+    Returns False when A is not positive definite.
+    """
+    n = A.shape[0]
+    for j in range(n):
+        s = A[j, j]
+        for k in range(j):
+            s -= A[j, k] * A[j, k]
+        if not s > 0.0:
+            return False
+        d = np.sqrt(s)
+        A[j, j] = d
+        for i in range(j + 1, n):
+            t = A[i, j]
+            for k in range(j):
+                t -= A[i, k] * A[j, k]
+            A[i, j] = t / d
+    for i in range(n):
+        t = b[i]
+        for k in range(i):
+            t -= A[i, k] * x[k]
+        x[i] = t / A[i, i]
+    for i in range(n - 1, -1, -1):
+        t = x[i]
+        for k in range(i + 1, n):
+            t -= A[k, i] * x[k]
+        x[i] = t / A[i, i]
+    return True
+
+
+@njit(cache=True)
+def accel(p, q, qd, tau, qdd):
+    """q'' = H^-1 (tau - c - K q - D q'); tau has all n entries (zeros on flexible rows).
+
+    Returns False when H is not positive definite.
+    """
+    n = q.shape[0]
+    H = np.empty((n, n))
+    c = np.empty(n)
+    f = np.empty(n)
+    mass_bias(p, q, qd, H, c)
+    elastic_forces(p, q, qd, f)
+    rhs = np.empty(n)
+    for i in range(n):
+        rhs[i] = tau[i] - c[i] - f[i]
+    return cholesky_solve(H, rhs, qdd)
+
+
+@njit(cache=True)
+def task_jacobian(p, q, qd, J, kappa):
+    """J = dp_s/dq [5 x n] and kappa = (dJ/dt) q' [5] for p_s = [xb, yb, theta0, xe, ye]."""
+    N = int(p[P_N])
+    G1, h1, R1, G2, h2, R2, JH, hH, rH, JE, hE, rE, gH, gE = alloc(N)
+    geometry(p, q, qd, G1, h1, R1, G2, h2, R2, JH, hH, rH, JE, hE, rE, gH, gE)
+    J[:] = 0.0
+    J[0, 0] = 1.0
+    J[1, 1] = 1.0
+    J[2, 2] = 1.0
+    J[3, :] = JE[0, :]
+    J[4, :] = JE[1, :]
+    kappa[:3] = 0.0
+    kappa[3] = hE[0]
+    kappa[4] = hE[1]
+    return rE[0], rE[1]
+
+
+@njit(cache=True)
+def payload_jacobian(p, q, JE3):
+    """[end-effector velocity; payload rate] = JE3 q' [3 x n] (DESIGN 3)."""
+    N = int(p[P_N])
+    n = 5 + 2 * N
+    qd = np.zeros(n)
+    G1, h1, R1, G2, h2, R2, JH, hH, rH, JE, hE, rE, gH, gE = alloc(N)
+    geometry(p, q, qd, G1, h1, R1, G2, h2, R2, JH, hH, rH, JE, hE, rE, gH, gE)
+    JE3[0, :] = JE[0, :]
+    JE3[1, :] = JE[1, :]
+    JE3[2, :] = gE
+
+
+@njit(cache=True)
+def energy_momentum(p, q, qd):
+    """(kinetic [J], potential [J], Px, Py [kg m/s], Lz about the inertial origin [kg m^2/s])."""
+    N = int(p[P_N])
+    nb = N + 2
+    n = 5 + 2 * N
+    o = offsets(N)
+    H = np.empty((n, n))
+    c = np.empty(n)
+    mass_bias(p, q, qd, H, c)
+    T = 0.5 * (qd @ (H @ qd))
+    V = 0.0
+    for j in range(2 * N):
+        V += 0.5 * p[o[10] + j] * q[5 + j] ** 2
+    G1, h1, R1, G2, h2, R2, JH, hH, rH, JE, hE, rE, gH, gE = alloc(N)
+    geometry(p, q, qd, G1, h1, R1, G2, h2, R2, JH, hH, rH, JE, hE, rE, gH, gE)
+    mb = p[P_MB]
+    Px = mb * qd[0]
+    Py = mb * qd[1]
+    Lz = mb * (q[0] * qd[1] - q[1] * qd[0]) + p[P_IB] * qd[2]
+    for G, R, go, mo in ((G1, R1, o[0], o[2]), (G2, R2, o[5], o[7])):
+        V_ = np.zeros((nb, 2))
+        for k in range(nb):
+            for col in range(n):
+                V_[k, 0] += G[k, 0, col] * qd[col]
+                V_[k, 1] += G[k, 1, col] * qd[col]
+        for k in range(nb):
+            Px += p[mo + k] * V_[k, 0]
+            Py += p[mo + k] * V_[k, 1]
+            for l in range(nb):
+                Lz += p[go + k * nb + l] * (R[k, 0] * V_[l, 1] - R[k, 1] * V_[l, 0])
+    for J, r, m, g, inertia in ((JH, rH, p[P_MH], gH, p[P_IH]), (JE, rE, p[P_ME], gE, p[P_IE])):
+        vx = J[0] @ qd
+        vy = J[1] @ qd
+        Px += m * vx
+        Py += m * vy
+        Lz += m * (r[0] * vy - r[1] * vx) + inertia * (g @ qd)
+    return T, V, Px, Py, Lz
+
+
+@njit(cache=True)
+def body_coefficients(p, q, R1, R2):
+    """Basis coefficients R_k of both beams (positions of every beam point, eq 4 and 6)."""
+    N = int(p[P_N])
+    n = 5 + 2 * N
+    qd = np.zeros(n)
+    G1, h1, _R1, G2, h2, _R2, JH, hH, rH, JE, hE, rE, gH, gE = alloc(N)
+    geometry(p, q, qd, G1, h1, R1, G2, h2, R2, JH, hH, rH, JE, hE, rE, gH, gE)

@@ -1,0 +1,66 @@
+"""The singular-perturbation split of Section 4 (DESIGN 4): slow task-space model,
+W blocks, quasi-steady deflection and the fast subsystem (A_FS, B_FS) of eq 58."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..errors import KinematicsError
+from . import taskspace as ts
+from .robot import Model
+
+
+@dataclass(frozen=True)
+class SlowModel:
+    """M p_s'' + C p_s' = tau_R (eq 50) at one state, with p_s the slow task state."""
+
+    M: np.ndarray
+    Minv: np.ndarray
+    Cp: np.ndarray
+    ps: np.ndarray
+    ps_dot: np.ndarray
+
+
+def slow_model(model: Model, q, qd, kind: str = "rigid") -> SlowModel:
+    """The slow model: ``"rigid"`` (eq 50 as written) or ``"coupled"`` (full model at q_F)."""
+    q, qd = model._check(q, qd)
+    fn = {"rigid": ts.rigid_slow_model, "coupled": ts.coupled_slow_model}[kind]
+    ok, M, Minv, Cp, ps, psd = fn(model.p, q, qd)
+    if not ok:
+        raise KinematicsError("slow model is singular (straight arm or non-positive inertia)")
+    return SlowModel(M, Minv, Cp, ps, psd)
+
+
+def rigid_configuration(q) -> np.ndarray:
+    q = np.array(q, dtype=float)
+    q[5:] = 0.0
+    return q
+
+
+def w_blocks(model: Model, q) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """(W_RR, W_RF, W_FR, W_FF) of W = H^-1 at q_F = 0 (eq 41)."""
+    H = model.mass_matrix(rigid_configuration(q))
+    W = np.linalg.inv(H)
+    return W[:5, :5], W[:5, 5:], W[5:, :5], W[5:, 5:]
+
+
+def quasi_steady_deflection(model: Model, q, qd, tau_R) -> np.ndarray:
+    """q_F_bar (eq 49) for the slow input tau_R."""
+    q, qd = model._check(q, qd)
+    return ts.quasi_steady_deflection(model.p, q, qd, np.asarray(tau_R, dtype=float))
+
+
+def fast_subsystem(model: Model, q) -> tuple[np.ndarray, np.ndarray]:
+    """(A_FS, B_FS) of eq 58 in the fast time t_f = t / eps, at q_F = 0:
+    A_FS = [[0, I], [-W_FF K~_FF, 0]], B_FS = [[0], [W_FR]], K~_FF = eps^2 K_FF."""
+    _, _, WFR, WFF = w_blocks(model, q)
+    nf = WFF.shape[0]
+    Kt = model.eps**2 * model.K_FF
+    A = np.zeros((2 * nf, 2 * nf))
+    A[:nf, nf:] = np.eye(nf)
+    A[nf:, :nf] = -WFF @ Kt
+    B = np.zeros((2 * nf, 5))
+    B[nf:, :] = WFR
+    return A, B

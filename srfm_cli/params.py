@@ -1,0 +1,138 @@
+"""Frozen, validated parameter objects: the robot (Table 1) and the impact (Section 6).
+
+Every field is in SI units; angles are in radians unless the name says ``_deg``.
+Validation happens once, in ``__post_init__``; an invalid value raises
+:class:`~srfm_cli.errors.ParameterError` naming the field.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, field, replace
+
+from .errors import ParameterError
+
+_MASS_FIELDS = ("mb", "mL1", "mL2", "mH", "mE")
+_INERTIA_FIELDS = ("Ib", "IH", "IE")
+_POSITIVE_FIELDS = (*_MASS_FIELDS, *_INERTIA_FIELDS, "Lb", "L1", "L2", "EI1", "EI2")
+
+
+def _finite(name: str, value: float) -> float:
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        raise ParameterError(f"{name}: expected a number, got {value!r}") from None
+    if not math.isfinite(v):
+        raise ParameterError(f"{name}: expected a finite number, got {value!r}")
+    return v
+
+
+@dataclass(frozen=True)
+class RobotParams:
+    """Planar space robot with a two-link flexible arm (paper Table 1 defaults).
+
+    Parameters
+    ----------
+    mb : float  Base mass [kg]
+    mL1, mL2 : float  Masses of links 1 and 2 [kg] (uniform beams, rho = m / L)
+    mH : float  Hub mass at the tip of link 1 [kg]
+    mE : float  Payload (end-effector) mass at the tip of link 2 [kg]
+    Lb : float  Distance from the base centre of mass to joint o2 [m]
+    L1, L2 : float  Link lengths [m]
+    Ib, IH, IE : float  Rotary inertias of base, hub and payload [kg m^2]
+    EI1, EI2 : float  Bending stiffness of links 1 and 2 [N m^2]
+    modes : int  Assumed cantilever modes per link, 1..3
+    alpha : float  Mount angle of joint o2 in the base frame [rad] (not in the paper)
+    damping_ratio : float  Modal damping ratio of the beams [-] (the paper: 0)
+    """
+
+    mb: float = 10.0
+    mL1: float = 2.0
+    mL2: float = 2.0
+    mH: float = 1.0
+    mE: float = 0.1
+    Lb: float = 0.5
+    L1: float = 2.0
+    L2: float = 2.0
+    Ib: float = 10.0
+    IH: float = 1.0
+    IE: float = 0.1
+    EI1: float = 50.0
+    EI2: float = 50.0
+    modes: int = 2
+    alpha: float = 0.0
+    damping_ratio: float = 0.0
+
+    def __post_init__(self) -> None:
+        for name in _POSITIVE_FIELDS:
+            v = _finite(name, getattr(self, name))
+            if v <= 0.0:
+                raise ParameterError(f"{name}: expected a positive number, got {v!r}")
+            object.__setattr__(self, name, v)
+        if isinstance(self.modes, bool) or not isinstance(self.modes, int) or not 1 <= self.modes <= 3:
+            raise ParameterError(f"modes: expected an integer 1, 2 or 3, got {self.modes!r}")
+        object.__setattr__(self, "alpha", _finite("alpha", self.alpha))
+        zeta = _finite("damping_ratio", self.damping_ratio)
+        if not 0.0 <= zeta < 1.0:
+            raise ParameterError(f"damping_ratio: expected a number in [0, 1), got {zeta!r}")
+        object.__setattr__(self, "damping_ratio", zeta)
+
+    @property
+    def dof(self) -> int:
+        """Number of generalized coordinates, 5 + 2N."""
+        return 5 + 2 * self.modes
+
+    def scaled(self, delta: float) -> RobotParams:
+        """Masses and inertias times (1 + delta): the plant under uncertainty (DESIGN 6)."""
+        if not -1.0 < delta:
+            raise ParameterError(f"delta: expected a number > -1, got {delta!r}")
+        k = 1.0 + float(delta)
+        return replace(self, **{n: getattr(self, n) * k for n in (*_MASS_FIELDS, *_INERTIA_FIELDS)})
+
+    def with_payload(self, mass: float, inertia: float) -> RobotParams:
+        """The robot after capturing an object of ``mass`` [kg] and ``inertia`` [kg m^2]."""
+        return replace(self, mE=self.mE + mass, IE=self.IE + inertia)
+
+    def as_dict(self) -> dict:
+        return asdict(self)
+
+
+@dataclass(frozen=True)
+class ImpactParams:
+    """The captured object and the impact event (DESIGN 3).
+
+    Parameters
+    ----------
+    enabled : bool  Whether the object is captured at all
+    t : float  Impact instant [s]
+    duration : float  Control blackout after the velocity jump [s]
+    mass : float  Object mass mo [kg]
+    inertia : float  Object rotary inertia Io about its centre [kg m^2]
+    velocity : tuple  Object inertial velocity vo before capture [m/s]
+    angular_velocity : float  Object angular rate wo before capture [rad/s]
+    """
+
+    enabled: bool = True
+    t: float = 5.0
+    duration: float = 0.3
+    mass: float = 2.5
+    inertia: float = 0.1
+    velocity: tuple[float, float] = field(default=(-0.4, 0.4))
+    angular_velocity: float = 0.2
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "enabled", bool(self.enabled))
+        for name in ("t", "duration", "mass", "inertia", "angular_velocity"):
+            object.__setattr__(self, name, _finite(name, getattr(self, name)))
+        if self.t < 0.0:
+            raise ParameterError(f"t: expected a non-negative time [s], got {self.t!r}")
+        if self.duration < 0.0:
+            raise ParameterError(f"duration: expected a non-negative time [s], got {self.duration!r}")
+        if self.mass <= 0.0:
+            raise ParameterError(f"mass: expected a positive number [kg], got {self.mass!r}")
+        if self.inertia < 0.0:
+            raise ParameterError(f"inertia: expected a non-negative number [kg m^2], got {self.inertia!r}")
+        v = tuple(self.velocity)
+        if len(v) != 2:
+            raise ParameterError(f"velocity: expected two numbers [m/s], got {self.velocity!r}")
+        object.__setattr__(self, "velocity", tuple(_finite("velocity", x) for x in v))
