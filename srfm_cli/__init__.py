@@ -1,3 +1,39 @@
 """srfm: batch studies of post-impact control of a flexible-arm space robot."""
 
+from __future__ import annotations
+
+import hashlib
+import os
+import sys
+from pathlib import Path
+
 __version__ = "0.1.0"
+
+
+def _source_digest() -> str:
+    """Hash of every source file of the package: the compiled-code cache key.
+
+    numba invalidates a cached function only when its own file changes, not when a function
+    it calls (in another module) does; keying the whole cache on all sources prevents stale
+    compiled code after an edit or an upgrade.
+    """
+    h = hashlib.sha256(__version__.encode())
+    root = Path(__file__).parent
+    for path in sorted(root.rglob("*.py")):
+        h.update(str(path.relative_to(root)).encode())
+        h.update(path.read_bytes())
+    return h.hexdigest()[:16]
+
+
+def _configure_numba_cache() -> None:
+    if "SRFM_NUMBA_CACHE" in os.environ:
+        base = Path(os.environ["SRFM_NUMBA_CACHE"])
+    else:
+        base = Path(os.environ.get("XDG_CACHE_HOME", Path.home() / ".cache")) / "srfm" / "numba"
+    cache = base / _source_digest()
+    os.environ.setdefault("NUMBA_CACHE_DIR", str(cache))
+    if "numba" in sys.modules:  # numba already configured: point it at the same folder
+        sys.modules["numba"].config.CACHE_DIR = os.environ["NUMBA_CACHE_DIR"]
+
+
+_configure_numba_cache()

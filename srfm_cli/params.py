@@ -136,3 +136,79 @@ class ImpactParams:
         if len(v) != 2:
             raise ParameterError(f"velocity: expected two numbers [m/s], got {self.velocity!r}")
         object.__setattr__(self, "velocity", tuple(_finite("velocity", x) for x in v))
+
+
+@dataclass(frozen=True)
+class ScenarioParams:
+    """The run's scenario and integrator settings (Table 2, Section 6, DESIGN 7).
+
+    Parameters
+    ----------
+    t_end : float  Simulated time [s]
+    dt : float  Largest integration step [s] (the adaptive method may take smaller ones)
+    rtol, atol : float  Integrator tolerances on q and q'
+    record_dt : float  Sample period of the stored time series [s]
+    base : tuple  Initial base position [m]
+    theta0_deg : float  Initial base attitude [deg]
+    end_effector : tuple  Initial end-effector position [m]
+    elbow : str  Inverse-kinematics branch, "up" (theta2 < 0) or "down"
+    goal_end_effector : tuple  End of the quintic end-effector path [m]
+    goal_base : tuple or None  End of the base path [m] (None: hold the initial position)
+    goal_theta0_deg : float or None  End of the attitude path [deg] (None: hold)
+    move : tuple  Start and end time of the quintic [s]
+    method : str  "dopri5" (explicit, compiled) or "radau" (implicit, for stiff loops)
+    max_steps : int  Step budget of the explicit method per segment
+    divergence_bound : float  A run whose |q| or |q'| exceeds this is diverged
+    """
+
+    t_end: float = 20.0
+    dt: float = 0.01
+    rtol: float = 1e-8
+    atol: float = 1e-10
+    record_dt: float = 0.01
+    base: tuple[float, float] = (0.2, -0.2)
+    theta0_deg: float = 10.0
+    end_effector: tuple[float, float] = (4.3941, 1.1914)
+    elbow: str = "up"
+    goal_end_effector: tuple[float, float] = (3.9, 1.9)
+    goal_base: tuple[float, float] | None = None
+    goal_theta0_deg: float | None = None
+    move: tuple[float, float] = (0.0, 10.0)
+    method: str = "dopri5"
+    max_steps: int = 2_000_000
+    divergence_bound: float = 1.0e3
+
+    def __post_init__(self) -> None:
+        for name in ("t_end", "dt", "rtol", "atol", "record_dt", "divergence_bound"):
+            v = _finite(name, getattr(self, name))
+            if v <= 0.0:
+                raise ParameterError(f"{name}: expected a positive number, got {v!r}")
+            object.__setattr__(self, name, v)
+        for name in ("base", "end_effector", "goal_end_effector", "move", "goal_base"):
+            v = getattr(self, name)
+            if v is None and name == "goal_base":
+                continue
+            v = tuple(v)
+            if len(v) != 2:
+                raise ParameterError(f"{name}: expected two numbers, got {getattr(self, name)!r}")
+            object.__setattr__(self, name, tuple(_finite(name, x) for x in v))
+        object.__setattr__(self, "theta0_deg", _finite("theta0_deg", self.theta0_deg))
+        if self.goal_theta0_deg is not None:
+            object.__setattr__(self, "goal_theta0_deg", _finite("goal_theta0_deg", self.goal_theta0_deg))
+        if self.elbow not in ("up", "down"):
+            raise ParameterError(f"elbow: expected 'up' or 'down', got {self.elbow!r}")
+        if self.method not in ("dopri5", "radau"):
+            raise ParameterError(f"method: expected 'dopri5' or 'radau', got {self.method!r}")
+        if self.move[1] < self.move[0]:
+            raise ParameterError(f"move: expected [start, end] with end >= start [s], got {self.move!r}")
+        if isinstance(self.max_steps, bool) or not isinstance(self.max_steps, int) or self.max_steps < 1:
+            raise ParameterError(f"max_steps: expected a positive integer, got {self.max_steps!r}")
+
+    def start_task(self) -> tuple[float, ...]:
+        """p_s at t = 0: [xb, yb, theta0, xe, ye] [m, m, rad, m, m]."""
+        return (*self.base, math.radians(self.theta0_deg), *self.end_effector)
+
+    def goal_task(self) -> tuple[float, ...]:
+        base = self.goal_base if self.goal_base is not None else self.base
+        th = self.goal_theta0_deg if self.goal_theta0_deg is not None else self.theta0_deg
+        return (*base, math.radians(th), *self.goal_end_effector)

@@ -1,0 +1,187 @@
+"""Compiled control laws (numba). One function per slow law, the fast LQR term, and the
+single dispatch :func:`control_law` that the integrator calls.
+
+Adding a slow law: write its compiled function here or in its own module, give it an id in
+:mod:`layout`, add one branch to :func:`slow_input`, and a Python controller class that packs
+its parameters (see :mod:`srfm_cli.controllers.nmpc_lqr`).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+from ..model.linalg import lu_solve_inplace
+from ..model.taskspace import coupled_slow_model, quasi_steady_deflection, rigid_slow_model
+from ..trajectory import quintic
+from . import layout as L
+
+# status codes a law may report
+LAW_OK = 0
+LAW_SINGULAR = 1
+
+
+@njit(cache=True)
+def nmpc_input(cp, M, Minv, Cp, e, ed, pdd):
+    """One-step-ahead NMPC, closed form of eqs 65/77 (DESIGN 5):
+    G = (Ts^2/2) M^-1, w = e + Ts e' - (Ts^2/2)(M^-1 C p_s' + p_d''),
+    tau = -(G^T Qp G + Rp)^-1 G^T Qp w."""
+    Ts = cp[L.CP_TS]
+    h = 0.5 * Ts * Ts
+    G = h * Minv
+    a = Minv @ Cp
+    w = np.empty(5)
+    for i in range(5):
+        w[i] = e[i] + Ts * ed[i] - h * (a[i] + pdd[i])
+    A = np.empty((5, 5))
+    b = np.empty((5, 1))
+    for i in range(5):
+        for j in range(5):
+            s = 0.0
+            for k in range(5):
+                s += G[k, i] * cp[L.CP_QP + k] * G[k, j]
+            A[i, j] = s
+        A[i, i] += cp[L.CP_RP + i]
+        s = 0.0
+        for k in range(5):
+            s += G[k, i] * cp[L.CP_QP + k] * w[k]
+        b[i, 0] = -s
+    ok = lu_solve_inplace(A, b)
+    return ok, b[:, 0].copy()
+
+
+@njit(cache=True)
+def smc_switching_gain(cp, M, Minv, Cp):
+    """k_i = f* + g* + alpha_i, the bounds of eq 91 in relative (dimensionless) form:
+
+    with tau = M_O tau*, the acceleration is p'' = tau* + f + g, f = -M^-1 C p_s' - p_d'',
+    g = (M^-1 M_O - I) tau*. Stating the uncertainty as ||M_O^-1 dM|| <= pi,
+    ||M^-1 M_O|| <= r2 and ||C p_s'|| <= q2 ||C_O p_s'|| gives
+
+        f* = (q2 r2 + 1) ||M_O^-1 C_O p_s'||      (bound on |f - f_hat|)
+        g* = r2 pi ||M_O^-1|| tau_max             (||tau*|| <= ||M_O^-1|| tau_max)
+
+    (spectral norm). The paper's eq 91 multiplies absolute norms instead, which for this
+    robot (cond(M_O) ~ 35 at the Table 2 pose) raises g* 35-fold to ~1500 and puts the
+    boundary-layer pole near -6e3 1/s; the relative form gives g* ~ 44 at rest.
+    """
+    lam = np.linalg.eigvalsh(M.T @ M)
+    nMinv = 1.0 / np.sqrt(lam[0])
+    a = Minv @ Cp
+    fstar = (cp[L.CP_Q2] * cp[L.CP_R2] + 1.0) * np.sqrt(np.sum(a * a))
+    gstar = cp[L.CP_R2] * cp[L.CP_PI] * nMinv * cp[L.CP_TAUMAX]
+    k = np.empty(5)
+    for i in range(5):
+        k[i] = fstar + gstar + cp[L.CP_ALPHA + i]
+    return k
+
+
+@njit(cache=True)
+def smc_input(cp, M, Minv, Cp, e, ed, pdd, k):
+    """Sliding mode with boundary layer (eqs 88-92, derived as in DESIGN 5):
+    sigma = e' + Lambda e, tau* = p_d'' - Lambda e' + M^-1 C p_s' - k sat(sigma / eps_b),
+    tau = M tau*, with the switching gains k of :func:`smc_switching_gain`."""
+    a = Minv @ Cp
+    ts = np.empty(5)
+    for i in range(5):
+        lam = cp[L.CP_LAMBDA + i]
+        sigma = ed[i] + lam * e[i]
+        x = sigma / cp[L.CP_EPSB + i]
+        sat = min(1.0, max(-1.0, x))
+        ts[i] = pdd[i] - lam * ed[i] + a[i] - k[i] * sat
+    return True, M @ ts
+
+
+@njit(cache=True)
+def pd_input(cp, M, Minv, Cp, e, ed, pdd):
+    """Computed-torque PD baseline: tau = M (p_d'' - Kd e' - Kp e) + C p_s'."""
+    v = np.empty(5)
+    for i in range(5):
+        v[i] = pdd[i] - cp[L.CP_KD + i] * ed[i] - cp[L.CP_KP + i] * e[i]
+    return True, M @ v + Cp
+
+
+@njit(cache=True)
+def slow_input(cp, p_nom, t, q, qd):
+    """(ok, tau_R_bar, p_s_bar, p_s_bar', p_d) of the slow law on the nominal model."""
+    pd = np.empty(5)
+    pd_dot = np.empty(5)
+    pd_ddot = np.empty(5)
+    quintic(cp[L.CP_TRAJ : L.CP_TRAJ + 12], t, pd, pd_dot, pd_ddot)
+    kind = int(cp[L.CP_SLOW])
+    if int(cp[L.CP_MODEL]) == L.MODEL_COUPLED:
+        ok, M, Minv, Cp, ps, psd = coupled_slow_model(p_nom, q, qd)
+    else:
+        ok, M, Minv, Cp, ps, psd = rigid_slow_model(p_nom, q, qd)
+    e = ps - pd
+    ed = psd - pd_dot
+    if not ok:
+        return False, np.zeros(5), ps, psd, pd
+    if kind == L.SLOW_NMPC:
+        ok, tau = nmpc_input(cp, M, Minv, Cp, e, ed, pd_ddot)
+    elif kind == L.SLOW_SMC:
+        # eq 91 bounds the uncertainty of the rigid model M_ORR, C_ORR (eq 76): the gains come
+        # from the rigid nominal model whatever model the law inverts. (The coupled model's
+        # effective inertia has a near-null direction, sigma_min ~ 4e-3, whose ||M^-1||^2
+        # would put the gain at ~5e7.)
+        if int(cp[L.CP_MODEL]) == L.MODEL_COUPLED:
+            okr, Mr, Mrinv, Cpr, _, _ = rigid_slow_model(p_nom, q, qd)
+            ok = ok and okr
+            kgain = smc_switching_gain(cp, Mr, Mrinv, Cpr)
+        else:
+            kgain = smc_switching_gain(cp, M, Minv, Cp)
+        ok2, tau = smc_input(cp, M, Minv, Cp, e, ed, pd_ddot, kgain)
+        ok = ok and ok2
+    elif kind == L.SLOW_PD:
+        ok, tau = pd_input(cp, M, Minv, Cp, e, ed, pd_ddot)
+    else:
+        tau = np.zeros(5)
+    return ok, tau, ps, psd, pd
+
+
+@njit(cache=True)
+def fast_input(cp, p_nom, q, qd, tau_R):
+    """LQR on the fast subsystem (eqs 93-96): tau_FS = -K fs, fs1 = (q_F - q_F_bar)/eps^2,
+    fs2 = q_F'/eps, q_F_bar the quasi-steady deflection of eq 49."""
+    nf = int(cp[L.CP_NF])
+    eps = cp[L.CP_EPS]
+    qbar = quasi_steady_deflection(p_nom, q, qd, tau_R)
+    fs = np.empty(2 * nf)
+    for i in range(nf):
+        fs[i] = (q[5 + i] - qbar[i]) / (eps * eps)
+        fs[nf + i] = qd[5 + i] / eps
+    out = np.zeros(5)
+    base = L.CP_KGAIN
+    for r in range(5):
+        s = 0.0
+        for c in range(2 * nf):
+            s += cp[base + r * 2 * nf + c] * fs[c]
+        out[r] = -s
+    return out
+
+
+@njit(cache=True)
+def control_law(cp, p_nom, t, q, qd, u):
+    """Composite input u = tau_R_bar + tau_FS [5], saturated; returns False when the law is singular."""
+    if int(cp[L.CP_SLOW]) == L.SLOW_NONE and cp[L.CP_LQR] == 0.0:
+        u[:] = 0.0
+        return True
+    ok, tau, ps, psd, pd = slow_input(cp, p_nom, t, q, qd)
+    if not ok:
+        u[:] = 0.0
+        return False
+    for i in range(5):
+        u[i] = tau[i]
+    if cp[L.CP_LQR] != 0.0:
+        tf = fast_input(cp, p_nom, q, qd, tau)
+        for i in range(5):
+            u[i] += tf[i]
+    for i in range(5):
+        lim = cp[L.CP_SAT + i]
+        if u[i] > lim:
+            u[i] = lim
+        elif u[i] < -lim:
+            u[i] = -lim
+        if not np.isfinite(u[i]):
+            return False
+    return True

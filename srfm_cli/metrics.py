@@ -1,0 +1,38 @@
+"""Summary numbers of one run and its physics audit (DESIGN 9)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+ERROR_CHANNELS = ("e_xb", "e_yb", "e_theta0", "e_xe", "e_ye", "e_xe_actual", "e_ye_actual", "u1_tip", "u2_tip")
+INPUTS = ("Fx", "Fy", "tau_b", "tau_1", "tau_2")
+
+
+def channel_metrics(t: np.ndarray, columns: dict[str, np.ndarray], t_from: float) -> dict[str, float]:
+    """max, RMS, median of |x| and the final value of every error channel over t >= t_from;
+    peak and RMS of every input, and the control effort int sum u_i^2 dt [N^2 s + (N m)^2 s]."""
+    out: dict[str, float] = {}
+    m = t >= t_from - 1e-12
+    if not np.any(m):
+        return out
+    tt = t[m]
+    for name in ERROR_CHANNELS:
+        x = np.abs(columns[name][m])
+        out[f"{name}_max"] = float(np.max(x))
+        out[f"{name}_rms"] = float(np.sqrt(np.mean(x * x)))
+        out[f"{name}_median"] = float(np.median(x))
+        out[f"{name}_final"] = float(columns[name][m][-1])
+    effort = 0.0
+    for name in INPUTS:
+        u = columns[name][m]
+        out[f"{name}_peak"] = float(np.max(np.abs(u)))
+        out[f"{name}_rms"] = float(np.sqrt(np.mean(u * u)))
+        if len(tt) > 1:
+            effort += float(np.sum(0.5 * (u[1:] ** 2 + u[:-1] ** 2) * np.diff(tt)))
+    out["effort"] = effort
+    return out
+
+
+def energy_residual(energy, energy0, work, work0, dissipated, dissipated0) -> np.ndarray:
+    """E(t) - E(t0) - (W(t) - W(t0)) + (D(t) - D(t0)) [J]: zero for an exact integration."""
+    return (energy - energy0) - (work - work0) + (dissipated - dissipated0)

@@ -1,0 +1,324 @@
+"""One closed-loop run: pre-impact tracking, the velocity jump at t_impact, the control
+blackout, post-impact control with the combined model (DESIGN 3, 5, 7).
+
+:func:`simulate` takes a fully resolved :class:`RunConfig` and returns a :class:`RunResult`;
+it never raises for a run that fails or diverges, so a study of hundreds of runs goes on.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+import traceback
+from dataclasses import dataclass, field
+
+import numpy as np
+import pandas as pd
+from numba import njit
+from scipy.integrate import solve_ivp
+
+from . import integrator as ig
+from .controllers import Controller, Design
+from .controllers.layout import size as controller_size
+from .controllers.laws import control_law
+from .controllers.nmpc_lqr import NmpcLqr
+from .errors import SrfmError
+from .metrics import channel_metrics, energy_residual
+from .model import kernel as k
+from .model.impact import object_momentum, post_impact_robot, velocity_jump
+from .model.robot import INPUT_NAMES, TASK_NAMES, Model, coordinate_names, initial_state
+from .params import ImpactParams, RobotParams, ScenarioParams
+from .trajectory import pack_quintic, quintic
+
+
+@dataclass(frozen=True)
+class RunConfig:
+    """Everything one run needs. ``robot`` is the nominal robot (what the controllers know);
+    the plant is ``robot.scaled(delta)`` (DESIGN 6)."""
+
+    robot: RobotParams = field(default_factory=RobotParams)
+    delta: float = 0.0
+    impact: ImpactParams = field(default_factory=ImpactParams)
+    scenario: ScenarioParams = field(default_factory=ScenarioParams)
+    controller: Controller = field(default_factory=NmpcLqr)
+
+
+@dataclass
+class RunResult:
+    """status: "ok", "diverged" (the state or the law broke down), "stiff" (explicit step
+    collapsed: use the radau method), or "failed" (set-up error or step budget)."""
+
+    status: str
+    reason: str
+    timeseries: pd.DataFrame
+    metrics: dict
+    stats: dict
+
+    @property
+    def ok(self) -> bool:
+        return self.status == "ok"
+
+
+@dataclass
+class _Segment:
+    t0: float
+    t1: float
+    plant: Model
+    nominal: Model | None  # None: no control (blackout)
+
+
+def _status_of(code: int) -> str:
+    if code == ig.ST_OK:
+        return "ok"
+    if code == ig.ST_STIFF:
+        return "stiff"
+    if code == ig.ST_BUDGET:
+        return "failed"
+    return "diverged"
+
+
+def _radau_segment(pp, cp, pn, active, period, y0, t0, t1, rec_t, Y, U, ri, sc: ScenarioParams, counters):
+    """Implicit Radau IIA (scipy) on the compiled right-hand side, piecewise between samples."""
+    hold = period > 0.0
+    n = (len(y0) - ig.NAUX) // 2
+    u_hold = np.zeros(5)
+    if hold:
+        edges = list(np.arange(t0, t1, period)) + [t1]
+    else:
+        edges = [t0, t1]
+    atol = np.r_[np.full(2 * n, sc.atol), np.full(ig.NAUX, 1e-6)]
+    y = y0.copy()
+    status = [ig.ST_OK]
+
+    def fun(t, yy):
+        dy, _, st = ig.rhs_vector(t, yy, pp, cp, pn, active, hold, u_hold)
+        counters[0] += 1
+        if st != ig.ST_OK:
+            status[0] = st
+        return dy
+
+    def jac(t, yy):
+        counters[0] += 2 * (len(yy) - ig.NAUX)
+        return ig.rhs_jacobian(t, yy, pp, cp, pn, active, hold, u_hold)
+
+    for a, b in zip(edges[:-1], edges[1:], strict=True):
+        if b - a <= 1e-12:
+            continue
+        if hold and active:
+            u = np.zeros(5)
+            if not control_law(cp, pn, a, y[:n], y[n : 2 * n], u):
+                return ig.ST_LAW_SINGULAR, a, y, ri
+            u_hold[:] = u
+        idx = [i for i in range(ri, len(rec_t)) if a - 1e-12 <= rec_t[i] < b - 1e-12]
+        sol = solve_ivp(fun, (a, b), y, method="Radau", jac=jac, rtol=sc.rtol, atol=atol,
+                        max_step=sc.dt, dense_output=bool(idx))
+        if not sol.success or status[0] != ig.ST_OK:
+            return (status[0] if status[0] != ig.ST_OK else ig.ST_DIVERGED), a, y, ri
+        for i in idx:  # scipy's t_eval uses the same dense output
+            Y[i] = sol.sol(rec_t[i])
+            _, U[i], _ = ig.rhs_vector(rec_t[i], Y[i], pp, cp, pn, active, hold, u_hold)
+        ri = idx[-1] + 1 if idx else ri
+        y = sol.y[:, -1].copy()
+        counters[1] += 1
+        if ig._bad(y, sc.divergence_bound):
+            return ig.ST_DIVERGED, b, y, ri
+    return ig.ST_OK, t1, y, ri
+
+
+@njit(cache=True)
+def _derive(pp_pre, pp_post, t_switch, traj, t, Y):
+    """Per sample: actual and slow task states, desired state, tip deflections, energy, momentum."""
+    ns = Y.shape[0]
+    n = (Y.shape[1] - ig.NAUX) // 2
+    N = (n - 5) // 2
+    out = np.empty((ns, 5 + 2 + 5 + 2 + 4))
+    J = np.empty((5, n))
+    kap = np.empty(5)
+    pd = np.empty(5)
+    pd1 = np.empty(5)
+    pd2 = np.empty(5)
+    o = k.offsets(N)
+    for i in range(ns):
+        pp = pp_pre if t[i] < t_switch else pp_post
+        q = Y[i, :n].copy()
+        qd = Y[i, n : 2 * n].copy()
+        xe, ye = k.task_jacobian(pp, q, qd, J, kap)
+        qr = q.copy()
+        qr[5:] = 0.0
+        xr, yr = k.task_jacobian(pp, qr, qd, J, kap)
+        quintic(traj, t[i], pd, pd1, pd2)
+        u1 = 0.0
+        u2 = 0.0
+        for j in range(N):
+            u1 += pp[o[3] + 2 + j] * q[5 + j]
+            u2 += pp[o[8] + 2 + j] * q[5 + N + j]
+        T, V, px, py, lz = k.energy_momentum(pp, q, qd)
+        out[i, 0] = xe
+        out[i, 1] = ye
+        out[i, 2] = xr
+        out[i, 3] = yr
+        for c in range(5):
+            out[i, 4 + c] = pd[c]
+        out[i, 9] = u1
+        out[i, 10] = u2
+        out[i, 11] = T + V
+        out[i, 12] = px
+        out[i, 13] = py
+        out[i, 14] = lz
+        out[i, 15] = 0.0
+        out[i, 16] = 0.0
+        out[i, 17] = 0.0
+    return out
+
+
+def _timeseries(t, Y, U, derived, modes) -> pd.DataFrame:
+    names = coordinate_names(modes)
+    n = len(names)
+    cols: dict[str, np.ndarray] = {"t": t}
+    for i, name in enumerate(names):
+        cols[name] = Y[:, i]
+    for i, name in enumerate(names):
+        cols[f"{name}_dot"] = Y[:, n + i]
+    cols["xe"], cols["ye"] = derived[:, 0], derived[:, 1]
+    cols["xe_rigid"], cols["ye_rigid"] = derived[:, 2], derived[:, 3]
+    for c, name in enumerate(TASK_NAMES):
+        cols[f"{name}_d"] = derived[:, 4 + c]
+    slow = {"xb": Y[:, 0], "yb": Y[:, 1], "theta0": Y[:, 2], "xe": derived[:, 2], "ye": derived[:, 3]}
+    for c, name in enumerate(TASK_NAMES):
+        cols[f"e_{name}"] = slow[name] - derived[:, 4 + c]
+    cols["e_xe_actual"] = derived[:, 0] - derived[:, 7]
+    cols["e_ye_actual"] = derived[:, 1] - derived[:, 8]
+    cols["u1_tip"], cols["u2_tip"] = derived[:, 9], derived[:, 10]
+    for c, name in enumerate(INPUT_NAMES):
+        cols[name] = U[:, c]
+    cols["energy"] = derived[:, 11]
+    cols["work"] = Y[:, 2 * n]
+    cols["dissipated"] = Y[:, 2 * n + 1]
+    cols["px"], cols["py"], cols["lz"] = derived[:, 12], derived[:, 13], derived[:, 14]
+    cols["impulse_x"], cols["impulse_y"], cols["angular_impulse"] = Y[:, 2 * n + 2], Y[:, 2 * n + 3], Y[:, 2 * n + 4]
+    return pd.DataFrame(cols)
+
+
+def simulate(config: RunConfig) -> RunResult:
+    """Run one closed-loop simulation; failures come back as a status, never as an exception."""
+    wall0 = time.perf_counter()
+    try:
+        return _simulate(config, wall0)
+    except SrfmError as exc:
+        return _failed(str(exc), wall0)
+    except Exception as exc:  # noqa: BLE001 - a study must survive any single run
+        return _failed(f"{type(exc).__name__}: {exc} ({traceback.format_exc(limit=1).splitlines()[-1]})", wall0)
+
+
+def _failed(reason: str, wall0: float) -> RunResult:
+    return RunResult("failed", reason, pd.DataFrame(), {}, {"wall_s": time.perf_counter() - wall0})
+
+
+def _simulate(config: RunConfig, wall0: float) -> RunResult:
+    sc, imp, ctrl = config.scenario, config.impact, config.controller
+    nominal_pre = Model(config.robot)
+    plant_pre = Model(config.robot.scaled(config.delta))
+    captured = imp.enabled and 0.0 < imp.t < sc.t_end
+    nominal_post = Model(post_impact_robot(config.robot, imp)) if captured else nominal_pre
+    plant_post = Model(post_impact_robot(config.robot.scaled(config.delta), imp)) if captured else plant_pre
+    traj = pack_quintic(sc.start_task(), sc.goal_task(), *sc.move)
+    q0, qd0 = initial_state(config.robot, sc.start_task(), elbow=sc.elbow)
+    n = nominal_pre.n
+    nrec = int(math.floor(sc.t_end / sc.record_dt + 1e-9)) + 1
+    rec_t = np.arange(nrec) * sc.record_dt
+    Y = np.full((nrec, 2 * n + ig.NAUX), np.nan)
+    U = np.full((nrec, 5), np.nan)
+
+    if captured:
+        t_resume = min(imp.t + imp.duration, sc.t_end)
+        segments = [_Segment(0.0, imp.t, plant_pre, nominal_pre), _Segment(imp.t, t_resume, plant_post, None)]
+        if t_resume < sc.t_end:
+            segments.append(_Segment(t_resume, sc.t_end, plant_post, nominal_post))
+    else:
+        t_resume = 0.0
+        segments = [_Segment(0.0, sc.t_end, plant_pre, nominal_pre)]
+
+    y = np.r_[q0, qd0, np.zeros(ig.NAUX)]
+    counters = np.zeros(3, dtype=np.int64)
+    starts = []  # (t, y, plant) at the start of every segment, for the audit
+    status, reason, ri = ig.ST_OK, "", 0
+    jump = {}
+    t_reached = 0.0
+    for seg in segments:
+        if captured and seg.t0 == imp.t and seg.nominal is None:
+            qd_minus = y[n : 2 * n].copy()
+            before = plant_pre.momentum(y[:n], qd_minus) + object_momentum(plant_pre, y[:n], imp)
+            y[n : 2 * n] = velocity_jump(plant_pre.robot, imp, y[:n], qd_minus)
+            after = plant_post.momentum(y[:n], y[n : 2 * n])
+            jump = {"jump_momentum_residual": float(np.max(np.abs(after - before)))}
+        starts.append((seg.t0, y.copy(), seg.plant))
+        active = seg.nominal is not None and (ctrl.slow_law != 0 or ctrl.lqr_enabled)
+        if active:
+            cp = ctrl.pack(Design(seg.nominal, y[:n].copy(), traj))
+            pn = seg.nominal.p
+        else:
+            cp = np.zeros(controller_size(2 * nominal_pre.modes))
+            pn = nominal_pre.p
+        if sc.method == "radau":
+            code, t_reached, y, ri = _radau_segment(
+                seg.plant.p, cp, pn, active, ctrl.control_period, y, seg.t0, seg.t1, rec_t, Y, U, ri, sc, counters
+            )
+        else:
+            code, t_reached, y, ri = ig.dopri_segment(
+                seg.plant.p, cp, pn, active, ctrl.control_period, y, seg.t0, seg.t1, rec_t, Y, U, ri,
+                sc.rtol, sc.atol, sc.dt, sc.max_steps, sc.divergence_bound, counters,
+            )
+        if code != ig.ST_OK:
+            status, reason = code, f"t = {t_reached:.4f} s: {ig.STATUS_TEXT[code]}"
+            break
+    if status == ig.ST_OK and ri == nrec - 1 and abs(rec_t[-1] - sc.t_end) < 1e-9:
+        # the final instant closes the record; the input is the law evaluated there
+        Y[ri] = y
+        _, U[ri], _ = ig.rhs_vector(sc.t_end, y, segments[-1].plant.p, cp, pn, active, False, np.zeros(5))
+        ri += 1
+    filled = np.all(np.isfinite(Y), axis=1)
+    filled[ri:] = False
+    t = rec_t[filled]
+    Yf, Uf = Y[filled], U[filled]
+    derived = _derive(plant_pre.p, plant_post.p, imp.t if captured else np.inf, traj, t, Yf)
+    ts = _timeseries(t, Yf, Uf, derived, config.robot.modes)
+    metrics = channel_metrics(t, {c: ts[c].to_numpy() for c in ts.columns}, t_resume) if len(t) else {}
+    metrics.update(_audit(ts, starts, segments, n))
+    metrics.update(jump)
+    stats = {
+        "wall_s": time.perf_counter() - wall0,
+        "rhs_evaluations": int(counters[0]),
+        "steps": int(counters[1]),
+        "rejected_steps": int(counters[2]),
+        "t_reached": float(t_reached if status != ig.ST_OK else sc.t_end),
+    }
+    return RunResult(_status_of(status), reason, ts, metrics, stats)
+
+
+def _audit(ts: pd.DataFrame, starts, segments, n) -> dict:
+    """Largest relative energy-balance and momentum-balance residual over the run's segments."""
+    if ts.empty:
+        return {}
+    e_worst = 0.0
+    m_worst = 0.0
+    t = ts["t"].to_numpy()
+    last = len(starts) - 1
+    for i, ((t0, y0, plant), seg) in enumerate(zip(starts, segments, strict=False)):
+        # samples of this segment: [t0, t1), the last segment closed at t_end
+        m = (t >= t0 - 1e-12) & ((t < seg.t1 - 1e-12) | (i == last))
+        if not np.any(m):
+            continue
+        q0, qd0 = y0[:n], y0[n : 2 * n]
+        E0 = sum(plant.energy(q0, qd0))
+        M0 = plant.momentum(q0, qd0)
+        aux0 = y0[2 * n :]
+        E = ts["energy"].to_numpy()[m]
+        res = energy_residual(E, E0, ts["work"].to_numpy()[m], aux0[0], ts["dissipated"].to_numpy()[m], aux0[1])
+        scale = max(np.max(np.abs(E)), np.max(np.abs(ts["work"].to_numpy()[m] - aux0[0])), 1e-12)
+        e_worst = max(e_worst, float(np.max(np.abs(res)) / scale))
+        P = ts[["px", "py", "lz"]].to_numpy()[m]
+        I = ts[["impulse_x", "impulse_y", "angular_impulse"]].to_numpy()[m] - aux0[2:5]
+        mres = P - M0 - I
+        mscale = max(np.max(np.abs(P)), np.max(np.abs(I)), 1e-12)
+        m_worst = max(m_worst, float(np.max(np.abs(mres)) / mscale))
+    return {"audit_energy": e_worst, "audit_momentum": m_worst}
