@@ -1,5 +1,6 @@
-"""Closed-loop integration of the flexible plant: a compiled Dormand-Prince 5(4) pair with
-error control, exact breakpoints and Hairer's stiffness detection, and an implicit Radau
+"""Closed-loop integration of the flexible plant: compiled explicit embedded Runge-Kutta pairs
+(Dormand-Prince 8(5,3), the default, and 5(4)) with error control, exact breakpoints and
+Hairer's stiffness detection, and an implicit Radau
 method (scipy) driven by the compiled right-hand side and a compiled finite-difference
 Jacobian for loops that are stiff.
 
@@ -80,15 +81,27 @@ def rhs(t, y, pp, cp, pn, active, hold, u_hold, dy, u):
     return ST_OK
 
 
-# Dormand-Prince 5(4) tableau
-A21 = 1.0 / 5.0
-A31, A32 = 3.0 / 40.0, 9.0 / 40.0
-A41, A42, A43 = 44.0 / 45.0, -56.0 / 15.0, 32.0 / 9.0
-A51, A52, A53, A54 = 19372.0 / 6561.0, -25360.0 / 2187.0, 64448.0 / 6561.0, -212.0 / 729.0
-A61, A62, A63, A64, A65 = 9017.0 / 3168.0, -355.0 / 33.0, 46732.0 / 5247.0, 49.0 / 176.0, -5103.0 / 18656.0
-B1, B3, B4, B5, B6 = 35.0 / 384.0, 500.0 / 1113.0, 125.0 / 192.0, -2187.0 / 6784.0, 11.0 / 84.0
-E1, E3, E4, E5, E6, E7 = 71.0 / 57600.0, -71.0 / 16695.0, 71.0 / 1920.0, -17253.0 / 339200.0, 22.0 / 525.0, -1.0 / 40.0
-C2, C3, C4, C5 = 0.2, 0.3, 0.8, 8.0 / 9.0
+def _tableaus():
+    """Explicit embedded pairs (A, B, C, E5, E3, exponent, stiffness threshold): Dormand-Prince
+    5(4) and Dormand-Prince 8(5,3), coefficients from scipy (Hairer, Norsett and Wanner)."""
+    from scipy.integrate._ivp import dop853_coefficients as dc
+    from scipy.integrate._ivp.rk import RK45
+
+    s5 = RK45.n_stages
+    dp5 = (
+        np.ascontiguousarray(RK45.A, dtype=float), np.ascontiguousarray(RK45.B, dtype=float),
+        np.ascontiguousarray(RK45.C, dtype=float), np.ascontiguousarray(RK45.E, dtype=float),
+        np.zeros(s5 + 1), 1.0 / 5.0, 3.25,
+    )
+    s8 = dc.N_STAGES
+    dp8 = (
+        np.ascontiguousarray(dc.A[:s8, :s8]), np.ascontiguousarray(dc.B), np.ascontiguousarray(dc.C[:s8]),
+        np.ascontiguousarray(dc.E5), np.ascontiguousarray(dc.E3), 1.0 / 8.0, 6.1,
+    )
+    return {"dopri5": dp5, "dop853": dp8}
+
+
+TABLEAUS = _tableaus()
 
 
 @njit(cache=True)
@@ -101,18 +114,24 @@ def _bad(y, bound):
 
 
 @njit(cache=True)
-def dopri_segment(pp, cp, pn, active, control_period, y0, t0, t1, rec_t, Y, U, rec_i0,
-                  rtol, atol, hmax, max_steps, bound, counters):
-    """Integrate the closed loop over [t0, t1] and store the state and input at every record
-    time in ``rec_t`` from index ``rec_i0`` on that lies in [t0, t1).
+def rk_segment(pp, cp, pn, active, control_period, y0, t0, t1, rec_t, Y, U, rec_i0,
+               rtol, atol, hmax, max_steps, bound, counters, A, B, C, E5, E3, expo, stiff_limit):
+    """Integrate the closed loop over [t0, t1] with an explicit embedded Runge-Kutta pair and
+    store the state and input at every record time in ``rec_t`` (from index ``rec_i0``) in [t0, t1).
 
-    ``control_period`` > 0 holds the input (zero-order hold) between samples t0 + k Tc.
+    Error control on q and q' (rms norm, scale atol + rtol |y|; for the 8(5,3) pair the
+    combined 5th/3rd-order estimate of Hairer's DOP853); the audit quadratures follow.
+    ``control_period`` > 0 holds the input (zero-order hold) between samples t0 + k Tc; record
+    and sample instants are exact breakpoints. Stiffness detection after Hairer: when
+    h |lambda| estimated from the last two stages at c = 1 exceeds ``stiff_limit`` 15 times
+    without 6 calm steps between, the run stops as stiff.
     counters: [rhs evaluations, accepted steps, rejected steps] (accumulated).
     Returns (status, t reached, y, next record index).
     """
     ny = y0.shape[0]
     n = (ny - NAUX) // 2
     nerr = 2 * n
+    ns_ = B.shape[0]
     y = y0.copy()
     t = t0
     hold = control_period > 0.0
@@ -121,24 +140,18 @@ def dopri_segment(pp, cp, pn, active, control_period, y0, t0, t1, rec_t, Y, U, r
     if hold and active:
         if not control_law(cp, pn, t, y[:n], y[n : 2 * n], u_hold):
             return ST_LAW_SINGULAR, t, y, rec_i0
-    ns = 1
-    k1 = np.empty(ny)
-    k2 = np.empty(ny)
-    k3 = np.empty(ny)
-    k4 = np.empty(ny)
-    k5 = np.empty(ny)
-    k6 = np.empty(ny)
-    k7 = np.empty(ny)
+    nsample = 1
+    K = np.empty((ns_ + 1, ny))
     yt = np.empty(ny)
-    y6 = np.empty(ny)
+    ylast = np.empty(ny)
     ynew = np.empty(ny)
-    st = rhs(t, y, pp, cp, pn, active, hold, u_hold, k1, u)
+    fk = np.empty(ny)
+    st = rhs(t, y, pp, cp, pn, active, hold, u_hold, fk, u)
     counters[0] += 1
     if st != ST_OK:
         return st, t, y, rec_i0
     ri = rec_i0
     nrec = rec_t.shape[0]
-    # record the starting point if it is on the grid
     if ri < nrec and abs(rec_t[ri] - t) <= 1e-12 * max(1.0, abs(t)):
         Y[ri, :] = y
         U[ri, :] = u
@@ -149,12 +162,11 @@ def dopri_segment(pp, cp, pn, active, control_period, y0, t0, t1, rec_t, Y, U, r
     steps = 0
     tiny = 1e-12 * max(1.0, abs(t1))
     while t1 - t > tiny:
-        # next breakpoint
         target = t1
         if ri < nrec and rec_t[ri] < target:
             target = rec_t[ri]
         if hold:
-            ts = t0 + ns * control_period
+            ts = t0 + nsample * control_period
             if ts < target:
                 target = ts
         land = False
@@ -168,24 +180,25 @@ def dopri_segment(pp, cp, pn, active, control_period, y0, t0, t1, rec_t, Y, U, r
         if steps > max_steps:
             return ST_BUDGET, t, y, ri
         for i in range(ny):
-            yt[i] = y[i] + h * A21 * k1[i]
-        st = rhs(t + C2 * h, yt, pp, cp, pn, active, hold, u_hold, k2, u)
+            K[0, i] = fk[i]
+        st = ST_OK
+        for s in range(1, ns_):
+            for i in range(ny):
+                acc = 0.0
+                for j in range(s):
+                    acc += A[s, j] * K[j, i]
+                yt[i] = y[i] + h * acc
+            st |= rhs(t + C[s] * h, yt, pp, cp, pn, active, hold, u_hold, K[s], u)
+            if s == ns_ - 1:
+                for i in range(ny):
+                    ylast[i] = yt[i]
         for i in range(ny):
-            yt[i] = y[i] + h * (A31 * k1[i] + A32 * k2[i])
-        st |= rhs(t + C3 * h, yt, pp, cp, pn, active, hold, u_hold, k3, u)
-        for i in range(ny):
-            yt[i] = y[i] + h * (A41 * k1[i] + A42 * k2[i] + A43 * k3[i])
-        st |= rhs(t + C4 * h, yt, pp, cp, pn, active, hold, u_hold, k4, u)
-        for i in range(ny):
-            yt[i] = y[i] + h * (A51 * k1[i] + A52 * k2[i] + A53 * k3[i] + A54 * k4[i])
-        st |= rhs(t + C5 * h, yt, pp, cp, pn, active, hold, u_hold, k5, u)
-        for i in range(ny):
-            y6[i] = y[i] + h * (A61 * k1[i] + A62 * k2[i] + A63 * k3[i] + A64 * k4[i] + A65 * k5[i])
-        st |= rhs(t + h, y6, pp, cp, pn, active, hold, u_hold, k6, u)
-        for i in range(ny):
-            ynew[i] = y[i] + h * (B1 * k1[i] + B3 * k3[i] + B4 * k4[i] + B5 * k5[i] + B6 * k6[i])
-        st |= rhs(t + h, ynew, pp, cp, pn, active, hold, u_hold, k7, u)
-        counters[0] += 6
+            acc = 0.0
+            for j in range(ns_):
+                acc += B[j] * K[j, i]
+            ynew[i] = y[i] + h * acc
+        st |= rhs(t + h, ynew, pp, cp, pn, active, hold, u_hold, K[ns_], u)
+        counters[0] += ns_
         if st != ST_OK:
             # a failed stage is treated as a too-large step first
             if h > 1e-10:
@@ -193,24 +206,31 @@ def dopri_segment(pp, cp, pn, active, control_period, y0, t0, t1, rec_t, Y, U, r
                 counters[2] += 1
                 continue
             return ST_DIVERGED if _bad(ynew, bound) else ST_INERTIA, t, y, ri
-        err = 0.0
+        e5 = 0.0
+        e3 = 0.0
         for i in range(nerr):
             sc = atol + rtol * max(abs(y[i]), abs(ynew[i]))
-            d = h * (E1 * k1[i] + E3 * k3[i] + E4 * k4[i] + E5 * k5[i] + E6 * k6[i] + E7 * k7[i]) / sc
-            err += d * d
-        err = np.sqrt(err / nerr)
+            a5 = 0.0
+            a3 = 0.0
+            for j in range(ns_ + 1):
+                a5 += E5[j] * K[j, i]
+                a3 += E3[j] * K[j, i]
+            e5 += (a5 / sc) ** 2
+            e3 += (a3 / sc) ** 2
+        if e5 == 0.0 and e3 == 0.0:
+            err = 0.0
+        else:
+            err = h * e5 / np.sqrt((e5 + 0.01 * e3) * nerr)
         if not np.isfinite(err):
             err = 1e10
         if err <= 1.0:
-            # stiffness detection (Hairer and Wanner, DOPRI5): h * |lambda| estimate
             num = 0.0
             den = 0.0
             for i in range(nerr):
-                num += (k7[i] - k6[i]) ** 2
-                den += (ynew[i] - y6[i]) ** 2
+                num += (K[ns_, i] - K[ns_ - 1, i]) ** 2
+                den += (ynew[i] - ylast[i]) ** 2
             if den > 0.0:
-                hlamb = h * np.sqrt(num / den)
-                if hlamb > 3.25:
+                if h * np.sqrt(num / den) > stiff_limit:
                     nonsti = 0
                     iasti += 1
                     if iasti >= 15:
@@ -222,36 +242,37 @@ def dopri_segment(pp, cp, pn, active, control_period, y0, t0, t1, rec_t, Y, U, r
             t = target if land else t + h
             for i in range(ny):
                 y[i] = ynew[i]
-                k1[i] = k7[i]
+                fk[i] = K[ns_, i]
             counters[1] += 1
             if _bad(y, bound):
                 return ST_DIVERGED, t, y, ri
-            fac = 0.9 * err ** (-0.2) if err > 0.0 else 5.0
+            fac = 0.9 * err ** (-expo) if err > 0.0 else 5.0
             hn = h * min(5.0, max(0.2, fac))
             if land:
                 resample = False
-                if hold and abs(t - (t0 + ns * control_period)) <= tiny:
-                    ns += 1
+                if hold and abs(t - (t0 + nsample * control_period)) <= tiny:
+                    nsample += 1
                     if active and not control_law(cp, pn, t, y[:n], y[n : 2 * n], u_hold):
                         return ST_LAW_SINGULAR, t, y, ri
                     resample = True
                 if ri < nrec and abs(rec_t[ri] - t) <= tiny and t1 - t > tiny:
-                    st = rhs(t, y, pp, cp, pn, active, hold, u_hold, k1, u)
+                    st = rhs(t, y, pp, cp, pn, active, hold, u_hold, fk, u)
                     counters[0] += 1
                     Y[ri, :] = y
                     U[ri, :] = u
                     ri += 1
                 elif resample:
-                    st = rhs(t, y, pp, cp, pn, active, hold, u_hold, k1, u)
+                    st = rhs(t, y, pp, cp, pn, active, hold, u_hold, fk, u)
                     counters[0] += 1
                 if st != ST_OK:
                     return st, t, y, ri
                 # keep the step the error estimate allowed before the breakpoint cut it
-                hn = max(hn, h_prop) if err < 1.0 else hn
+                if err < 1.0:
+                    hn = max(hn, h_prop)
             h = min(hn, hmax)
         else:
             counters[2] += 1
-            h = h * max(0.2, 0.9 * err ** (-0.2))
+            h = h * max(0.2, 0.9 * err ** (-expo))
     return ST_OK, t1, y, ri
 
 

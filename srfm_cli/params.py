@@ -12,6 +12,7 @@ from dataclasses import asdict, dataclass, field, replace
 
 from .errors import ParameterError
 
+METHODS = ("dop853", "dopri5", "radau")
 _MASS_FIELDS = ("mb", "mL1", "mL2", "mH", "mE")
 _INERTIA_FIELDS = ("Ib", "IH", "IE")
 _POSITIVE_FIELDS = (*_MASS_FIELDS, *_INERTIA_FIELDS, "Lb", "L1", "L2", "EI1", "EI2")
@@ -156,7 +157,8 @@ class ScenarioParams:
     goal_base : tuple or None  End of the base path [m] (None: hold the initial position)
     goal_theta0_deg : float or None  End of the attitude path [deg] (None: hold)
     move : tuple  Start and end time of the quintic [s]
-    method : str  "dopri5" (explicit, compiled) or "radau" (implicit, for stiff loops)
+    method : str  "dop853" (explicit 8th order, compiled), "dopri5" (explicit 5th order) or
+        "radau" (implicit, for stiff loops)
     max_steps : int  Step budget of the explicit method per segment
     divergence_bound : float  A run whose |q| or |q'| exceeds this is diverged
     """
@@ -174,7 +176,7 @@ class ScenarioParams:
     goal_base: tuple[float, float] | None = None
     goal_theta0_deg: float | None = None
     move: tuple[float, float] = (0.0, 10.0)
-    method: str = "dopri5"
+    method: str = "dop853"
     max_steps: int = 2_000_000
     divergence_bound: float = 1.0e3
 
@@ -197,8 +199,8 @@ class ScenarioParams:
             object.__setattr__(self, "goal_theta0_deg", _finite("goal_theta0_deg", self.goal_theta0_deg))
         if self.elbow not in ("up", "down"):
             raise ParameterError(f"elbow: expected 'up' or 'down', got {self.elbow!r}")
-        if self.method not in ("dopri5", "radau"):
-            raise ParameterError(f"method: expected 'dopri5' or 'radau', got {self.method!r}")
+        if self.method not in METHODS:
+            raise ParameterError(f"method: expected one of {', '.join(METHODS)}, got {self.method!r}")
         if self.move[1] < self.move[0]:
             raise ParameterError(f"move: expected [start, end] with end >= start [s], got {self.move!r}")
         if isinstance(self.max_steps, bool) or not isinstance(self.max_steps, int) or self.max_steps < 1:

@@ -88,14 +88,13 @@ def _radau_segment(pp, cp, pn, active, period, y0, t0, t1, rec_t, Y, U, ri, sc: 
         edges = [t0, t1]
     atol = np.r_[np.full(2 * n, sc.atol), np.full(ig.NAUX, 1e-6)]
     y = y0.copy()
-    status = [ig.ST_OK]
 
     def fun(t, yy):
+        # Newton iterates may visit wild states: a failed evaluation there is scipy's to
+        # handle (it shrinks the step); only the accepted end state is checked below
         dy, _, st = ig.rhs_vector(t, yy, pp, cp, pn, active, hold, u_hold)
         counters[0] += 1
-        if st != ig.ST_OK:
-            status[0] = st
-        return dy
+        return dy if st == ig.ST_OK else np.full_like(yy, np.nan)
 
     def jac(t, yy):
         counters[0] += 2 * (len(yy) - ig.NAUX)
@@ -112,8 +111,9 @@ def _radau_segment(pp, cp, pn, active, period, y0, t0, t1, rec_t, Y, U, ri, sc: 
         idx = [i for i in range(ri, len(rec_t)) if a - 1e-12 <= rec_t[i] < b - 1e-12]
         sol = solve_ivp(fun, (a, b), y, method="Radau", jac=jac, rtol=sc.rtol, atol=atol,
                         max_step=sc.dt, dense_output=bool(idx))
-        if not sol.success or status[0] != ig.ST_OK:
-            return (status[0] if status[0] != ig.ST_OK else ig.ST_DIVERGED), a, y, ri
+        if not sol.success:
+            _, _, st = ig.rhs_vector(sol.t[-1], sol.y[:, -1], pp, cp, pn, active, hold, u_hold)
+            return (st if st != ig.ST_OK else ig.ST_DIVERGED), float(sol.t[-1]), sol.y[:, -1].copy(), ri
         for i in idx:  # scipy's t_eval uses the same dense output
             Y[i] = sol.sol(rec_t[i])
             _, U[i], _ = ig.rhs_vector(rec_t[i], Y[i], pp, cp, pn, active, hold, u_hold)
@@ -264,9 +264,9 @@ def _simulate(config: RunConfig, wall0: float) -> RunResult:
                 seg.plant.p, cp, pn, active, ctrl.control_period, y, seg.t0, seg.t1, rec_t, Y, U, ri, sc, counters
             )
         else:
-            code, t_reached, y, ri = ig.dopri_segment(
+            code, t_reached, y, ri = ig.rk_segment(
                 seg.plant.p, cp, pn, active, ctrl.control_period, y, seg.t0, seg.t1, rec_t, Y, U, ri,
-                sc.rtol, sc.atol, sc.dt, sc.max_steps, sc.divergence_bound, counters,
+                sc.rtol, sc.atol, sc.dt, sc.max_steps, sc.divergence_bound, counters, *ig.TABLEAUS[sc.method],
             )
         if code != ig.ST_OK:
             status, reason = code, f"t = {t_reached:.4f} s: {ig.STATUS_TEXT[code]}"

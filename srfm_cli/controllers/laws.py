@@ -11,8 +11,15 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from ..model.linalg import lu_solve_inplace
-from ..model.taskspace import coupled_slow_model, quasi_steady_deflection, rigid_slow_model
+from ..model.linalg import lu_solve_inplace, symmetric_eig_extremes
+from ..model import kernel as km
+from ..model.taskspace import (
+    effective_rigid,
+    quasi_steady_from_rigid,
+    rigid_dynamics,
+    rigid_kinematics,
+    task_space_form,
+)
 from ..trajectory import quintic
 from . import layout as L
 
@@ -22,14 +29,25 @@ LAW_SINGULAR = 1
 
 
 @njit(cache=True)
+def _matvec(A, x):
+    n, m = A.shape
+    out = np.empty(n)
+    for i in range(n):
+        s = 0.0
+        for j in range(m):
+            s += A[i, j] * x[j]
+        out[i] = s
+    return out
+
+
+@njit(cache=True)
 def nmpc_input(cp, M, Minv, Cp, e, ed, pdd):
     """One-step-ahead NMPC, closed form of eqs 65/77 (DESIGN 5):
     G = (Ts^2/2) M^-1, w = e + Ts e' - (Ts^2/2)(M^-1 C p_s' + p_d''),
     tau = -(G^T Qp G + Rp)^-1 G^T Qp w."""
     Ts = cp[L.CP_TS]
     h = 0.5 * Ts * Ts
-    G = h * Minv
-    a = Minv @ Cp
+    a = _matvec(Minv, Cp)
     w = np.empty(5)
     for i in range(5):
         w[i] = e[i] + Ts * ed[i] - h * (a[i] + pdd[i])
@@ -39,13 +57,13 @@ def nmpc_input(cp, M, Minv, Cp, e, ed, pdd):
         for j in range(5):
             s = 0.0
             for k in range(5):
-                s += G[k, i] * cp[L.CP_QP + k] * G[k, j]
-            A[i, j] = s
+                s += Minv[k, i] * cp[L.CP_QP + k] * Minv[k, j]
+            A[i, j] = h * h * s
         A[i, i] += cp[L.CP_RP + i]
         s = 0.0
         for k in range(5):
-            s += G[k, i] * cp[L.CP_QP + k] * w[k]
-        b[i, 0] = -s
+            s += Minv[k, i] * cp[L.CP_QP + k] * w[k]
+        b[i, 0] = -h * s
     ok = lu_solve_inplace(A, b)
     return ok, b[:, 0].copy()
 
@@ -65,9 +83,16 @@ def smc_switching_gain(cp, M, Minv, Cp):
     robot (cond(M_O) ~ 35 at the Table 2 pose) raises g* 35-fold to ~1500 and puts the
     boundary-layer pole near -6e3 1/s; the relative form gives g* ~ 44 at rest.
     """
-    lam = np.linalg.eigvalsh(M.T @ M)
-    nMinv = 1.0 / np.sqrt(lam[0])
-    a = Minv @ Cp
+    MtM = np.empty((5, 5))
+    for i in range(5):
+        for j in range(5):
+            s = 0.0
+            for k in range(5):
+                s += M[k, i] * M[k, j]
+            MtM[i, j] = s
+    lam_min, _ = symmetric_eig_extremes(MtM)
+    nMinv = 1.0 / np.sqrt(lam_min)
+    a = _matvec(Minv, Cp)
     fstar = (cp[L.CP_Q2] * cp[L.CP_R2] + 1.0) * np.sqrt(np.sum(a * a))
     gstar = cp[L.CP_R2] * cp[L.CP_PI] * nMinv * cp[L.CP_TAUMAX]
     k = np.empty(5)
@@ -81,7 +106,7 @@ def smc_input(cp, M, Minv, Cp, e, ed, pdd, k):
     """Sliding mode with boundary layer (eqs 88-92, derived as in DESIGN 5):
     sigma = e' + Lambda e, tau* = p_d'' - Lambda e' + M^-1 C p_s' - k sat(sigma / eps_b),
     tau = M tau*, with the switching gains k of :func:`smc_switching_gain`."""
-    a = Minv @ Cp
+    a = _matvec(Minv, Cp)
     ts = np.empty(5)
     for i in range(5):
         lam = cp[L.CP_LAMBDA + i]
@@ -89,7 +114,7 @@ def smc_input(cp, M, Minv, Cp, e, ed, pdd, k):
         x = sigma / cp[L.CP_EPSB + i]
         sat = min(1.0, max(-1.0, x))
         ts[i] = pdd[i] - lam * ed[i] + a[i] - k[i] * sat
-    return True, M @ ts
+    return True, _matvec(M, ts)
 
 
 @njit(cache=True)
@@ -98,54 +123,20 @@ def pd_input(cp, M, Minv, Cp, e, ed, pdd):
     v = np.empty(5)
     for i in range(5):
         v[i] = pdd[i] - cp[L.CP_KD + i] * ed[i] - cp[L.CP_KP + i] * e[i]
-    return True, M @ v + Cp
+    out = _matvec(M, v)
+    for i in range(5):
+        out[i] += Cp[i]
+    return True, out
 
 
 @njit(cache=True)
-def slow_input(cp, p_nom, t, q, qd):
-    """(ok, tau_R_bar, p_s_bar, p_s_bar', p_d) of the slow law on the nominal model."""
-    pd = np.empty(5)
-    pd_dot = np.empty(5)
-    pd_ddot = np.empty(5)
-    quintic(cp[L.CP_TRAJ : L.CP_TRAJ + 12], t, pd, pd_dot, pd_ddot)
-    kind = int(cp[L.CP_SLOW])
-    if int(cp[L.CP_MODEL]) == L.MODEL_COUPLED:
-        ok, M, Minv, Cp, ps, psd = coupled_slow_model(p_nom, q, qd)
-    else:
-        ok, M, Minv, Cp, ps, psd = rigid_slow_model(p_nom, q, qd)
-    e = ps - pd
-    ed = psd - pd_dot
-    if not ok:
-        return False, np.zeros(5), ps, psd, pd
-    if kind == L.SLOW_NMPC:
-        ok, tau = nmpc_input(cp, M, Minv, Cp, e, ed, pd_ddot)
-    elif kind == L.SLOW_SMC:
-        # eq 91 bounds the uncertainty of the rigid model M_ORR, C_ORR (eq 76): the gains come
-        # from the rigid nominal model whatever model the law inverts. (The coupled model's
-        # effective inertia has a near-null direction, sigma_min ~ 4e-3, whose ||M^-1||^2
-        # would put the gain at ~5e7.)
-        if int(cp[L.CP_MODEL]) == L.MODEL_COUPLED:
-            okr, Mr, Mrinv, Cpr, _, _ = rigid_slow_model(p_nom, q, qd)
-            ok = ok and okr
-            kgain = smc_switching_gain(cp, Mr, Mrinv, Cpr)
-        else:
-            kgain = smc_switching_gain(cp, M, Minv, Cp)
-        ok2, tau = smc_input(cp, M, Minv, Cp, e, ed, pd_ddot, kgain)
-        ok = ok and ok2
-    elif kind == L.SLOW_PD:
-        ok, tau = pd_input(cp, M, Minv, Cp, e, ed, pd_ddot)
-    else:
-        tau = np.zeros(5)
-    return ok, tau, ps, psd, pd
-
-
-@njit(cache=True)
-def fast_input(cp, p_nom, q, qd, tau_R):
+def fast_input(cp, p_nom, q, qd, Hr, cr, tau_R):
     """LQR on the fast subsystem (eqs 93-96): tau_FS = -K fs, fs1 = (q_F - q_F_bar)/eps^2,
-    fs2 = q_F'/eps, q_F_bar the quasi-steady deflection of eq 49."""
+    fs2 = q_F'/eps, q_F_bar the quasi-steady deflection of eq 49 (from the rigid H, c)."""
     nf = int(cp[L.CP_NF])
     eps = cp[L.CP_EPS]
-    qbar = quasi_steady_deflection(p_nom, q, qd, tau_R)
+    qbar = np.empty(nf)
+    quasi_steady_from_rigid(p_nom, Hr, cr, tau_R, qbar)
     fs = np.empty(2 * nf)
     for i in range(nf):
         fs[i] = (q[5 + i] - qbar[i]) / (eps * eps)
@@ -162,18 +153,87 @@ def fast_input(cp, p_nom, q, qd, tau_R):
 
 @njit(cache=True)
 def control_law(cp, p_nom, t, q, qd, u):
-    """Composite input u = tau_R_bar + tau_FS [5], saturated; returns False when the law is singular."""
-    if int(cp[L.CP_SLOW]) == L.SLOW_NONE and cp[L.CP_LQR] == 0.0:
+    """Composite input u = tau_R_bar + tau_FS [5] on the nominal model ``p_nom``, saturated.
+
+    Returns False when the law is singular or its input is not finite.
+    """
+    kind = int(cp[L.CP_SLOW])
+    lqr = cp[L.CP_LQR] != 0.0
+    if kind == L.SLOW_NONE and not lqr:
         u[:] = 0.0
         return True
-    ok, tau, ps, psd, pd = slow_input(cp, p_nom, t, q, qd)
+    n = q.shape[0]
+    coupled = int(cp[L.CP_MODEL]) == L.MODEL_COUPLED
+    need_rigid = (not coupled) or lqr or kind == L.SLOW_SMC
+    Hr = np.empty((n, n))
+    cr = np.empty(n)
+    if need_rigid:
+        rigid_dynamics(p_nom, q, qd, Hr, cr)
+    JR = np.empty((5, 5))
+    kap = np.empty(5)
+    ps = np.empty(5)
+    psd = np.empty(5)
+    rigid_kinematics(p_nom, q, qd, JR, kap, ps, psd)
+    Heff = np.empty((5, 5))
+    ceff = np.empty(5)
+    ok = True
+    if coupled:
+        H = np.empty((n, n))
+        c = np.empty(n)
+        f = np.empty(n)
+        km.mass_bias(p_nom, q, qd, H, c)
+        km.elastic_forces(p_nom, q, qd, f)
+        ok = effective_rigid(H, c, f, Heff, ceff)
+    else:
+        for i in range(5):
+            ceff[i] = cr[i]
+            for j in range(5):
+                Heff[i, j] = Hr[i, j]
+    M = np.empty((5, 5))
+    Minv = np.empty((5, 5))
+    Cp = np.empty(5)
+    ok = task_space_form(Heff, ceff, JR, kap, M, Minv, Cp) and ok
+    if not ok:
+        u[:] = 0.0
+        return False
+    pd = np.empty(5)
+    pd_dot = np.empty(5)
+    pd_ddot = np.empty(5)
+    quintic(cp[L.CP_TRAJ : L.CP_TRAJ + 12], t, pd, pd_dot, pd_ddot)
+    e = np.empty(5)
+    ed = np.empty(5)
+    for i in range(5):
+        e[i] = ps[i] - pd[i]
+        ed[i] = psd[i] - pd_dot[i]
+    if kind == L.SLOW_NMPC:
+        ok, tau = nmpc_input(cp, M, Minv, Cp, e, ed, pd_ddot)
+    elif kind == L.SLOW_SMC:
+        # eq 91 bounds the uncertainty of the rigid model M_ORR, C_ORR (eq 76): the gains come
+        # from the rigid nominal model whatever model the law inverts (the coupled model's
+        # effective inertia has a near-null direction, sigma_min ~ 4e-3 at the Table 2 pose).
+        if coupled:
+            Mr = np.empty((5, 5))
+            Mrinv = np.empty((5, 5))
+            Cpr = np.empty(5)
+            cR = cr[:5].copy()
+            HrRR = np.ascontiguousarray(Hr[:5, :5])
+            ok = task_space_form(HrRR, cR, JR, kap, Mr, Mrinv, Cpr)
+            kgain = smc_switching_gain(cp, Mr, Mrinv, Cpr)
+        else:
+            kgain = smc_switching_gain(cp, M, Minv, Cp)
+        ok2, tau = smc_input(cp, M, Minv, Cp, e, ed, pd_ddot, kgain)
+        ok = ok and ok2
+    elif kind == L.SLOW_PD:
+        ok, tau = pd_input(cp, M, Minv, Cp, e, ed, pd_ddot)
+    else:
+        tau = np.zeros(5)
     if not ok:
         u[:] = 0.0
         return False
     for i in range(5):
         u[i] = tau[i]
-    if cp[L.CP_LQR] != 0.0:
-        tf = fast_input(cp, p_nom, q, qd, tau)
+    if lqr:
+        tf = fast_input(cp, p_nom, q, qd, Hr, cr, tau)
         for i in range(5):
             u[i] += tf[i]
     for i in range(5):

@@ -51,3 +51,45 @@ def inverse(A):
     X = np.eye(n)
     ok = lu_solve_inplace(W, X)
     return ok, X
+
+
+@njit(cache=True)
+def symmetric_eig_extremes(S):
+    """(smallest, largest) eigenvalue of a small symmetric matrix by cyclic Jacobi rotations
+    (converged to round-off; no LAPACK call in the hot path)."""
+    n = S.shape[0]
+    A = S.copy()
+    for _sweep in range(50):
+        off = 0.0
+        diag = 0.0
+        for i in range(n):
+            diag += A[i, i] * A[i, i]
+            for j in range(i + 1, n):
+                off += A[i, j] * A[i, j]
+        if off <= 1e-32 * diag:
+            break
+        for pi in range(n - 1):
+            for qi in range(pi + 1, n):
+                apq = A[pi, qi]
+                if apq == 0.0:
+                    continue
+                theta = (A[qi, qi] - A[pi, pi]) / (2.0 * apq)
+                t = (1.0 if theta >= 0 else -1.0) / (abs(theta) + np.sqrt(theta * theta + 1.0))
+                c = 1.0 / np.sqrt(t * t + 1.0)
+                s = t * c
+                for r in range(n):
+                    arp = A[r, pi]
+                    arq = A[r, qi]
+                    A[r, pi] = c * arp - s * arq
+                    A[r, qi] = s * arp + c * arq
+                for r in range(n):
+                    apr = A[pi, r]
+                    aqr = A[qi, r]
+                    A[pi, r] = c * apr - s * aqr
+                    A[qi, r] = s * apr + c * aqr
+    lo = A[0, 0]
+    hi = A[0, 0]
+    for i in range(1, n):
+        lo = min(lo, A[i, i])
+        hi = max(hi, A[i, i])
+    return lo, hi
