@@ -8,20 +8,29 @@ ERROR_CHANNELS = ("e_xb", "e_yb", "e_theta0", "e_xe", "e_ye", "e_xe_actual", "e_
 INPUTS = ("Fx", "Fy", "tau_b", "tau_1", "tau_2")
 
 
-def channel_metrics(t: np.ndarray, columns: dict[str, np.ndarray], t_from: float) -> dict[str, float]:
-    """max, RMS, median of |x| and the final value of every error channel over t >= t_from;
-    peak and RMS of every input, and the control effort int sum u_i^2 dt [N^2 s + (N m)^2 s]."""
+def channel_metrics(t: np.ndarray, columns: dict[str, np.ndarray], t_from: float, tail: float) -> dict[str, float]:
+    """Summary of one run after the blackout (t >= t_from):
+
+    - ``<ch>_max``, ``_rms``, ``_median`` of |x| and ``_final`` x for every error channel;
+    - ``<ch>_tail_max``, ``_tail_rms`` over the last ``tail`` seconds (the settled behaviour);
+    - ``<u>_peak``, ``<u>_rms`` of every input and the control effort
+      ``effort`` = int sum u_i^2 dt [N^2 s + (N m)^2 s].
+    """
     out: dict[str, float] = {}
     m = t >= t_from - 1e-12
     if not np.any(m):
         return out
     tt = t[m]
+    mt = t >= t[-1] - tail - 1e-12
     for name in ERROR_CHANNELS:
         x = np.abs(columns[name][m])
         out[f"{name}_max"] = float(np.max(x))
         out[f"{name}_rms"] = float(np.sqrt(np.mean(x * x)))
         out[f"{name}_median"] = float(np.median(x))
         out[f"{name}_final"] = float(columns[name][m][-1])
+        xt = np.abs(columns[name][mt])
+        out[f"{name}_tail_max"] = float(np.max(xt))
+        out[f"{name}_tail_rms"] = float(np.sqrt(np.mean(xt * xt)))
     effort = 0.0
     for name in INPUTS:
         u = columns[name][m]

@@ -161,6 +161,7 @@ class ScenarioParams:
         "radau" (implicit, for stiff loops)
     max_steps : int  Step budget of the explicit method per segment
     divergence_bound : float  A run whose |q| or |q'| exceeds this is diverged
+    tail : float  Length of the final window of the ``_tail_`` metrics [s]
     """
 
     t_end: float = 20.0
@@ -179,9 +180,10 @@ class ScenarioParams:
     method: str = "dop853"
     max_steps: int = 2_000_000
     divergence_bound: float = 1.0e3
+    tail: float = 5.0
 
     def __post_init__(self) -> None:
-        for name in ("t_end", "dt", "rtol", "atol", "record_dt", "divergence_bound"):
+        for name in ("t_end", "dt", "rtol", "atol", "record_dt", "divergence_bound", "tail"):
             v = _finite(name, getattr(self, name))
             if v <= 0.0:
                 raise ParameterError(f"{name}: expected a positive number, got {v!r}")

@@ -26,7 +26,7 @@ from .errors import SrfmError
 from .metrics import channel_metrics, energy_residual
 from .model import kernel as k
 from .model.impact import object_momentum, post_impact_robot, velocity_jump
-from .model.robot import INPUT_NAMES, TASK_NAMES, Model, coordinate_names, initial_state
+from .model.robot import INPUT_NAMES, TASK_NAMES, Model, coordinate_names, initial_state, inverse_kinematics
 from .params import ImpactParams, RobotParams, ScenarioParams
 from .trajectory import pack_quintic, quintic
 
@@ -223,6 +223,7 @@ def _simulate(config: RunConfig, wall0: float) -> RunResult:
     plant_post = Model(post_impact_robot(config.robot.scaled(config.delta), imp)) if captured else plant_pre
     traj = pack_quintic(sc.start_task(), sc.goal_task(), *sc.move)
     q0, qd0 = initial_state(config.robot, sc.start_task(), elbow=sc.elbow)
+    inverse_kinematics(config.robot, sc.goal_task(), elbow=sc.elbow)  # the goal must be reachable
     n = nominal_pre.n
     nrec = int(math.floor(sc.t_end / sc.record_dt + 1e-9)) + 1
     rec_t = np.arange(nrec) * sc.record_dt
@@ -282,7 +283,7 @@ def _simulate(config: RunConfig, wall0: float) -> RunResult:
     Yf, Uf = Y[filled], U[filled]
     derived = _derive(plant_pre.p, plant_post.p, imp.t if captured else np.inf, traj, t, Yf)
     ts = _timeseries(t, Yf, Uf, derived, config.robot.modes)
-    metrics = channel_metrics(t, {c: ts[c].to_numpy() for c in ts.columns}, t_resume) if len(t) else {}
+    metrics = channel_metrics(t, {c: ts[c].to_numpy() for c in ts.columns}, t_resume, sc.tail) if len(t) else {}
     metrics.update(_audit(ts, starts, segments, n))
     metrics.update(jump)
     stats = {

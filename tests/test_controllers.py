@@ -1,0 +1,107 @@
+"""Control laws against independent computations (issue: controllers and simulation)."""
+
+import numpy as np
+import pytest
+from scipy.linalg import solve_continuous_are
+from scipy.optimize import minimize
+
+from srfm_cli.controllers import Design, make_controller
+from srfm_cli.controllers.composite import lqr_gain, lqr_weights
+from srfm_cli.errors import ParameterError
+from srfm_cli.model.robot import Model
+from srfm_cli.model.split import fast_subsystem, slow_model
+from srfm_cli.params import RobotParams, ScenarioParams
+from srfm_cli.trajectory import evaluate, pack_quintic
+
+from .helpers import random_state
+
+
+def _design(model, q, sc=ScenarioParams()):
+    return Design(model, q, pack_quintic(sc.start_task(), sc.goal_task(), *sc.move))
+
+
+@pytest.mark.parametrize("slow", ["rigid", "coupled"])
+def test_nmpc_closed_form_equals_numerical_minimiser(rng, slow):
+    # eq 64: J = 1/2 e(t+Ts)^T Qp e(t+Ts) + 1/2 tau^T Rp tau with the Taylor prediction of eq 61
+    model = Model(RobotParams())
+    ctrl = make_controller("nmpc_lqr", lqr=False, slow_model=slow, rp=1e-3)
+    for _ in range(5):
+        q, qd = random_state(rng, 2, deflection=0.02, rate=0.2)
+        design = _design(model, q)
+        t = rng.uniform(0, 10)
+        u = ctrl.input(design, t, q, qd)
+        s = slow_model(model, q, qd, slow)
+        pd, pd1, pd2 = (a[0] for a in evaluate(design.trajectory, [t]))
+        Ts, Qp, Rp = ctrl.horizon, ctrl.qp, ctrl.rp
+
+        def cost(tau):
+            pdd = s.Minv @ (tau - s.Cp)
+            e_next = (s.ps - pd) + Ts * (s.ps_dot - pd1) + 0.5 * Ts**2 * (pdd - pd2)
+            return 0.5 * Qp * e_next @ e_next + 0.5 * Rp * tau @ tau
+
+        def grad(tau):
+            pdd = s.Minv @ (tau - s.Cp)
+            e_next = (s.ps - pd) + Ts * (s.ps_dot - pd1) + 0.5 * Ts**2 * (pdd - pd2)
+            return 0.5 * Ts**2 * Qp * s.Minv.T @ e_next + Rp * tau
+
+        hess = 0.25 * Ts**4 * Qp * s.Minv.T @ s.Minv + Rp * np.eye(5)
+        res = minimize(cost, np.zeros(5), jac=grad, hess=lambda tau: hess, method="trust-exact",
+                       options={"gtol": 1e-13})
+        assert np.max(np.abs(u - res.x)) <= 1e-8 * np.max(np.abs(res.x)), (u, res.x)
+
+
+def test_lqr_gain_solves_riccati_and_stabilises_fast_subsystem():
+    model = Model(RobotParams())
+    q = np.zeros(9)
+    q[3], q[4] = 0.358, -0.388
+    design = Design(model, q, pack_quintic(np.zeros(5), np.zeros(5), 0, 1))
+    Q, R = lqr_weights(4, 1e4, 100.0, 0.1, 1.0)
+    # Table 3: Q = 100 blkdiag(100 I4, I4), R = 0.1 blkdiag(I3, 10 I2)
+    np.testing.assert_allclose(np.diag(Q), 100 * np.r_[np.full(4, 100.0), np.ones(4)])
+    np.testing.assert_allclose(np.diag(R), 0.1 * np.r_[np.ones(3), np.full(2, 10.0)])
+    K, P = lqr_gain(design, Q, R)
+    A, B = fast_subsystem(model, q)
+    residual = A.T @ P + P @ A - P @ B @ np.linalg.solve(R, B.T @ P) + Q
+    assert np.max(np.abs(residual)) < 1e-8 * np.max(np.abs(Q))
+    np.testing.assert_allclose(P, solve_continuous_are(A, B, Q, R), rtol=1e-8)
+    np.testing.assert_allclose(K, np.linalg.solve(R, B.T @ P), rtol=1e-10, atol=1e-12)
+    assert np.max(np.linalg.eigvals(A - B @ K).real) < 0
+
+
+def test_scalar_lqr_textbook_case():
+    # x' = u, Q = q, R = r: P = sqrt(q r), K = sqrt(q / r) (a check on the python-control call path)
+    import control
+
+    K, P, _ = control.lqr(np.array([[0.0]]), np.array([[1.0]]), np.array([[4.0]]), np.array([[1.0]]))
+    assert K[0, 0] == pytest.approx(2.0) and P[0, 0] == pytest.approx(2.0)
+
+
+def test_smc_input_decouples_the_nominal_rigid_model(rng):
+    # tau = M tau*: the nominal slow model's task acceleration equals tau* of eq 92
+    model = Model(RobotParams())
+    ctrl = make_controller("smc_lqr", lqr=False, slow_model="rigid")
+    q, qd = random_state(rng, 2, deflection=0.0, rate=0.2)
+    qd[5:] = 0
+    design = _design(model, q)
+    u = ctrl.input(design, 3.0, q, qd)
+    s = slow_model(model, q, qd, "rigid")
+    pdd = np.linalg.solve(s.M, u - s.Cp)
+    pd, pd1, pd2 = (a[0] for a in evaluate(design.trajectory, [3.0]))
+    e, ed = s.ps - pd, s.ps_dot - pd1
+    sigma = ed + ctrl.lambda_ * e
+    # inside the law: tau* = p_d'' - Lambda e' + M^-1 C p' - k sat(sigma/eps); p'' = tau* - M^-1 C p'
+    ksat = (pd2 - ctrl.lambda_ * ed) - pdd
+    sat = np.clip(sigma / ctrl.boundary_layer, -1, 1)
+    k = ksat / sat
+    assert np.allclose(k, k[0], rtol=1e-6) and k[0] > 0  # one common switching gain
+
+
+def test_unknown_controller_and_parameter_are_named():
+    with pytest.raises(ParameterError, match="kind: expected one of"):
+        make_controller("mpc")
+    with pytest.raises(ParameterError, match="horizn: not a parameter of controller kind 'nmpc_lqr'"):
+        make_controller("nmpc_lqr", horizn=0.01)
+    with pytest.raises(ParameterError, match="slow_model: expected 'coupled' or 'rigid'"):
+        make_controller("smc_lqr", slow_model="exact")
+    with pytest.raises(ParameterError, match="control_period"):
+        make_controller("smc_lqr", control_period=-1.0)

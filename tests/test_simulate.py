@@ -1,0 +1,151 @@
+"""Closed-loop runs of the paper scenario (issue: controllers and simulation)."""
+
+import numpy as np
+import pytest
+
+from srfm_cli.controllers import make_controller
+from srfm_cli.model.robot import Model, coordinate_names
+from srfm_cli.params import ImpactParams, RobotParams, ScenarioParams
+from srfm_cli.simulate import RunConfig, simulate
+from srfm_cli.trajectory import evaluate, pack_quintic
+
+RIGID_CHANNELS = ("e_xb", "e_yb", "e_theta0", "e_xe", "e_ye")
+
+
+def run(kind, scenario=None, impact=None, **params):
+    cfg = RunConfig(controller=make_controller(kind, **params), scenario=scenario or ScenarioParams(),
+                    impact=impact or ImpactParams())
+    return simulate(cfg)
+
+
+@pytest.fixture(scope="module")
+def paper_runs():
+    """The paper scenario, no uncertainty, coupled slow model without the LQR part: the
+    combination that is stable and non-stiff (README: reproduction)."""
+    return {k: run(k, lqr=False) for k in ("nmpc_lqr", "smc_lqr")}
+
+
+def test_free_post_impact_motion_conserves_energy_and_momentum():
+    sc = ScenarioParams(t_end=8.0, rtol=1e-11, atol=1e-13)
+    r = run("none", scenario=sc)
+    assert r.status == "ok", r.reason
+    ts = r.timeseries
+    post = ts[ts.t >= 5.0]
+    E = post["energy"].to_numpy()
+    assert np.max(np.abs(E - E[0])) < 1e-8 * E[0]
+    for col in ("px", "py", "lz"):
+        x = post[col].to_numpy()
+        assert np.max(np.abs(x - x[0])) < 1e-8 * np.max(np.abs(post[["px", "py", "lz"]].to_numpy()))
+    # the robot was at rest: after capture the total momentum is the object's
+    imp = ImpactParams()
+    xe, ye = ts.loc[ts.t < 5.0, ["xe", "ye"]].to_numpy()[-1]
+    expected = [imp.mass * imp.velocity[0], imp.mass * imp.velocity[1],
+                imp.mass * (xe * imp.velocity[1] - ye * imp.velocity[0]) + imp.inertia * imp.angular_velocity]
+    np.testing.assert_allclose(post[["px", "py", "lz"]].to_numpy()[0], expected, rtol=1e-9, atol=1e-12)
+    assert r.metrics["audit_energy"] < 1e-8 and r.metrics["audit_momentum"] < 1e-8
+
+
+def test_audit_balances_energy_with_input_work(paper_runs):
+    # controlled runs: E(t) - E(t0) equals the work of the inputs; momentum changes by the impulse
+    for r in paper_runs.values():
+        assert r.status == "ok", r.reason
+        assert r.metrics["audit_energy"] < 1e-6
+        assert r.metrics["audit_momentum"] < 1e-6
+        assert r.metrics["jump_momentum_residual"] < 1e-10
+
+
+def test_smc_sigma_stays_in_boundary_layer(paper_runs):
+    r = paper_runs["smc_lqr"]
+    ts = r.timeseries
+    ctrl = make_controller("smc_lqr", lqr=False)
+    sc = ScenarioParams()
+    model = Model(RobotParams())
+    tr = pack_quintic(sc.start_task(), sc.goal_task(), *sc.move)
+    names = list(coordinate_names(2))
+    q = ts[names].to_numpy()
+    qd = ts[[f"{n}_dot" for n in names]].to_numpy()
+    pd, pd1, _ = evaluate(tr, ts.t.to_numpy())
+    sigma = np.empty((len(ts), 5))
+    for i in range(len(ts)):
+        qr = q[i].copy()
+        qr[5:] = 0
+        J, _ = model.task_jacobian(qr)
+        e = ts[list(RIGID_CHANNELS)].to_numpy()[i]
+        sigma[i] = (J[:, :5] @ qd[i, :5] - pd1[i]) + ctrl.lambda_ * e
+    inside = np.all(np.abs(sigma) <= ctrl.boundary_layer, axis=1)
+    t = ts.t.to_numpy()
+    assert np.all(inside[t < 5.0])  # nominal tracking from rest: in the layer from the start
+    after = t >= 5.3
+    first = np.argmax(inside & after)
+    assert inside[first] and t[first] < 8.0  # re-enters after the blackout within 2.7 s
+    assert np.all(inside[first:])  # and stays
+
+
+def test_nmpc_beats_smc_on_rigid_coordinates(paper_runs):
+    # the paper's ordering; measured margins (README): base ~5x, attitude ~2.5x, end-effector ~1900x
+    n, s = paper_runs["nmpc_lqr"].metrics, paper_runs["smc_lqr"].metrics
+    for ch in ("e_xb", "e_yb", "e_theta0"):
+        assert n[f"{ch}_median"] * 2 < s[f"{ch}_median"], ch
+    for ch in ("e_xe", "e_ye"):
+        assert n[f"{ch}_median"] * 100 < s[f"{ch}_median"], ch
+    # NMPC alone holds the base to the paper's ~1e-6 m and attitude ~1e-4 deg over the last 5 s
+    assert n["e_xb_tail_max"] < 1e-5 and n["e_yb_tail_max"] < 1e-5
+    assert np.rad2deg(n["e_theta0_tail_max"]) < 1e-3
+
+
+def test_tighter_tolerances_change_max_errors_below_one_percent(paper_runs):
+    tight = ScenarioParams(rtol=1e-9, atol=1e-11, dt=0.005)
+    for kind, r in paper_runs.items():
+        rt = run(kind, scenario=tight, lqr=False)
+        for ch in (*RIGID_CHANNELS, "u1_tip", "u2_tip"):
+            a, b = r.metrics[f"{ch}_max"], rt.metrics[f"{ch}_max"]
+            assert abs(a - b) < 0.01 * abs(b), (kind, ch, a, b)
+
+
+def test_stiff_loop_stops_quickly_with_advice():
+    r = run("nmpc_lqr", lqr=True)  # coupled NMPC-LQR: closed-loop poles near -2.6e4 1/s
+    assert r.status == "stiff"
+    assert 'scenario.method = "radau"' in r.reason
+    assert r.stats["t_reached"] < 1.0 and r.stats["rhs_evaluations"] < 10_000
+
+
+def test_radau_matches_explicit_method_on_a_non_stiff_loop():
+    sc = ScenarioParams(t_end=6.0)
+    a = run("nmpc_lqr", scenario=sc, lqr=False)
+    b = run("nmpc_lqr", scenario=ScenarioParams(t_end=6.0, method="radau"), lqr=False)
+    assert a.status == b.status == "ok"
+    for col in ("xb", "theta1", "d1_1", "e_xe", "Fx"):
+        x, y = a.timeseries[col].to_numpy(), b.timeseries[col].to_numpy()
+        assert np.max(np.abs(x - y)) < 1e-4 * max(np.max(np.abs(x)), 1e-9), col
+
+
+def test_zero_order_hold_holds_inputs_between_samples():
+    sc = ScenarioParams(t_end=2.0, record_dt=0.001)
+    r = run("smc_lqr", scenario=sc, lqr=False, control_period=0.002)
+    assert r.status == "ok", r.reason
+    u = r.timeseries["tau_1"].to_numpy()[:-1]
+    # record every 1 ms, sample every 2 ms: pairs of equal values
+    np.testing.assert_array_equal(u[0::2], u[1::2])
+    assert np.any(np.diff(u[0::2]) != 0)
+
+
+def test_sampled_loop_with_slow_sampling_is_unstable_and_says_so():
+    # SMC's boundary-layer pole k/eps_b ~ 182 1/s: a 20 ms hold (182 * 0.02 > 2) cannot hold it
+    r = run("smc_lqr", scenario=ScenarioParams(t_end=3.0), lqr=False, control_period=0.02)
+    assert r.status == "diverged" and "divergence" in r.reason
+
+
+def test_saturation_limits_every_input():
+    sc = ScenarioParams(t_end=8.0)
+    r = run("nmpc_lqr", scenario=sc, lqr=False, saturation=50.0)
+    for u in ("Fx", "Fy", "tau_b", "tau_1", "tau_2"):
+        assert r.metrics[f"{u}_peak"] <= 50.0 + 1e-12
+    assert max(r.metrics[f"{u}_peak"] for u in ("Fx", "Fy")) == pytest.approx(50.0)  # it did bind
+
+
+def test_failures_are_statuses_not_exceptions():
+    far = run("none", scenario=ScenarioParams(goal_end_effector=(9.0, 0.0)))
+    assert far.status == "failed" and "out of reach" in far.reason
+    loose = run("none", scenario=ScenarioParams(divergence_bound=0.3))
+    assert loose.status == "diverged" and "divergence" in loose.reason
+    assert loose.timeseries.t.iloc[-1] < 20.0  # what was recorded up to the divergence is kept
