@@ -63,6 +63,11 @@ def beam_basis(x: np.ndarray, length: float, n: int) -> np.ndarray:
 
 def beam_gram(length: float, mass: float, n: int, points: int = QUADRATURE_POINTS) -> np.ndarray:
     """Mass-weighted Gram matrix M_kl = rho int_0^L b_k b_l dx of the beam basis [kg, kg m, kg m^2]."""
+    return _beam_gram(float(length), float(mass), int(n), int(points)).copy()
+
+
+@lru_cache(maxsize=256)
+def _beam_gram(length: float, mass: float, n: int, points: int) -> np.ndarray:
     xg, wg = np.polynomial.legendre.leggauss(points)
     x = 0.5 * length * (xg + 1.0)
     w = 0.5 * length * wg * (mass / length)
