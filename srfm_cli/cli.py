@@ -88,3 +88,99 @@ def simulate(
     raise typer.Exit(0 if result.status == "ok" else 1)
 
 
+
+
+ResultsOpt = Annotated[
+    Path | None,
+    typer.Option("--results", help="Results root (default: $SRFM_RESULTS or ./results).", show_default=False),
+]
+
+
+def _load(study_file: Path):
+    from .study import load_study
+
+    try:
+        return load_study(study_file)
+    except SrfmError as exc:
+        _fail(exc)
+
+
+@app.command()
+def run(
+    study_file: Annotated[Path, typer.Argument(help="The study's TOML file.", show_default=False)],
+    results: ResultsOpt = None,
+    jobs: Annotated[int, typer.Option("--jobs", "-j", help="Parallel workers; 0: every core.")] = 0,
+    backend: Annotated[str, typer.Option(help="loky (this machine) or dask (a cluster, with --scheduler).")] = "loky",
+    scheduler: Annotated[str | None, typer.Option(help="Dask scheduler address for --backend dask.")] = None,
+    force: Annotated[bool, typer.Option("--force", help="Recompute runs already in the store.")] = False,
+    quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress bar.")] = False,
+):
+    """Run every run of a study (controllers x delta x sweep) and store the results.
+
+    Runs already in the store (same run id) are skipped; a study killed halfway completes on
+    the next call. Example: srfm run studies/uncertainty.toml --jobs 2
+    """
+    from .runner import run_study
+    from .store import results_root
+
+    study = _load(study_file)
+    if backend not in ("loky", "dask"):
+        _fail(f"--backend: expected loky or dask, got {backend!r}")
+    if jobs < 0:
+        _fail(f"--jobs: expected 0 (every core) or a positive number, got {jobs}")
+    try:
+        report = run_study(study, results_root(results), jobs=jobs, backend=backend, scheduler=scheduler,
+                           force=force, progress=not quiet)
+    except SrfmError as exc:
+        _fail(exc)
+    parts = ", ".join(f"{n} {s}" for s, n in sorted(report.statuses.items()))
+    typer.echo(
+        f"{study.name}: {report.total} runs ({parts}); computed {report.computed}, "
+        f"kept {report.skipped} already stored; {report.wall_s:.1f} s; results in {report.folder}"
+    )
+    if not report.all_ok:
+        typer.echo("some runs did not finish ok: `srfm report` lists them with their reasons", err=True)
+        raise typer.Exit(1)
+
+
+@app.command()
+def validate(study_file: Annotated[Path, typer.Argument(help="The study's TOML file.", show_default=False)]):
+    """Check a study file and print its expanded run grid; runs nothing.
+
+    Example: srfm validate studies/uncertainty.toml
+    """
+    study = _load(study_file)
+    typer.echo(f"{study.path}: study {study.name!r}, {len(study.runs)} runs")
+    if study.description:
+        typer.echo(f"  {study.description}")
+    keys = list(study.sweep_keys)
+    header = f"{'run_id':<17} {'controller':<16} {'kind':<9} {'delta':>8}" + "".join(f" {k:>14}" for k in keys)
+    typer.echo(header)
+    for r in study.runs:
+        vals = "".join(f" {str(r.sweep.get(k, '-')):>14}" for k in keys)
+        typer.echo(f"{r.run_id:<17} {r.controller:<16} {r.kind:<9} {r.delta:>8.4g}{vals}")
+
+
+@app.command("list")
+def list_(results: ResultsOpt = None):
+    """List the studies in the results root with run counts and statuses.
+
+    Example: srfm list --results results
+    """
+    from .store import StudyStore, list_studies, results_root
+
+    root = results_root(results)
+    folders = list_studies(root)
+    if not folders:
+        typer.echo(f"no studies in {root}")
+        return
+    typer.echo(f"{'study':<24} {'runs':>6}  statuses")
+    for folder in folders:
+        try:
+            df = StudyStore(folder).runs(["run_id", "status"])
+        except SrfmError as exc:
+            typer.echo(f"{folder.name:<24} {'?':>6}  {exc}")
+            continue
+        counts = df["status"].value_counts().to_dict() if len(df) else {}
+        text = ", ".join(f"{n} {s}" for s, n in sorted(counts.items()))
+        typer.echo(f"{folder.name:<24} {len(df):>6}  {text}")

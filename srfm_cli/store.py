@@ -1,0 +1,182 @@
+"""The results store (DESIGN 9): the only module that reads or writes Parquet.
+
+One folder per study under the results root::
+
+    <root>/<study>/
+        study.toml          the study file as given
+        resolved.json       the expanded runs, their ids and configurations, the package version
+        runs.parquet        the run index: one row per run (rebuilt from runs/ after every change)
+        runs/<id>.json      one run's summary row (written last: its presence marks the run done)
+        timeseries/<id>.parquet   one run's time series (a ``run_id`` column, SI units, radians)
+
+Every file is written to a temporary name in the same folder and renamed into place, so a
+study killed at any instant leaves only complete files (and stray ``*.tmp`` files that are
+removed on the next run).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+from pathlib import Path
+
+import pandas as pd
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+from .errors import StoreError
+
+RUNS_FILE = "runs.parquet"
+TS_DIR = "timeseries"
+SUMMARY_DIR = "runs"
+
+
+def results_root(option: str | Path | None = None) -> Path:
+    """The results root: the option, else $SRFM_RESULTS, else ./results."""
+    if option is not None:
+        return Path(option)
+    return Path(os.environ.get("SRFM_RESULTS", "results"))
+
+
+def _atomic_write_bytes(path: Path, data: bytes) -> None:
+    tmp = path.with_name(path.name + f".{os.getpid()}.tmp")
+    with open(tmp, "wb") as fh:
+        fh.write(data)
+        fh.flush()
+        os.fsync(fh.fileno())
+    os.replace(tmp, path)
+
+
+def _atomic_write_table(path: Path, table: pa.Table) -> None:
+    tmp = path.with_name(path.name + f".{os.getpid()}.tmp")
+    pq.write_table(table, tmp, compression="zstd")
+    os.replace(tmp, path)
+
+
+def _json_safe(v):
+    if isinstance(v, float) and not math.isfinite(v):
+        return None
+    if isinstance(v, dict):
+        return {k: _json_safe(x) for k, x in v.items()}
+    if isinstance(v, list | tuple):
+        return [_json_safe(x) for x in v]
+    return v
+
+
+class StudyStore:
+    """Read and write one study's folder."""
+
+    def __init__(self, folder: str | Path):
+        self.folder = Path(folder)
+
+    @property
+    def runs_path(self) -> Path:
+        return self.folder / RUNS_FILE
+
+    def timeseries_path(self, run_id: str) -> Path:
+        return self.folder / TS_DIR / f"{run_id}.parquet"
+
+    def summary_path(self, run_id: str) -> Path:
+        return self.folder / SUMMARY_DIR / f"{run_id}.json"
+
+    # ------------------------------------------------------------------ writing
+    def prepare(self, study_text: str, resolved: dict) -> None:
+        """Create the folder, keep the study file as given and its resolved form; drop stray temp files."""
+        (self.folder / TS_DIR).mkdir(parents=True, exist_ok=True)
+        (self.folder / SUMMARY_DIR).mkdir(parents=True, exist_ok=True)
+        for tmp in self.folder.rglob("*.tmp"):
+            tmp.unlink(missing_ok=True)
+        _atomic_write_bytes(self.folder / "study.toml", study_text.encode())
+        _atomic_write_bytes(self.folder / "resolved.json", json.dumps(_json_safe(resolved), indent=1).encode())
+
+    def write_run(self, run_id: str, timeseries: pd.DataFrame | None, summary: dict) -> None:
+        """Store one run: its time series first, then its summary row (the completion mark)."""
+        if timeseries is not None and len(timeseries):
+            ts = timeseries.copy()
+            ts.insert(0, "run_id", run_id)
+            _atomic_write_table(self.timeseries_path(run_id), pa.Table.from_pandas(ts, preserve_index=False))
+            summary = {**summary, "timeseries": f"{TS_DIR}/{run_id}.parquet"}
+        else:
+            self.timeseries_path(run_id).unlink(missing_ok=True)
+            summary = {**summary, "timeseries": None}
+        _atomic_write_bytes(self.summary_path(run_id), json.dumps(_json_safe(summary)).encode())
+
+    def stored_ids(self) -> set[str]:
+        """Ids of runs whose summary is complete and whose time series (if any) opens."""
+        out = set()
+        folder = self.folder / SUMMARY_DIR
+        if not folder.is_dir():
+            return out
+        for path in folder.glob("*.json"):
+            try:
+                summary = json.loads(path.read_text())
+            except (OSError, ValueError):
+                continue
+            ts = summary.get("timeseries")
+            if ts is not None:
+                try:
+                    pq.read_metadata(self.folder / ts)
+                except Exception:  # noqa: BLE001 - unreadable: compute the run again
+                    continue
+            out.add(path.stem)
+        return out
+
+    def forget(self, run_ids) -> None:
+        for rid in run_ids:
+            self.summary_path(rid).unlink(missing_ok=True)
+            self.timeseries_path(rid).unlink(missing_ok=True)
+
+    def rebuild_index(self) -> pd.DataFrame:
+        """Rebuild runs.parquet from the run summaries on disk, in the study's run order."""
+        rows = []
+        order = {}
+        resolved = self.folder / "resolved.json"
+        if resolved.exists():
+            order = {r["run_id"]: i for i, r in enumerate(json.loads(resolved.read_text())["runs"])}
+        for path in (self.folder / SUMMARY_DIR).glob("*.json"):
+            try:
+                rows.append(json.loads(path.read_text()))
+            except (OSError, ValueError):
+                continue
+        df = pd.DataFrame(rows)
+        if len(df):
+            df["_order"] = df["run_id"].map(order).fillna(len(order)).astype(int)
+            df = df.sort_values(["_order", "run_id"]).drop(columns="_order").reset_index(drop=True)
+        _atomic_write_table(self.runs_path, pa.Table.from_pandas(df, preserve_index=False))
+        return df
+
+    # ------------------------------------------------------------------ reading
+    def exists(self) -> bool:
+        return self.runs_path.exists()
+
+    def runs(self, columns: list[str] | None = None) -> pd.DataFrame:
+        """The run index (only ``columns`` if given)."""
+        if not self.runs_path.exists():
+            raise StoreError(f"{self.folder}: not a study folder (no {RUNS_FILE}); run `srfm run STUDY.toml` first")
+        try:
+            schema = pq.read_schema(self.runs_path)
+            cols = None if columns is None else [c for c in columns if c in schema.names]
+            return pq.read_table(self.runs_path, columns=cols).to_pandas()
+        except Exception as exc:  # noqa: BLE001
+            raise StoreError(f"{self.runs_path}: unreadable run index ({exc})") from None
+
+    def timeseries(self, run_id: str, columns: list[str] | None = None) -> pd.DataFrame:
+        """One run's time series (only ``columns`` if given)."""
+        path = self.timeseries_path(run_id)
+        try:
+            return pq.read_table(path, columns=columns).to_pandas()
+        except FileNotFoundError:
+            raise StoreError(f"{path}: missing time series of run {run_id}") from None
+        except Exception as exc:  # noqa: BLE001
+            raise StoreError(f"{path}: unreadable time series ({exc})") from None
+
+    def study_text(self) -> str:
+        return (self.folder / "study.toml").read_text()
+
+
+def list_studies(root: Path) -> list[Path]:
+    """Study folders under the results root (those with a run index)."""
+    if not root.is_dir():
+        return []
+    return sorted(p for p in root.iterdir() if (p / RUNS_FILE).exists())

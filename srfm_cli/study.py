@@ -1,0 +1,375 @@
+"""Study files: TOML schema, validation and expansion into resolved runs with stable ids (DESIGN 10).
+
+A study is validated completely before any run starts; every problem raises
+:class:`~srfm_cli.errors.StudyError` with one line naming the file, the dotted key, what was
+expected and what was found, e.g.
+``studies/x.toml: impact.mass: expected a positive number [kg], got -2.5``.
+
+Runs = for each controller table: delta values x the product of the ``[sweep]`` lists that
+apply to it (every key outside ``controllers``, plus ``controllers.<its name>.<param>``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import itertools
+import json
+import math
+import re
+import tomllib
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from . import __version__
+from .controllers import REGISTRY, make_controller
+from .errors import ParameterError, StudyError
+from .params import ImpactParams, RobotParams, ScenarioParams
+from .simulate import RunConfig
+
+NAME_RE = re.compile(r"^[A-Za-z0-9_-]+$")
+TOP_LEVEL = ("study", "robot", "scenario", "impact", "uncertainty", "controllers", "sweep")
+
+# how TOML values map onto each section's fields: "number", "int", "bool", "str", "pair"
+# (two numbers), "pair|none", "number|none", "limits" (a number or five); None defaults too
+_ROBOT_KEYS = {f.name: "number" for f in dataclasses.fields(RobotParams)} | {"modes": "int"}
+_ROBOT_KEYS.pop("alpha")
+_ROBOT_KEYS["alpha_deg"] = "number"
+_SCENARIO_KEYS = {
+    "t_end": "number", "dt": "number", "rtol": "number", "atol": "number", "record_dt": "number",
+    "base": "pair", "theta0_deg": "number", "end_effector": "pair", "elbow": "str",
+    "goal_end_effector": "pair", "goal_base": "pair", "goal_theta0_deg": "number", "move": "pair",
+    "method": "str", "max_steps": "int", "divergence_bound": "number", "tail": "number",
+}
+_IMPACT_KEYS = {
+    "enabled": "bool", "t": "number", "duration": "number", "mass": "number", "inertia": "number",
+    "velocity": "pair", "angular_velocity": "number",
+}
+assert set(_SCENARIO_KEYS) == {f.name for f in dataclasses.fields(ScenarioParams)}
+assert set(_IMPACT_KEYS) == {f.name for f in dataclasses.fields(ImpactParams)}
+
+_EXPECTED = {
+    "number": "a number", "int": "an integer", "bool": "true or false", "str": "a string",
+    "pair": "a list of two numbers", "limits": "a positive number or a list of five",
+}
+
+
+def _controller_keys(kind: str) -> dict[str, str]:
+    cls = REGISTRY[kind]
+    out = {}
+    for f in dataclasses.fields(cls):
+        default = f.default
+        if f.name == "saturation":
+            out[f.name] = "limits"
+        elif isinstance(default, bool):
+            out[f.name] = "bool"
+        elif isinstance(default, int | float):
+            out[f.name] = "number"
+        elif isinstance(default, str):
+            out[f.name] = "str"
+        else:
+            out[f.name] = "number"
+    return out
+
+
+@dataclass(frozen=True)
+class ResolvedRun:
+    """One run of a study: its stable id, labels and the fully resolved configuration."""
+
+    run_id: str
+    controller: str
+    kind: str
+    delta: float
+    sweep: dict[str, Any]
+    config: RunConfig
+    resolved: dict  # plain JSON-able form of ``config``; run_id is its hash
+
+
+@dataclass(frozen=True)
+class Study:
+    name: str
+    description: str
+    path: Path
+    text: str
+    runs: tuple[ResolvedRun, ...]
+    sweep_keys: tuple[str, ...]
+
+    def resolved_document(self) -> dict:
+        return {
+            "study": self.name,
+            "description": self.description,
+            "version": __version__,
+            "sweep_keys": list(self.sweep_keys),
+            "runs": [{"run_id": r.run_id, **r.resolved} for r in self.runs],
+        }
+
+
+class _Ctx:
+    def __init__(self, path: Path):
+        self.path = path
+
+    def error(self, key: str, message: str) -> StudyError:
+        return StudyError(f"{self.path}: {key}: {message}" if key else f"{self.path}: {message}")
+
+
+def _describe(v: Any) -> str:
+    if isinstance(v, dict):
+        return "a table"
+    if isinstance(v, list):
+        return f"a list {v!r}" if len(repr(v)) < 60 else "a list"
+    return repr(v)
+
+
+def _convert(ctx: _Ctx, key: str, value: Any, kind: str) -> Any:
+    def is_num(x):
+        return isinstance(x, int | float) and not isinstance(x, bool)
+
+    ok = False
+    if kind == "number":
+        ok = is_num(value)
+        value = float(value) if ok else value
+        if ok and not math.isfinite(value):
+            raise ctx.error(key, f"expected a finite number, got {value!r}")
+    elif kind == "int":
+        ok = isinstance(value, int) and not isinstance(value, bool)
+    elif kind == "bool":
+        ok = isinstance(value, bool)
+    elif kind == "str":
+        ok = isinstance(value, str)
+    elif kind == "pair":
+        ok = isinstance(value, list) and len(value) == 2 and all(is_num(x) for x in value)
+        value = tuple(float(x) for x in value) if ok else value
+    elif kind == "limits":
+        if is_num(value):
+            ok, value = value > 0, float(value)
+        elif isinstance(value, list):
+            ok = len(value) == 5 and all(is_num(x) and x > 0 for x in value)
+            value = tuple(float(x) for x in value) if ok else value
+    if not ok:
+        raise ctx.error(key, f"expected {_EXPECTED[kind]}, got {_describe(value)}")
+    return value
+
+
+def _section(ctx: _Ctx, doc: dict, name: str, keys: dict[str, str]) -> dict:
+    table = doc.get(name, {})
+    if not isinstance(table, dict):
+        raise ctx.error(name, f"expected a table, got {_describe(table)}")
+    out = {}
+    for key, value in table.items():
+        if key not in keys:
+            raise ctx.error(f"{name}.{key}", f"unknown key (expected one of {', '.join(sorted(keys))})")
+        out[key] = _convert(ctx, f"{name}.{key}", value, keys[key])
+    return out
+
+
+def _build(ctx: _Ctx, section: str, cls, values: dict):
+    try:
+        return cls(**values)
+    except ParameterError as exc:
+        raise ctx.error("", f"{section}.{exc}") from None
+
+
+def _robot(ctx: _Ctx, values: dict) -> RobotParams:
+    values = dict(values)
+    if "alpha_deg" in values:
+        values["alpha"] = math.radians(values.pop("alpha_deg"))
+    return _build(ctx, "robot", RobotParams, values)
+
+
+def _deltas(ctx: _Ctx, doc: dict) -> list[float]:
+    table = doc.get("uncertainty", {})
+    if not isinstance(table, dict):
+        raise ctx.error("uncertainty", f"expected a table, got {_describe(table)}")
+    for key in table:
+        if key != "delta":
+            raise ctx.error(f"uncertainty.{key}", "unknown key (expected delta)")
+    spec = table.get("delta", [0.0])
+    key = "uncertainty.delta"
+    if isinstance(spec, int | float) and not isinstance(spec, bool):
+        values = [float(spec)]
+    elif isinstance(spec, list):
+        if not spec:
+            raise ctx.error(key, "expected at least one value, got an empty list")
+        values = [_convert(ctx, f"{key}[{i}]", v, "number") for i, v in enumerate(spec)]
+    elif isinstance(spec, dict):
+        grid, rand = {"start", "stop", "num"}, {"samples", "low", "high", "seed"}
+        keys = set(spec)
+        if keys == grid:
+            start = _convert(ctx, f"{key}.start", spec["start"], "number")
+            stop = _convert(ctx, f"{key}.stop", spec["stop"], "number")
+            num = _convert(ctx, f"{key}.num", spec["num"], "int")
+            if num < 1:
+                raise ctx.error(f"{key}.num", f"expected a positive integer, got {num}")
+            values = [round(float(v), 12) for v in np.linspace(start, stop, num)]
+        elif keys == rand:
+            n = _convert(ctx, f"{key}.samples", spec["samples"], "int")
+            lo = _convert(ctx, f"{key}.low", spec["low"], "number")
+            hi = _convert(ctx, f"{key}.high", spec["high"], "number")
+            seed = _convert(ctx, f"{key}.seed", spec["seed"], "int")
+            if n < 1:
+                raise ctx.error(f"{key}.samples", f"expected a positive integer, got {n}")
+            if not lo <= hi:
+                raise ctx.error(key, f"expected low <= high, got low = {lo}, high = {hi}")
+            values = [float(v) for v in np.random.default_rng(seed).uniform(lo, hi, n)]
+        else:
+            raise ctx.error(key, "expected a list, {start, stop, num} or {samples, low, high, seed}, "
+                                 f"got a table with keys {sorted(keys)}")
+    else:
+        raise ctx.error(key, f"expected a number, a list or a table, got {_describe(spec)}")
+    for v in values:
+        if not v > -1.0:
+            raise ctx.error(key, f"expected values > -1 (masses scale by 1 + delta), got {v}")
+    return values
+
+
+def _controllers(ctx: _Ctx, doc: dict) -> dict[str, dict]:
+    table = doc.get("controllers")
+    if not isinstance(table, dict) or not table:
+        raise ctx.error("controllers", "expected at least one [controllers.NAME] table")
+    out = {}
+    for name, spec in table.items():
+        key = f"controllers.{name}"
+        if not NAME_RE.match(name):
+            raise ctx.error(key, "expected a name of letters, digits, '_' or '-'")
+        if not isinstance(spec, dict):
+            raise ctx.error(key, f"expected a table, got {_describe(spec)}")
+        kind = spec.get("kind")
+        if kind is None:
+            raise ctx.error(f"{key}.kind", f"missing (expected one of {', '.join(sorted(REGISTRY))})")
+        if kind not in REGISTRY:
+            raise ctx.error(f"{key}.kind", f"expected one of {', '.join(sorted(REGISTRY))}, got {kind!r}")
+        keys = _controller_keys(kind)
+        params = {}
+        for k, v in spec.items():
+            if k == "kind":
+                continue
+            if k not in keys:
+                raise ctx.error(f"{key}.{k}", f"unknown parameter of kind {kind!r} "
+                                              f"(expected one of {', '.join(sorted(keys))})")
+            params[k] = _convert(ctx, f"{key}.{k}", v, keys[k])
+        out[name] = {"kind": kind, **params}
+    return out
+
+
+def _sweep(ctx: _Ctx, doc: dict, controllers: dict[str, dict]) -> dict[str, list]:
+    table = doc.get("sweep", {})
+    if not isinstance(table, dict):
+        raise ctx.error("sweep", f"expected a table, got {_describe(table)}")
+    sections = {"robot": _ROBOT_KEYS, "scenario": _SCENARIO_KEYS, "impact": _IMPACT_KEYS}
+    out = {}
+    for dotted, values in table.items():
+        key = f'sweep."{dotted}"'
+        parts = dotted.split(".")
+        if parts[0] in sections and len(parts) == 2:
+            if parts[1] not in sections[parts[0]]:
+                raise ctx.error(key, f"unknown setting {parts[1]!r} of [{parts[0]}]")
+            kind = sections[parts[0]][parts[1]]
+        elif parts[0] == "controllers" and len(parts) == 3:
+            if parts[1] not in controllers:
+                raise ctx.error(key, f"no controller table named {parts[1]!r}")
+            keys = _controller_keys(controllers[parts[1]]["kind"])
+            if parts[2] not in keys or parts[2] == "kind":
+                raise ctx.error(key, f"unknown parameter {parts[2]!r} of controller {parts[1]!r}")
+            kind = keys[parts[2]]
+        else:
+            raise ctx.error(key, "expected a dotted key robot.X, scenario.X, impact.X or controllers.NAME.X")
+        if not isinstance(values, list):
+            raise ctx.error(key, f"expected a list of values, got {_describe(values)}")
+        if not values:
+            raise ctx.error(key, "expected a list of values, got an empty list")
+        out[dotted] = [_convert(ctx, f"{key}[{i}]", v, kind) for i, v in enumerate(values)]
+    return out
+
+
+def _plain(obj) -> Any:
+    if dataclasses.is_dataclass(obj):
+        return {f.name: _plain(getattr(obj, f.name)) for f in dataclasses.fields(obj)}
+    if isinstance(obj, tuple | list):
+        return [_plain(x) for x in obj]
+    if isinstance(obj, float) and math.isinf(obj):
+        return "inf"
+    return obj
+
+
+def run_id_of(resolved: dict) -> str:
+    """Stable id: the first 16 hex digits of the SHA-256 of the canonical JSON of the configuration."""
+    text = json.dumps(resolved, sort_keys=True, separators=(",", ":"))
+    return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+
+def load_study(path: str | Path) -> Study:
+    """Read, validate and expand a study file; raises StudyError on any problem."""
+    path = Path(path)
+    ctx = _Ctx(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise ctx.error("", "cannot read the study file: no such file") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ctx.error("", f"cannot read the study file: {exc}") from None
+    try:
+        doc = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ctx.error("", f"not a valid TOML file: {exc}") from None
+    for key in doc:
+        if key not in TOP_LEVEL:
+            raise ctx.error(key, f"unknown table (expected {', '.join(TOP_LEVEL)})")
+    study = doc.get("study")
+    if not isinstance(study, dict) or "name" not in study:
+        raise ctx.error("study.name", "missing (every study needs [study] name = \"...\")")
+    for key in study:
+        if key not in ("name", "description"):
+            raise ctx.error(f"study.{key}", "unknown key (expected name, description)")
+    name = _convert(ctx, "study.name", study["name"], "str")
+    if not NAME_RE.match(name):
+        raise ctx.error("study.name", f"expected letters, digits, '_' or '-' only, got {name!r}")
+    description = _convert(ctx, "study.description", study.get("description", ""), "str")
+
+    robot = _section(ctx, doc, "robot", _ROBOT_KEYS)
+    scenario = _section(ctx, doc, "scenario", _SCENARIO_KEYS)
+    impact = _section(ctx, doc, "impact", _IMPACT_KEYS)
+    deltas = _deltas(ctx, doc)
+    controllers = _controllers(ctx, doc)
+    sweep = _sweep(ctx, doc, controllers)
+
+    runs = []
+    seen = {}
+    for cname, cspec in controllers.items():
+        keys = [k for k in sweep if not k.startswith("controllers.") or k.split(".")[1] == cname]
+        for combo in itertools.product(*(sweep[k] for k in keys)):
+            values = dict(zip(keys, combo, strict=True))
+            sec = {"robot": dict(robot), "scenario": dict(scenario), "impact": dict(impact)}
+            params = {k: v for k, v in cspec.items() if k != "kind"}
+            for k, v in values.items():
+                parts = k.split(".")
+                if parts[0] == "controllers":
+                    params[parts[2]] = v
+                else:
+                    sec[parts[0]][parts[1]] = v
+            rb = _robot(ctx, sec["robot"])
+            sc = _build(ctx, "scenario", ScenarioParams, sec["scenario"])
+            im = _build(ctx, "impact", ImpactParams, sec["impact"])
+            try:
+                ctrl = make_controller(cspec["kind"], **params)
+            except ParameterError as exc:
+                raise ctx.error("", f"controllers.{cname}.{exc}") from None
+            for delta in deltas:
+                config = RunConfig(robot=rb, delta=delta, impact=im, scenario=sc, controller=ctrl)
+                resolved = {
+                    "controller_name": cname,
+                    "controller": ctrl.params(),
+                    "delta": delta,
+                    "robot": _plain(rb),
+                    "scenario": _plain(sc),
+                    "impact": _plain(im),
+                }
+                rid = run_id_of(resolved)
+                if rid in seen:
+                    continue  # the same run listed twice (e.g. a repeated delta) runs once
+                seen[rid] = True
+                sweep_values = {k: v for k, v in values.items()}
+                runs.append(ResolvedRun(rid, cname, cspec["kind"], delta, sweep_values, config, resolved))
+    return Study(name, description, path, text, tuple(runs), tuple(sweep))
