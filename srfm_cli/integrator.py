@@ -82,8 +82,9 @@ def rhs(t, y, pp, cp, pn, active, hold, u_hold, dy, u):
 
 
 def _tableaus():
-    """Explicit embedded pairs (A, B, C, E5, E3, exponent, stiffness threshold): Dormand-Prince
-    5(4) and Dormand-Prince 8(5,3), coefficients from scipy (Hairer, Norsett and Wanner)."""
+    """Explicit embedded pairs (A, B, C, E5, E3, exponent, stiffness threshold, dense output,
+    extended A, C and the interpolant's D): Dormand-Prince 5(4) and Dormand-Prince 8(5,3) with
+    its 7th-order dense output, coefficients from scipy (Hairer, Norsett and Wanner)."""
     from scipy.integrate._ivp import dop853_coefficients as dc
     from scipy.integrate._ivp.rk import RK45
 
@@ -91,12 +92,13 @@ def _tableaus():
     dp5 = (
         np.ascontiguousarray(RK45.A, dtype=float), np.ascontiguousarray(RK45.B, dtype=float),
         np.ascontiguousarray(RK45.C, dtype=float), np.ascontiguousarray(RK45.E, dtype=float),
-        np.zeros(s5 + 1), 1.0 / 5.0, 3.25,
+        np.zeros(s5 + 1), 1.0 / 5.0, 3.25, False, np.zeros((1, 1)), np.zeros(1), np.zeros((1, 1)),
     )
     s8 = dc.N_STAGES
     dp8 = (
         np.ascontiguousarray(dc.A[:s8, :s8]), np.ascontiguousarray(dc.B), np.ascontiguousarray(dc.C[:s8]),
         np.ascontiguousarray(dc.E5), np.ascontiguousarray(dc.E3), 1.0 / 8.0, 6.1,
+        True, np.ascontiguousarray(dc.A), np.ascontiguousarray(dc.C), np.ascontiguousarray(dc.D),
     )
     return {"dopri5": dp5, "dop853": dp8}
 
@@ -115,14 +117,17 @@ def _bad(y, bound):
 
 @njit(cache=True)
 def rk_segment(pp, cp, pn, active, control_period, y0, t0, t1, rec_t, Y, U, rec_i0,
-               rtol, atol, hmax, max_steps, bound, counters, A, B, C, E5, E3, expo, stiff_limit):
+               rtol, atol, hmax, max_steps, bound, counters, A, B, C, E5, E3, expo, stiff_limit,
+               dense, AX, CX, D):
     """Integrate the closed loop over [t0, t1] with an explicit embedded Runge-Kutta pair and
     store the state and input at every record time in ``rec_t`` (from index ``rec_i0``) in [t0, t1).
 
     Error control on q and q' (rms norm, scale atol + rtol |y|; for the 8(5,3) pair the
     combined 5th/3rd-order estimate of Hairer's DOP853); the audit quadratures follow.
-    ``control_period`` > 0 holds the input (zero-order hold) between samples t0 + k Tc; record
-    and sample instants are exact breakpoints. Stiffness detection after Hairer: when
+    ``control_period`` > 0 holds the input (zero-order hold) between samples t0 + k Tc; sample
+    instants are exact breakpoints, and so are record instants unless ``dense`` (DOP853's
+    7th-order interpolant then gives the recorded states, at 3 extra evaluations per step
+    that holds record instants). Stiffness detection after Hairer: when
     h |lambda| estimated from the last two stages at c = 1 exceeds ``stiff_limit`` 15 times
     without 6 calm steps between, the run stops as stiff.
     counters: [rhs evaluations, accepted steps, rejected steps] (accumulated).
@@ -141,7 +146,9 @@ def rk_segment(pp, cp, pn, active, control_period, y0, t0, t1, rec_t, Y, U, rec_
         if not control_law(cp, pn, t, y[:n], y[n : 2 * n], u_hold):
             return ST_LAW_SINGULAR, t, y, rec_i0
     nsample = 1
-    K = np.empty((ns_ + 1, ny))
+    K = np.empty((max(ns_ + 1, AX.shape[0]), ny))
+    F = np.empty((D.shape[0] + 3, ny))
+    yi = np.empty(ny)
     yt = np.empty(ny)
     ylast = np.empty(ny)
     ynew = np.empty(ny)
@@ -163,7 +170,7 @@ def rk_segment(pp, cp, pn, active, control_period, y0, t0, t1, rec_t, Y, U, rec_
     tiny = 1e-12 * max(1.0, abs(t1))
     while t1 - t > tiny:
         target = t1
-        if ri < nrec and rec_t[ri] < target:
+        if not dense and ri < nrec and rec_t[ri] < target:
             target = rec_t[ri]
         if hold:
             ts = t0 + nsample * control_period
@@ -239,7 +246,43 @@ def rk_segment(pp, cp, pn, active, control_period, y0, t0, t1, rec_t, Y, U, rec_
                     nonsti += 1
                     if nonsti >= 6:
                         iasti = 0
-            t = target if land else t + h
+            t_new = target if land else t + h
+            if dense and ri < nrec and rec_t[ri] < t_new - tiny:
+                # extra stages and the interpolant of the accepted step (scipy's DOP853 layout)
+                for s in range(ns_ + 1, AX.shape[0]):
+                    for i in range(ny):
+                        acc = 0.0
+                        for j in range(s):
+                            acc += AX[s, j] * K[j, i]
+                        yt[i] = y[i] + h * acc
+                    st |= rhs(t + CX[s] * h, yt, pp, cp, pn, active, hold, u_hold, K[s], u)
+                    counters[0] += 1
+                for i in range(ny):
+                    dyi = ynew[i] - y[i]
+                    F[0, i] = dyi
+                    F[1, i] = h * K[0, i] - dyi
+                    F[2, i] = 2.0 * dyi - h * (K[ns_, i] + K[0, i])
+                    for r in range(D.shape[0]):
+                        acc = 0.0
+                        for j in range(D.shape[1]):
+                            acc += D[r, j] * K[j, i]
+                        F[3 + r, i] = h * acc
+                while ri < nrec and rec_t[ri] < t_new - tiny:
+                    x = (rec_t[ri] - t) / h
+                    for i in range(ny):
+                        v = 0.0
+                        for m in range(F.shape[0]):
+                            v += F[F.shape[0] - 1 - m, i]
+                            v *= x if m % 2 == 0 else 1.0 - x
+                        yi[i] = v + y[i]
+                    st |= rhs(rec_t[ri], yi, pp, cp, pn, active, hold, u_hold, yt, u)
+                    counters[0] += 1
+                    Y[ri, :] = yi
+                    U[ri, :] = u
+                    ri += 1
+                if st != ST_OK:
+                    return st, t, y, ri
+            t = t_new
             for i in range(ny):
                 y[i] = ynew[i]
                 fk[i] = K[ns_, i]
@@ -248,14 +291,15 @@ def rk_segment(pp, cp, pn, active, control_period, y0, t0, t1, rec_t, Y, U, rec_
                 return ST_DIVERGED, t, y, ri
             fac = 0.9 * err ** (-expo) if err > 0.0 else 5.0
             hn = h * min(5.0, max(0.2, fac))
-            if land:
+            at_record = ri < nrec and abs(rec_t[ri] - t) <= tiny and t1 - t > tiny
+            if land or at_record:
                 resample = False
                 if hold and abs(t - (t0 + nsample * control_period)) <= tiny:
                     nsample += 1
                     if active and not control_law(cp, pn, t, y[:n], y[n : 2 * n], u_hold):
                         return ST_LAW_SINGULAR, t, y, ri
                     resample = True
-                if ri < nrec and abs(rec_t[ri] - t) <= tiny and t1 - t > tiny:
+                if at_record:
                     st = rhs(t, y, pp, cp, pn, active, hold, u_hold, fk, u)
                     counters[0] += 1
                     Y[ri, :] = y
@@ -267,7 +311,7 @@ def rk_segment(pp, cp, pn, active, control_period, y0, t0, t1, rec_t, Y, U, rec_
                 if st != ST_OK:
                     return st, t, y, ri
                 # keep the step the error estimate allowed before the breakpoint cut it
-                if err < 1.0:
+                if land and err < 1.0:
                     hn = max(hn, h_prop)
             h = min(hn, hmax)
         else:
