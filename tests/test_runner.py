@@ -1,0 +1,179 @@
+"""Running studies: the store, resume after a kill, identical results across engines."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+
+import numpy as np
+import pandas as pd
+import pyarrow.parquet as pq
+import pytest
+from typer.testing import CliRunner
+
+from srfm_cli.cli import app
+from srfm_cli.runner import run_study
+from srfm_cli.store import StudyStore
+from srfm_cli.study import load_study
+
+from .test_study import TINY
+
+TIMING = ["wall_s"]
+
+
+def tiny_study(tmp_path, extra="", name="tiny"):
+    p = tmp_path / f"{name}.toml"
+    p.write_text(textwrap.dedent(TINY.replace('name = "tiny"', f'name = "{name}"') + extra))
+    return p
+
+
+def stored_frame(folder):
+    runs = pd.read_parquet(folder / "runs.parquet").drop(columns=TIMING).sort_values("run_id").reset_index(drop=True)
+    ts = {p.stem: pd.read_parquet(p) for p in sorted((folder / "timeseries").glob("*.parquet"))}
+    return runs, ts
+
+
+def test_run_writes_a_complete_store(tmp_path):
+    study = load_study(tiny_study(tmp_path))
+    report = run_study(study, tmp_path / "results", jobs=1, progress=False)
+    assert report.total == 6 and report.computed == 6 and report.statuses == {"ok": 6}
+    folder = tmp_path / "results" / "tiny"
+    assert (folder / "study.toml").read_text() == study.text
+    resolved = json.loads((folder / "resolved.json").read_text())
+    assert resolved["version"] and [r["run_id"] for r in resolved["runs"]] == [r.run_id for r in study.runs]
+    runs = pd.read_parquet(folder / "runs.parquet")
+    assert list(runs.run_id) == [r.run_id for r in study.runs]
+    for col in ("controller", "kind", "delta", "status", "error", "config_json", "version",
+                "e_xb_max", "audit_energy", "wall_s"):
+        assert col in runs.columns
+    ts = pd.read_parquet(folder / "timeseries" / f"{study.runs[0].run_id}.parquet")
+    for col in ("run_id", "t", "xb", "d2_2", "xb_dot", "xe", "xe_rigid", "xe_d", "e_xb", "e_xe_actual",
+                "u1_tip", "Fx", "tau_2"):
+        assert col in ts.columns
+    assert (ts.run_id == study.runs[0].run_id).all()
+    # a second run keeps everything: nothing is computed again
+    again = run_study(study, tmp_path / "results", jobs=1, progress=False)
+    assert again.computed == 0 and again.skipped == 6
+
+
+def test_failed_runs_are_stored_with_reason_and_the_study_goes_on(tmp_path):
+    extra = "\n[sweep]\n'scenario.goal_end_effector' = [[3.9, 1.9], [9.0, 0.0]]\n"
+    study = load_study(tiny_study(tmp_path, extra))
+    cli = CliRunner()
+    result = cli.invoke(app, ["run", str(tmp_path / "tiny.toml"), "--results", str(tmp_path / "r"), "-q", "-j", "1"])
+    assert result.exit_code == 1  # some runs failed
+    runs = pd.read_parquet(tmp_path / "r" / "tiny" / "runs.parquet")
+    assert len(runs) == len(study.runs) == 12
+    bad = runs[runs.status != "ok"]
+    assert len(bad) == 6 and (bad.status == "failed").all()
+    assert bad.error.str.contains("out of reach").all()
+    assert (runs.status == "ok").sum() == 6
+
+
+def test_killed_study_resumes_without_recomputing(tmp_path):
+    extra = "\n[sweep]\n'impact.mass' = [1.0, 1.5, 2.0, 2.5]\n"  # 24 runs of ~0.1 s
+    path = tiny_study(tmp_path, extra)
+    results = tmp_path / "results"
+    env = {**os.environ, "SRFM_RESULTS": str(results)}
+    proc = subprocess.Popen([sys.executable, "-m", "srfm_cli", "run", str(path), "--jobs", "1", "-q"],
+                            env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+    summaries = results / "tiny" / "runs"
+    deadline = time.time() + 120
+    while time.time() < deadline and (not summaries.is_dir() or len(list(summaries.glob("*.json"))) < 3):
+        time.sleep(0.02)
+    os.killpg(proc.pid, signal.SIGKILL)
+    proc.wait()
+    before = {p.name: p.stat().st_mtime_ns for p in summaries.glob("*.json")}
+    assert 3 <= len(before) < 24, "the kill must land mid-study"
+    study = load_study(path)
+    report = run_study(study, results, jobs=1, progress=False)
+    assert report.skipped == len(before) and report.computed == 24 - len(before)
+    after = {p.name: p.stat().st_mtime_ns for p in summaries.glob("*.json")}
+    assert all(after[name] == mtime for name, mtime in before.items())  # none computed twice
+    assert len(after) == 24
+    for p in (results / "tiny" / "timeseries").glob("*.parquet"):
+        pq.read_table(p)  # every file readable
+    assert not list((results / "tiny").rglob("*.tmp"))
+    assert len(pd.read_parquet(results / "tiny" / "runs.parquet")) == 24
+
+
+def test_force_recomputes(tmp_path):
+    study = load_study(tiny_study(tmp_path))
+    run_study(study, tmp_path / "r", jobs=1, progress=False)
+    report = run_study(study, tmp_path / "r", jobs=1, force=True, progress=False)
+    assert report.computed == 6 and report.skipped == 0
+
+
+@pytest.mark.slow
+def test_results_identical_across_jobs_and_backends(tmp_path):
+    from dask.distributed import Client, LocalCluster
+
+    study = load_study(tiny_study(tmp_path))
+    run_study(study, tmp_path / "one", jobs=1, progress=False)
+    run_study(study, tmp_path / "two", jobs=2, progress=False)
+    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cluster:
+        run_study(study, tmp_path / "dask", backend="dask", scheduler=cluster.scheduler_address, progress=False)
+    base_runs, base_ts = stored_frame(tmp_path / "one" / "tiny")
+    for other in ("two", "dask"):
+        runs, ts = stored_frame(tmp_path / other / "tiny")
+        pd.testing.assert_frame_equal(runs, base_runs)
+        assert ts.keys() == base_ts.keys()
+        for rid in ts:
+            pd.testing.assert_frame_equal(ts[rid], base_ts[rid], check_exact=True)
+
+
+def test_dask_backend_needs_a_scheduler(tmp_path):
+    cli = CliRunner()
+    result = cli.invoke(app, ["run", str(tiny_study(tmp_path)), "--backend", "dask", "--results", str(tmp_path / "r")])
+    assert result.exit_code == 2
+    assert "--backend dask needs --scheduler" in result.stderr
+
+
+def test_store_opens_without_srfm(tmp_path):
+    study = load_study(tiny_study(tmp_path))
+    run_study(study, tmp_path / "r", jobs=1, progress=False)
+    folder = tmp_path / "r" / "tiny"
+    script = textwrap.dedent(f"""
+        import sys
+        import duckdb, pandas as pd, pyarrow.dataset as ds
+        folder = {str(folder)!r}
+        runs = pd.read_parquet(folder + "/runs.parquet")
+        data = ds.dataset(folder + "/timeseries", format="parquet")
+        table = data.to_table(columns=["run_id", "t", "e_xb"], filter=ds.field("t") >= 1.5)
+        con = duckdb.connect()
+        q = con.execute(
+            "SELECT r.controller, max(abs(t.e_xb)) AS m FROM read_parquet(?) t "
+            "JOIN read_parquet(?) r USING (run_id) WHERE t.t >= 1.1 GROUP BY r.controller ORDER BY 1",
+            [folder + "/timeseries/*.parquet", folder + "/runs.parquet"]).fetchall()
+        assert "srfm_cli" not in sys.modules
+        print(len(runs), table.num_rows, q)
+    """)
+    out = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, check=True).stdout
+    n_runs, n_rows, rest = out.split(" ", 2)
+    assert int(n_runs) == 6
+    assert int(n_rows) == 6 * 51  # t = 1.50 .. 2.00 every 0.01 s
+    # DuckDB's per-controller maxima equal the run index's metric (same window, t >= t_impact + blackout)
+    runs = pd.read_parquet(folder / "runs.parquet")
+    for controller, m in eval(rest):
+        assert np.isclose(m, runs.loc[runs.controller == controller, "e_xb_max"].max(), rtol=1e-12)
+
+
+def test_list_shows_studies(tmp_path):
+    study = load_study(tiny_study(tmp_path))
+    run_study(study, tmp_path / "r", jobs=1, progress=False)
+    result = CliRunner().invoke(app, ["list", "--results", str(tmp_path / "r")])
+    assert result.exit_code == 0
+    line = next(line for line in result.output.splitlines() if line.startswith("tiny"))
+    assert line.split()[:3] == ["tiny", "6", "6"]
+    empty = CliRunner().invoke(app, ["list", "--results", str(tmp_path / "none")])
+    assert "no studies" in empty.output
+
+
+def test_store_reader_errors_are_clear(tmp_path):
+    from srfm_cli.errors import StoreError
+
+    with pytest.raises(StoreError, match="not a study folder"):
+        StudyStore(tmp_path).runs()
