@@ -184,3 +184,39 @@ def list_(results: ResultsOpt = None):
         counts = df["status"].value_counts().to_dict() if len(df) else {}
         text = ", ".join(f"{n} {s}" for s, n in sorted(counts.items()))
         typer.echo(f"{folder.name:<24} {len(df):>6}  {text}")
+
+
+@app.command()
+def report(
+    study_dirs: Annotated[list[Path] | None, typer.Argument(help="Study folders (default: every study).",
+                                                           show_default=False)] = None,
+    results: ResultsOpt = None,
+    quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress output.")] = False,
+):
+    """Draw figures and tables from the results store into <study>/report/.
+
+    Example: srfm report            (every study under ./results)
+             srfm report results/uncertainty
+    """
+    from .report import write_report
+    from .store import list_studies, results_root
+
+    if study_dirs:
+        folders = list(study_dirs)
+    else:
+        root = results_root(results)
+        folders = list_studies(root)
+        if not folders:
+            _fail(f"no studies in {root} (run `srfm run STUDY.toml` first, or give --results)")
+    code = 0
+    for folder in folders:
+        try:
+            res = write_report(folder, progress=not quiet)
+        except SrfmError as exc:
+            _fail(exc)
+        typer.echo(f"{folder}: report in {res.folder / 'report.md'} ({res.ok_runs} ok runs, "
+                   f"{res.failed_runs} failed or diverged; {len(res.files)} files)")
+        if res.message:
+            typer.echo(f"srfm: {res.message}", err=True)
+            code = 1
+    raise typer.Exit(code)
