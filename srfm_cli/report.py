@@ -68,9 +68,7 @@ class ReportResult:
 
 # ---------------------------------------------------------------- reading
 def _load_runs(store: StudyStore) -> tuple[pd.DataFrame, list[str]]:
-    import pyarrow.parquet as pq
-
-    names = pq.read_schema(store.runs_path).names
+    names = store.runs_columns()
     sweep_keys = [c for c in names if "." in c and c.split(".")[0] in ("robot", "scenario", "impact", "controllers")]
     runs = store.runs([*RUN_COLUMNS, *sweep_keys])
     if runs.empty:
@@ -78,6 +76,8 @@ def _load_runs(store: StudyStore) -> tuple[pd.DataFrame, list[str]]:
     for col in RUN_COLUMNS:
         if col not in runs.columns:
             runs[col] = np.nan
+    for key in sweep_keys:  # list-valued settings (pairs) as their TOML text, so they group and print
+        runs[key] = runs[key].map(lambda v: f"[{', '.join(f'{x:g}' for x in v)}]" if np.ndim(v) else v)
     cfg = runs["config_json"].map(json.loads)
     runs["t_resume"] = cfg.map(lambda c: c["impact"]["t"] + c["impact"]["duration"] if c["impact"]["enabled"] else 0.0)
     runs["t_impact"] = cfg.map(lambda c: c["impact"]["t"] if c["impact"]["enabled"] else np.nan)

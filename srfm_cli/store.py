@@ -150,6 +150,15 @@ class StudyStore:
     def exists(self) -> bool:
         return self.runs_path.exists()
 
+    def runs_columns(self) -> list[str]:
+        """Column names of the run index (reads only its schema)."""
+        if not self.runs_path.exists():
+            raise StoreError(f"{self.folder}: not a study folder (no {RUNS_FILE}); run `srfm run STUDY.toml` first")
+        try:
+            return pq.read_schema(self.runs_path).names
+        except Exception as exc:  # noqa: BLE001
+            raise StoreError(f"{self.runs_path}: unreadable run index ({exc})") from None
+
     def runs(self, columns: list[str] | None = None) -> pd.DataFrame:
         """The run index (only ``columns`` if given)."""
         if not self.runs_path.exists():
