@@ -52,7 +52,8 @@ def simulate(
     """
     from .controllers import make_controller
     from .params import ScenarioParams
-    from .simulate import RunConfig, simulate as run_one
+    from .simulate import RunConfig
+    from .simulate import simulate as run_one
 
     try:
         params = {"control_period": control_period}

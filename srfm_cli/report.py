@@ -208,6 +208,7 @@ def paper_table(runs: pd.DataFrame, summary: pd.DataFrame, samples: pd.DataFrame
             if ch.column not in PAPER:
                 continue
             pa, pb = PAPER[ch.column]
+            notes = [f"{r.controller}: {r.status} ({r.error})" for r in (ra, rb) if r.status != "ok"]
             row = {"pair": f"{a} / {b}", "channel": ch.column, "unit": ch.unit,
                    "paper NMPC-LQR": pa, "paper SMC-LQR": pb}
             for label, r in (("NMPC", ra), ("SMC", rb)):
@@ -215,6 +216,7 @@ def paper_table(runs: pd.DataFrame, summary: pd.DataFrame, samples: pd.DataFrame
                             & (summary.delta == r.delta)]
                 row[f"{label} median"] = float(s["median"].iloc[0]) if len(s) else np.nan
                 row[f"{label} tail max"] = float(tail.get((r.run_id, ch.column), np.nan) * ch.scale)
+            row["note"] = "; ".join(notes)
             rows.append(row)
     return pd.DataFrame(rows)
 

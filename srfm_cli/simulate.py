@@ -19,8 +19,8 @@ from scipy.integrate import solve_ivp
 
 from . import integrator as ig
 from .controllers import Controller, Design
-from .controllers.layout import size as controller_size
 from .controllers.laws import control_law
+from .controllers.layout import size as controller_size
 from .controllers.nmpc_lqr import NmpcLqr
 from .errors import SrfmError
 from .metrics import channel_metrics, energy_residual
@@ -238,6 +238,20 @@ def _simulate(config: RunConfig, wall0: float) -> RunResult:
     else:
         t_resume = 0.0
         segments = [_Segment(0.0, sc.t_end, plant_pre, nominal_pre)]
+
+    update = getattr(ctrl, "lqr_update", 0.0) if ctrl.lqr_enabled else 0.0
+    if update > 0:  # reschedule the LQR gain along the motion: split the controlled segments
+        split = []
+        for seg in segments:
+            edges = [seg.t0]
+            if seg.nominal is not None:
+                k_ = 1
+                while seg.t0 + k_ * update < seg.t1 - 1e-9:
+                    edges.append(seg.t0 + k_ * update)
+                    k_ += 1
+            edges.append(seg.t1)
+            split += [_Segment(a, b, seg.plant, seg.nominal) for a, b in zip(edges[:-1], edges[1:], strict=True)]
+        segments = split
 
     y = np.r_[q0, qd0, np.zeros(ig.NAUX)]
     counters = np.zeros(3, dtype=np.int64)

@@ -1,4 +1,5 @@
 import numpy as np
+
 from srfm_cli.model.robot import inverse_kinematics
 from srfm_cli.params import RobotParams
 

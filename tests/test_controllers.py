@@ -16,8 +16,27 @@ from srfm_cli.trajectory import evaluate, pack_quintic
 from .helpers import random_state
 
 
-def _design(model, q, sc=ScenarioParams()):
+def _design(model, q):
+    sc = ScenarioParams()
     return Design(model, q, pack_quintic(sc.start_task(), sc.goal_task(), *sc.move))
+
+
+def _nmpc_cost(s, pd, pd1, pd2, Ts, Qp, Rp):
+    """Cost of eq 64 with the Taylor prediction of eq 61, its gradient and Hessian."""
+
+    def e_next(tau):
+        pdd = s.Minv @ (tau - s.Cp)
+        return (s.ps - pd) + Ts * (s.ps_dot - pd1) + 0.5 * Ts**2 * (pdd - pd2)
+
+    def cost(tau):
+        e = e_next(tau)
+        return 0.5 * Qp * e @ e + 0.5 * Rp * tau @ tau
+
+    def grad(tau):
+        return 0.5 * Ts**2 * Qp * s.Minv.T @ e_next(tau) + Rp * tau
+
+    H = 0.25 * Ts**4 * Qp * s.Minv.T @ s.Minv + Rp * np.eye(5)
+    return cost, grad, lambda tau: H
 
 
 @pytest.mark.parametrize("slow", ["rigid", "coupled"])
@@ -32,20 +51,8 @@ def test_nmpc_closed_form_equals_numerical_minimiser(rng, slow):
         u = ctrl.input(design, t, q, qd)
         s = slow_model(model, q, qd, slow)
         pd, pd1, pd2 = (a[0] for a in evaluate(design.trajectory, [t]))
-        Ts, Qp, Rp = ctrl.horizon, ctrl.qp, ctrl.rp
-
-        def cost(tau):
-            pdd = s.Minv @ (tau - s.Cp)
-            e_next = (s.ps - pd) + Ts * (s.ps_dot - pd1) + 0.5 * Ts**2 * (pdd - pd2)
-            return 0.5 * Qp * e_next @ e_next + 0.5 * Rp * tau @ tau
-
-        def grad(tau):
-            pdd = s.Minv @ (tau - s.Cp)
-            e_next = (s.ps - pd) + Ts * (s.ps_dot - pd1) + 0.5 * Ts**2 * (pdd - pd2)
-            return 0.5 * Ts**2 * Qp * s.Minv.T @ e_next + Rp * tau
-
-        hess = 0.25 * Ts**4 * Qp * s.Minv.T @ s.Minv + Rp * np.eye(5)
-        res = minimize(cost, np.zeros(5), jac=grad, hess=lambda tau: hess, method="trust-exact",
+        cost, grad, hess = _nmpc_cost(s, pd, pd1, pd2, ctrl.horizon, ctrl.qp, ctrl.rp)
+        res = minimize(cost, np.zeros(5), jac=grad, hess=hess, method="trust-exact",
                        options={"gtol": 1e-13})
         assert np.max(np.abs(u - res.x)) <= 1e-8 * np.max(np.abs(res.x)), (u, res.x)
 

@@ -109,7 +109,7 @@ def test_force_recomputes(tmp_path):
 
 @pytest.mark.slow
 def test_results_identical_across_jobs_and_backends(tmp_path):
-    from dask.distributed import Client, LocalCluster
+    from dask.distributed import LocalCluster
 
     study = load_study(tiny_study(tmp_path))
     run_study(study, tmp_path / "one", jobs=1, progress=False)

@@ -149,3 +149,19 @@ def test_failures_are_statuses_not_exceptions():
     loose = run("none", scenario=ScenarioParams(divergence_bound=0.3))
     assert loose.status == "diverged" and "divergence" in loose.reason
     assert loose.timeseries.t.iloc[-1] < 20.0  # what was recorded up to the divergence is kept
+
+
+def test_lqr_rescheduling_changes_the_gain_only_after_the_first_update():
+    sc = ScenarioParams(t_end=1.0, method="radau", move=(0.0, 1.0))
+    imp = ImpactParams(enabled=False)
+    fixed = run("smc_lqr", scenario=sc, impact=imp, slow_model="rigid")
+    moving = run("smc_lqr", scenario=sc, impact=imp, slow_model="rigid", lqr_update=0.5)
+    assert fixed.status == moving.status == "ok"
+    a, b = fixed.timeseries, moving.timeseries
+    early, late = a.t < 0.5 - 1e-9, a.t > 0.5 + 1e-9
+    # before the update the runs differ only by the integrator's step pattern (the segment ends
+    # at 0.5 s in one of them); after it the new gain changes the input far beyond that
+    d_early = np.max(np.abs(a.loc[early, "tau_1"].to_numpy() - b.loc[early, "tau_1"].to_numpy()))
+    d_late = np.max(np.abs(a.loc[late, "tau_1"].to_numpy() - b.loc[late, "tau_1"].to_numpy()))
+    assert d_early < 1e-4 * np.max(np.abs(a["tau_1"]))
+    assert d_late > 100 * d_early

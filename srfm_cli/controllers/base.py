@@ -106,7 +106,7 @@ def _limits(sat) -> np.ndarray:
 
 def make_controller(kind: str, **params) -> Controller:
     """Build a registered controller; unknown kinds or parameters raise ParameterError."""
-    from . import none, nmpc_lqr, pd, smc_lqr  # noqa: F401  (registration)
+    from . import nmpc_lqr, none, pd, smc_lqr  # noqa: F401  (registration)
 
     if kind not in REGISTRY:
         raise ParameterError(f"kind: expected one of {sorted(REGISTRY)}, got {kind!r}")

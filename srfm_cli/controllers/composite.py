@@ -39,6 +39,9 @@ class Composite(Controller):
     lqr : bool  Fast LQR part on or off
     lqr_q_deflection, lqr_q_rate : float  LQR state weights on fs1 and fs2 (Table 3: 1e4, 100)
     lqr_r_base, lqr_r_joint : float  LQR input weights on [Fx, Fy, tau_b] and [tau_1, tau_2] (0.1, 1.0)
+    lqr_update : float  Period [s] at which the LQR gain is recomputed at the current
+        configuration along the motion; 0 (default): only at the start and when control
+        resumes after the blackout (DESIGN 5). Zero-order-hold samples restart at each update.
     """
 
     slow_model: str = "coupled"
@@ -47,6 +50,7 @@ class Composite(Controller):
     lqr_q_rate: float = 100.0
     lqr_r_base: float = 0.1
     lqr_r_joint: float = 1.0
+    lqr_update: float = 0.0
 
     def _validate(self) -> None:
         if self.slow_model not in SLOW_MODELS:
@@ -56,6 +60,8 @@ class Composite(Controller):
         for name in ("lqr_q_deflection", "lqr_q_rate", "lqr_r_base", "lqr_r_joint"):
             if not getattr(self, name) > 0:
                 raise ParameterError(f"{name}: expected a positive weight, got {getattr(self, name)!r}")
+        if not self.lqr_update >= 0:
+            raise ParameterError(f"lqr_update: expected a non-negative period [s], got {self.lqr_update!r}")
         self._validate_slow()
 
     def _validate_slow(self) -> None:

@@ -12,14 +12,7 @@ import numpy as np
 from numba import njit
 
 from ..model.linalg import lu_solve_inplace, symmetric_eig_extremes
-from ..model import kernel as km
-from ..model.taskspace import (
-    effective_rigid,
-    quasi_steady_from_rigid,
-    rigid_dynamics,
-    rigid_kinematics,
-    task_space_form,
-)
+from ..model.taskspace import quasi_steady_from_rigid, rigid_dynamics, slow_task_model, task_space_form
 from ..trajectory import quintic
 from . import layout as L
 
@@ -169,30 +162,7 @@ def control_law(cp, p_nom, t, q, qd, u):
     cr = np.empty(n)
     if need_rigid:
         rigid_dynamics(p_nom, q, qd, Hr, cr)
-    JR = np.empty((5, 5))
-    kap = np.empty(5)
-    ps = np.empty(5)
-    psd = np.empty(5)
-    rigid_kinematics(p_nom, q, qd, JR, kap, ps, psd)
-    Heff = np.empty((5, 5))
-    ceff = np.empty(5)
-    ok = True
-    if coupled:
-        H = np.empty((n, n))
-        c = np.empty(n)
-        f = np.empty(n)
-        km.mass_bias(p_nom, q, qd, H, c)
-        km.elastic_forces(p_nom, q, qd, f)
-        ok = effective_rigid(H, c, f, Heff, ceff)
-    else:
-        for i in range(5):
-            ceff[i] = cr[i]
-            for j in range(5):
-                Heff[i, j] = Hr[i, j]
-    M = np.empty((5, 5))
-    Minv = np.empty((5, 5))
-    Cp = np.empty(5)
-    ok = task_space_form(Heff, ceff, JR, kap, M, Minv, Cp) and ok
+    ok, M, Minv, Cp, JR, kap, ps, psd = slow_task_model(p_nom, q, qd, coupled, Hr, cr)
     if not ok:
         u[:] = 0.0
         return False

@@ -10,7 +10,7 @@ K_jj = EI (beta_j / L)^4 L.
 
 from __future__ import annotations
 
-from functools import lru_cache
+from functools import cache, lru_cache
 
 import numpy as np
 from scipy.optimize import brentq
@@ -21,7 +21,7 @@ from scipy.optimize import brentq
 QUADRATURE_POINTS = 64
 
 
-@lru_cache(maxsize=None)
+@cache
 def cantilever_roots(n: int) -> tuple[float, ...]:
     """The first ``n`` roots beta_j of 1 + cosh(beta) cos(beta) = 0 [-]."""
     f = lambda b: 1.0 + np.cosh(b) * np.cos(b)  # noqa: E731

@@ -11,7 +11,7 @@ import numpy as np
 from ..errors import KinematicsError, ParameterError
 from ..params import RobotParams
 from . import kernel as k
-from .modes import beam_basis, beam_gram, cantilever_roots, mode_shapes, modal_stiffness
+from .modes import beam_basis, beam_gram, cantilever_roots, modal_stiffness, mode_shapes
 
 RIGID_NAMES = ("xb", "yb", "theta0", "theta1", "theta2")
 TASK_NAMES = ("xb", "yb", "theta0", "xe", "ye")

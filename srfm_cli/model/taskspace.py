@@ -132,24 +132,26 @@ def effective_rigid(H, c, f, Heff, ceff):
 
 
 @njit(cache=True)
-def _slow_model(p, q, qd, coupled):
+def slow_task_model(p, q, qd, coupled, Hr, cr):
+    """The slow model in task space at (q, q'): (ok, M, M^-1, C p_s', J_R, (dJ_R/dt) q_R',
+    p_s_bar, p_s_bar'). ``Hr, cr`` are the rigid dynamics (:func:`rigid_dynamics`), used when
+    not ``coupled``; the coupled model evaluates the full dynamics itself."""
     n = q.shape[0]
-    H = np.empty((n, n))
-    c = np.empty(n)
     Heff = np.empty((5, 5))
     ceff = np.empty(5)
     ok = True
     if coupled:
+        H = np.empty((n, n))
+        c = np.empty(n)
         f = np.empty(n)
         k.mass_bias(p, q, qd, H, c)
         k.elastic_forces(p, q, qd, f)
         ok = effective_rigid(H, c, f, Heff, ceff)
     else:
-        rigid_dynamics(p, q, qd, H, c)
         for i in range(5):
-            ceff[i] = c[i]
+            ceff[i] = cr[i]
             for j in range(5):
-                Heff[i, j] = H[i, j]
+                Heff[i, j] = Hr[i, j]
     JR = np.empty((5, 5))
     kap = np.empty(5)
     ps = np.empty(5)
@@ -158,8 +160,19 @@ def _slow_model(p, q, qd, coupled):
     M = np.empty((5, 5))
     Minv = np.empty((5, 5))
     Cp = np.empty(5)
-    ok2 = task_space_form(Heff, ceff, JR, kap, M, Minv, Cp)
-    return ok and ok2, M, Minv, Cp, ps, psd
+    ok = task_space_form(Heff, ceff, JR, kap, M, Minv, Cp) and ok
+    return ok, M, Minv, Cp, JR, kap, ps, psd
+
+
+@njit(cache=True)
+def _slow_model(p, q, qd, coupled):
+    n = q.shape[0]
+    Hr = np.empty((n, n))
+    cr = np.empty(n)
+    if not coupled:
+        rigid_dynamics(p, q, qd, Hr, cr)
+    ok, M, Minv, Cp, JR, kap, ps, psd = slow_task_model(p, q, qd, coupled, Hr, cr)
+    return ok, M, Minv, Cp, ps, psd
 
 
 @njit(cache=True)
