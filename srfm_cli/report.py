@@ -12,6 +12,7 @@ from __future__ import annotations
 import html
 import json
 import math
+import os
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -266,7 +267,10 @@ def _nominal_set(runs: pd.DataFrame) -> list:
     return out
 
 
-def timeseries_figures(store, runs, folder: Path, plt, sns) -> list[Path]:
+def timeseries_figures(store_folder: Path, runs, folder: Path) -> list[Path]:
+    """Figs. 2-5 analogues for the run of each controller nearest delta = 0."""
+    plt, sns = _setup_matplotlib()
+    store = StudyStore(store_folder)
     chosen = _nominal_set(runs)
     files = []
     data = {}
@@ -350,82 +354,115 @@ def timeseries_figures(store, runs, folder: Path, plt, sns) -> list[Path]:
 FIG_NUMBER = {"e_theta0": 6, "e_xb": 7, "e_yb": 8, "e_xe": 9, "e_ye": 10, "u1_tip": 11, "u2_tip": 12}
 
 
-def uncertainty_figures(runs, samples, summary, folder: Path, plt, sns) -> list[Path]:
-    files = []
+def uncertainty_tasks(runs, samples, summary, folder: Path) -> list:
+    """Figure tasks (function, arguments) of the uncertainty figures: one boxplot per channel
+    and the median-versus-delta figure; each task draws and saves one figure."""
     if samples.empty or runs[runs.status == "ok"].delta.nunique() < 2:
-        return files
-    from matplotlib import cbook
+        return []
+    import seaborn as sns
 
     meta = runs.set_index("run_id")[["controller", "delta"]]
     s = samples.join(meta, on="run_id")
     controllers = list(runs.controller.drop_duplicates())
     deltas = sorted(s["delta"].unique())
     colors = dict(zip(controllers, sns.color_palette("tab10", len(controllers)), strict=True))
-    groups = {key: g["abs"].to_numpy() for key, g in s.groupby(["channel", "controller", "delta"], sort=False)}
+    tasks = []
     for ch in CHANNELS:
-        ncols = min(3, len(controllers))
-        nrows = math.ceil(len(controllers) / ncols)
-        fig, axes = plt.subplots(nrows, ncols, figsize=(4.6 * ncols, 3.6 * nrows), sharey=True, squeeze=False)
-        drawn = False
-        for ax, c in zip(axes.flat, controllers, strict=False):
-            stats, pos = [], []
-            for i, d in enumerate(deltas):
-                v = groups.get((ch.column, c, d))
-                if v is None or not len(v):
-                    continue
-                st = cbook.boxplot_stats(np.maximum(v * ch.scale, FLOOR), whis=1.5)[0]
-                fl = np.sort(st["fliers"])
-                if len(fl) > 24:  # draw a spread of the outliers, always the extremes
-                    fl = fl[np.unique(np.linspace(0, len(fl) - 1, 24).round().astype(int))]
-                st["fliers"] = fl
-                stats.append(st)
-                pos.append(i)
-            if not stats:
-                ax.set_visible(False)
-                continue
-            drawn = True
-            ax.bxp(stats, positions=pos, widths=0.6, patch_artist=True, showfliers=True,
-                   boxprops={"facecolor": colors[c], "alpha": 0.75, "linewidth": 0.7},
-                   medianprops={"color": "tab:red", "linewidth": 1.2},
-                   flierprops={"marker": ".", "markersize": 2.5, "markerfacecolor": "tab:red",
-                               "markeredgecolor": "none"})
-            ax.set_yscale("log")
-            ax.set_xticks(range(len(deltas)), [f"{d:g}" for d in deltas], rotation=90, fontsize=7)
-            ax.set_title(c, fontsize=10)
-            ax.set_xlabel("delta")
-        for ax in axes.flat[len(controllers):]:
-            ax.set_visible(False)
-        if not drawn:
-            plt.close(fig)
-            continue
-        for row in axes:
-            row[0].set_ylabel(f"|{ch.column}| [{ch.unit}]")
-        n = FIG_NUMBER.get(ch.column)
-        fig.suptitle(f"{ch.label} after the blackout, per delta (plant masses and inertias x (1 + delta))"
-                     + (f" - Fig. {n} analogue" if n else "") + "\nbox: quartiles, red line: median, "
-                     "whiskers: 1.5 IQR, dots: outliers (at most 24 drawn)", fontsize=10)
-        fig.tight_layout()
-        stem = f"fig{n:02d}_box_{ch.column}" if n else f"fig{9 if 'xe' in ch.column else 10}b_box_{ch.column}"
-        files += _save(fig, folder, stem)
-        plt.close(fig)
-    # median vs delta
+        sub = s[s.channel == ch.column]
+        groups = {key: g["abs"].to_numpy() for key, g in sub.groupby(["controller", "delta"], sort=False)}
+        tasks.append((boxplot_figure, (ch, controllers, deltas, groups, colors, folder)))
     if not summary.empty:
-        fig, axes = plt.subplots(3, 3, figsize=(12, 9), sharex=True)
-        for ax, ch in zip(axes.flat, CHANNELS, strict=True):
-            sub = summary[summary.channel == ch.column]
-            for c, grp in sub.groupby("controller", sort=False):
-                med = grp.groupby("delta")["median"].median()
-                ax.semilogy(med.index, np.maximum(med.to_numpy(), FLOOR), marker="o", ms=3, lw=1, label=c)
-            ax.set_title(ch.label, fontsize=9, loc="left")
-            ax.set_ylabel(f"median |{ch.column}| [{ch.unit}]", fontsize=8)
-        for ax in axes[-1]:
-            ax.set_xlabel("delta")
-        axes[0, 0].legend(fontsize=7)
-        fig.suptitle("Median error after the blackout versus delta")
-        fig.tight_layout()
-        files += _save(fig, folder, "fig13_median_vs_delta")
+        tasks.append((median_figure, (summary, folder)))
+    return tasks
+
+
+def boxplot_figure(ch: Channel, controllers, deltas, groups, colors, folder: Path) -> list[Path]:
+    """Boxplots per delta of one channel after the blackout, one panel per controller (Figs. 6-12)."""
+    from matplotlib import cbook
+
+    plt, _ = _setup_matplotlib()
+    ncols = min(3, len(controllers))
+    nrows = math.ceil(len(controllers) / ncols)
+    fig, axes = plt.subplots(nrows, ncols, figsize=(4.6 * ncols, 3.6 * nrows), sharey=True, squeeze=False)
+    drawn = False
+    for ax, c in zip(axes.flat, controllers, strict=False):
+        stats, pos = [], []
+        for i, d in enumerate(deltas):
+            v = groups.get((c, d))
+            if v is None or not len(v):
+                continue
+            st = cbook.boxplot_stats(np.maximum(v * ch.scale, FLOOR), whis=1.5)[0]
+            fl = np.sort(st["fliers"])
+            if len(fl) > 24:  # draw a spread of the outliers, always the extremes
+                fl = fl[np.unique(np.linspace(0, len(fl) - 1, 24).round().astype(int))]
+            st["fliers"] = fl
+            stats.append(st)
+            pos.append(i)
+        if not stats:
+            ax.set_visible(False)
+            continue
+        drawn = True
+        ax.bxp(stats, positions=pos, widths=0.6, patch_artist=True, showfliers=True,
+               boxprops={"facecolor": colors[c], "alpha": 0.75, "linewidth": 0.7},
+               medianprops={"color": "tab:red", "linewidth": 1.2},
+               flierprops={"marker": ".", "markersize": 2.5, "markerfacecolor": "tab:red",
+                           "markeredgecolor": "none"})
+        ax.set_yscale("log")
+        ax.set_xticks(range(len(deltas)), [f"{d:g}" for d in deltas], rotation=90, fontsize=7)
+        ax.set_title(c, fontsize=10)
+        ax.set_xlabel("delta")
+    for ax in axes.flat[len(controllers):]:
+        ax.set_visible(False)
+    if not drawn:
         plt.close(fig)
+        return []
+    for row in axes:
+        row[0].set_ylabel(f"|{ch.column}| [{ch.unit}]")
+    n = FIG_NUMBER.get(ch.column)
+    fig.suptitle(f"{ch.label} after the blackout, per delta (plant masses and inertias x (1 + delta))"
+                 + (f" - Fig. {n} analogue" if n else "") + "\nbox: quartiles, red line: median, "
+                 "whiskers: 1.5 IQR, dots: outliers (at most 24 drawn)", fontsize=10)
+    # fixed margins: tight_layout would draw every figure once more just to measure its labels
+    h = fig.get_figheight()
+    fig.subplots_adjust(left=0.75 / fig.get_figwidth(), right=0.98, bottom=0.85 / h, top=1 - 0.75 / h,
+                        wspace=0.06, hspace=0.45)
+    stem = f"fig{n:02d}_box_{ch.column}" if n else f"fig{9 if 'xe' in ch.column else 10}b_box_{ch.column}"
+    files = _save(fig, folder, stem)
+    plt.close(fig)
     return files
+
+
+def median_figure(summary: pd.DataFrame, folder: Path) -> list[Path]:
+    """Median error after the blackout versus delta, per controller and channel."""
+    plt, _ = _setup_matplotlib()
+    fig, axes = plt.subplots(3, 3, figsize=(12, 9), sharex=True)
+    for ax, ch in zip(axes.flat, CHANNELS, strict=True):
+        sub = summary[summary.channel == ch.column]
+        for c, grp in sub.groupby("controller", sort=False):
+            med = grp.groupby("delta")["median"].median()
+            ax.semilogy(med.index, np.maximum(med.to_numpy(), FLOOR), marker="o", ms=3, lw=1, label=c)
+        ax.set_title(ch.label, fontsize=9, loc="left")
+        ax.set_ylabel(f"median |{ch.column}| [{ch.unit}]", fontsize=8)
+    for ax in axes[-1]:
+        ax.set_xlabel("delta")
+    axes[0, 0].legend(fontsize=7)
+    fig.suptitle("Median error after the blackout versus delta")
+    fig.tight_layout()
+    files = _save(fig, folder, "fig13_median_vs_delta")
+    plt.close(fig)
+    return files
+
+
+def _draw(tasks: list, jobs: int) -> list[Path]:
+    """Run figure tasks, in worker processes when there are several cores (each figure is
+    independent; matplotlib's drawing is single-threaded Python)."""
+    if jobs > 1 and len(tasks) > 1:
+        from joblib import Parallel, delayed
+
+        results = Parallel(n_jobs=min(jobs, len(tasks)), backend="loky")(delayed(f)(*a) for f, a in tasks)
+    else:
+        results = [f(*a) for f, a in tasks]
+    return [p for r in results for p in r]
 
 
 # ---------------------------------------------------------------- documents
@@ -433,8 +470,9 @@ def _md_image(rel: str, title: str) -> str:
     return f"![{title}]({rel})\n"
 
 
-def write_report(study_folder: str | Path, progress: bool = False) -> ReportResult:
-    """Draw every figure and table of one study folder; returns what was written."""
+def write_report(study_folder: str | Path, progress: bool = False, jobs: int = 0) -> ReportResult:
+    """Draw every figure and table of one study folder; returns what was written.
+    ``jobs``: processes drawing figures (0: every core)."""
     store = StudyStore(study_folder)
     runs, sweep_keys = _load_runs(store)
     out = store.folder / "report"
@@ -448,8 +486,6 @@ def write_report(study_folder: str | Path, progress: bool = False) -> ReportResu
     files += _write_table(failed, tabs, "failed_runs")
     samples = _samples(store, runs, progress)
     summary = summary_table(runs, samples, sweep_keys)
-    plt, sns = _setup_matplotlib()
-    figure_files: list[Path] = []
     if not summary.empty:
         files += _write_table(summary, tabs, "summary")
         files += _write_table(inputs_table(runs, sweep_keys), tabs, "inputs")
@@ -461,8 +497,8 @@ def write_report(study_folder: str | Path, progress: bool = False) -> ReportResu
             files += _write_table(ptab, tabs, "paper")
     else:
         comp = ptab = pd.DataFrame()
-    figure_files += timeseries_figures(store, runs, figs, plt, sns)
-    figure_files += uncertainty_figures(runs, samples, summary, figs, plt, sns)
+    tasks = [(timeseries_figures, (store.folder, runs, figs)), *uncertainty_tasks(runs, samples, summary, figs)]
+    figure_files = _draw(tasks, jobs if jobs else (os.cpu_count() or 1))
     files += figure_files
 
     title = store.folder.name
