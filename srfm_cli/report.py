@@ -339,7 +339,13 @@ def timeseries_figures(store_folder: Path, runs, folder: Path) -> list[Path]:
             ts = data[r.run_id]
             ax.plot(ts.t, ts[u], color=palette[r.controller], lw=0.8, label=label(r))
             peak = max(peak, float(np.nanmax(np.abs(ts[u]))) if len(ts) else 1.0)
-        ax.set_yscale("symlog", linthresh=max(1e-3, 1e-4 * peak))
+        # linear within +-lt (a power of ten), decades beyond; ticks only at 0 and the decades
+        lt = 10.0 ** math.floor(math.log10(max(1e-3, 1e-4 * peak)))
+        ax.set_yscale("symlog", linthresh=lt, linscale=0.6)
+        decades = [lt * 10.0**k for k in range(1, int(math.ceil(math.log10(peak / lt))) + 1)]
+        step = max(1, math.ceil(len(decades) / 4))
+        decades = decades[::step]
+        ax.set_yticks([-d for d in reversed(decades)] + [0.0] + decades)
         _mark_impact(ax, chosen[0])
         ax.set_ylabel(f"{u} [{unit}]")
     axes[0].legend(fontsize=7, loc="best", ncol=2)
