@@ -40,7 +40,9 @@ def main(
 def simulate(
     controller: Annotated[str, typer.Argument(help="Controller kind: nmpc_lqr, smc_lqr, pd or none.")] = "nmpc_lqr",
     slow_model: Annotated[str, typer.Option(help="Slow model the law inverts: coupled or rigid.")] = "coupled",
-    lqr: Annotated[bool, typer.Option("--lqr/--no-lqr", help="Fast LQR part on or off (off here: with the coupled slow model the composites are unstable, README).")] = False,
+    lqr: Annotated[bool, typer.Option("--lqr/--no-lqr", help=(
+        "Fast LQR part on or off (off here: with the coupled slow model the composites are unstable, README)."
+    ))] = False,
     delta: Annotated[float, typer.Option(help="Mass/inertia uncertainty of the plant, m -> (1 + delta) m.")] = 0.0,
     t_end: Annotated[float, typer.Option(help="Simulated time, s.")] = 20.0,
     method: Annotated[str, typer.Option(help="Integrator: dop853, dopri5 or radau (stiff loops).")] = "dop853",

@@ -14,7 +14,8 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from .controllers.laws import control_law
+from .controllers import layout as L
+from .controllers.laws import control_law, control_law_hc
 from .model import kernel as k
 
 NAUX = 5
@@ -47,21 +48,42 @@ def rhs(t, y, pp, cp, pn, active, hold, u_hold, dy, u):
     n = (y.shape[0] - NAUX) // 2
     q = y[:n]
     qd = y[n : 2 * n]
-    if active:
-        if hold:
-            for i in range(5):
-                u[i] = u_hold[i]
-        else:
-            if not control_law(cp, pn, t, q, qd, u):
-                return ST_LAW_SINGULAR
-    else:
-        u[:] = 0.0
-    tau = np.zeros(n)
-    for i in range(5):
-        tau[i] = u[i]
     qdd = np.empty(n)
-    if not k.accel(pp, q, qd, tau, qdd):
-        return ST_INERTIA
+    if active and not hold and cp[L.CP_SHARE] != 0.0:
+        # one evaluation of the dynamics serves law and plant (mass-linearity, see simulate)
+        Hn = np.empty((n, n))
+        cn = np.empty(n)
+        Ho = np.empty((n, n))
+        co = np.empty(n)
+        fn = np.empty(n)
+        k.mass_bias_object(pn, q, qd, Hn, cn, Ho, co)
+        k.elastic_forces(pn, q, qd, fn)
+        if not control_law_hc(cp, pn, t, q, qd, u, Hn, cn, fn, True):
+            return ST_LAW_SINGULAR
+        sc = pp[k.P_MB] / pn[k.P_MB]
+        fp = np.empty(n)
+        k.elastic_forces(pp, q, qd, fp)
+        rhs_ = np.empty(n)
+        for i in range(n):
+            rhs_[i] = (u[i] if i < 5 else 0.0) - (sc * cn[i] - (sc - 1.0) * co[i]) - fp[i]
+            for j in range(n):
+                Hn[i, j] = sc * Hn[i, j] - (sc - 1.0) * Ho[i, j]
+        if not k.cholesky_solve(Hn, rhs_, qdd):
+            return ST_INERTIA
+    else:
+        if active:
+            if hold:
+                for i in range(5):
+                    u[i] = u_hold[i]
+            elif not control_law(cp, pn, t, q, qd, u):
+                return ST_LAW_SINGULAR
+        else:
+            u[:] = 0.0
+        tau = np.zeros(n)
+        for i in range(5):
+            tau[i] = u[i]
+        if not k.accel(pp, q, qd, tau, qdd):
+            return ST_INERTIA
     for i in range(n):
         dy[i] = qd[i]
         dy[n + i] = qdd[i]

@@ -19,6 +19,7 @@ from scipy.integrate import solve_ivp
 
 from . import integrator as ig
 from .controllers import Controller, Design
+from .controllers import layout as L
 from .controllers.laws import control_law
 from .controllers.layout import size as controller_size
 from .controllers.nmpc_lqr import NmpcLqr
@@ -65,6 +66,23 @@ class _Segment:
     t1: float
     plant: Model
     nominal: Model | None  # None: no control (blackout)
+    object: tuple[float, float] | None = None  # (mo, Io) carried by the payload after capture
+
+
+def _mass_linear(pp: np.ndarray, pn: np.ndarray, y: np.ndarray, n: int) -> bool:
+    """Whether the plant is the nominal robot scaled by s = mb_plant / mb_nominal plus the
+    object, checked on H and c at the current state: then one dynamics evaluation per
+    right-hand side serves both the coupled control law and the plant."""
+    q, qd = y[:n].copy(), y[n : 2 * n].copy()
+    Hp, cp_ = np.empty((n, n)), np.empty(n)
+    k.mass_bias(pp, q, qd, Hp, cp_)
+    Hn, cn, Ho, co = np.empty((n, n)), np.empty(n), np.empty((n, n)), np.empty(n)
+    k.mass_bias_object(pn, q, qd, Hn, cn, Ho, co)
+    s = pp[k.P_MB] / pn[k.P_MB]
+    H = s * Hn - (s - 1.0) * Ho
+    c = s * cn - (s - 1.0) * co
+    scale = np.max(np.abs(Hp))
+    return bool(np.max(np.abs(H - Hp)) <= 1e-12 * scale and np.max(np.abs(c - cp_)) <= 1e-12 * max(scale, 1.0))
 
 
 def _status_of(code: int) -> str:
@@ -234,7 +252,7 @@ def _simulate(config: RunConfig, wall0: float) -> RunResult:
         t_resume = min(imp.t + imp.duration, sc.t_end)
         segments = [_Segment(0.0, imp.t, plant_pre, nominal_pre), _Segment(imp.t, t_resume, plant_post, None)]
         if t_resume < sc.t_end:
-            segments.append(_Segment(t_resume, sc.t_end, plant_post, nominal_post))
+            segments.append(_Segment(t_resume, sc.t_end, plant_post, nominal_post, (imp.mass, imp.inertia)))
     else:
         t_resume = 0.0
         segments = [_Segment(0.0, sc.t_end, plant_pre, nominal_pre)]
@@ -250,7 +268,8 @@ def _simulate(config: RunConfig, wall0: float) -> RunResult:
                     edges.append(seg.t0 + k_ * update)
                     k_ += 1
             edges.append(seg.t1)
-            split += [_Segment(a, b, seg.plant, seg.nominal) for a, b in zip(edges[:-1], edges[1:], strict=True)]
+            split += [_Segment(a, b, seg.plant, seg.nominal, seg.object)
+                      for a, b in zip(edges[:-1], edges[1:], strict=True)]
         segments = split
 
     y = np.r_[q0, qd0, np.zeros(ig.NAUX)]
@@ -271,6 +290,10 @@ def _simulate(config: RunConfig, wall0: float) -> RunResult:
         if active:
             cp = ctrl.pack(Design(seg.nominal, y[:n].copy(), traj))
             pn = seg.nominal.p
+            if seg.object is not None:
+                pn = pn.copy()
+                pn[k.P_MO], pn[k.P_IO] = seg.object
+            cp[L.CP_SHARE] = 1.0 if cp[L.CP_MODEL] == L.MODEL_COUPLED and _mass_linear(seg.plant.p, pn, y, n) else 0.0
         else:
             cp = np.zeros(controller_size(2 * nominal_pre.modes))
             pn = nominal_pre.p

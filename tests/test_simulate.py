@@ -165,3 +165,37 @@ def test_lqr_rescheduling_changes_the_gain_only_after_the_first_update():
     d_late = np.max(np.abs(a.loc[late, "tau_1"].to_numpy() - b.loc[late, "tau_1"].to_numpy()))
     assert d_early < 1e-4 * np.max(np.abs(a["tau_1"]))
     assert d_late > 100 * d_early
+
+
+@pytest.mark.parametrize("captured", [False, True])
+def test_shared_dynamics_evaluation_equals_the_direct_plant(rng, captured):
+    # rhs evaluates the nominal dynamics once and derives the perturbed plant's by mass-linearity:
+    # H_plant = s H_nom - (s - 1) H_object; it must equal the plant's own dynamics to round-off
+    from srfm_cli import integrator as ig
+    from srfm_cli.controllers import Design
+    from srfm_cli.controllers import layout as L
+    from srfm_cli.model import kernel as k
+    from srfm_cli.model.impact import post_impact_robot
+
+    from .helpers import random_state
+
+    imp = ImpactParams()
+    nominal = RobotParams()
+    plant = nominal.scaled(0.17)
+    if captured:
+        nominal, plant = post_impact_robot(nominal, imp), post_impact_robot(plant, imp)
+    pn = Model(nominal).p.copy()
+    if captured:
+        pn[k.P_MO], pn[k.P_IO] = imp.mass, imp.inertia
+    ctrl = make_controller("smc_lqr", lqr=False)
+    sc = ScenarioParams()
+    for _ in range(5):
+        q, qd = random_state(rng, 2, deflection=0.05, rate=0.3)
+        cp = ctrl.pack(Design(Model(nominal), q, pack_quintic(sc.start_task(), sc.goal_task(), *sc.move)))
+        y = np.r_[q, qd, np.zeros(ig.NAUX)]
+        direct, u1, s1 = ig.rhs_vector(2.0, y, Model(plant).p, cp, pn, True, False, np.zeros(5))
+        cp[L.CP_SHARE] = 1.0
+        shared, u2, s2 = ig.rhs_vector(2.0, y, Model(plant).p, cp, pn, True, False, np.zeros(5))
+        assert s1 == s2 == 0
+        np.testing.assert_allclose(u2, u1, rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(shared, direct, rtol=1e-9, atol=1e-9 * np.max(np.abs(direct)))

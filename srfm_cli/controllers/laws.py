@@ -150,6 +150,14 @@ def control_law(cp, p_nom, t, q, qd, u):
 
     Returns False when the law is singular or its input is not finite.
     """
+    n = q.shape[0]
+    return control_law_hc(cp, p_nom, t, q, qd, u, np.empty((n, n)), np.empty(n), np.empty(n), False)
+
+
+@njit(cache=True)
+def control_law_hc(cp, p_nom, t, q, qd, u, H, c, f, have_full):
+    """:func:`control_law` given the nominal full dynamics H, c and elastic forces f at (q, q')
+    when ``have_full`` (the integrator evaluates them once for plant and law)."""
     kind = int(cp[L.CP_SLOW])
     lqr = cp[L.CP_LQR] != 0.0
     if kind == L.SLOW_NONE and not lqr:
@@ -162,7 +170,7 @@ def control_law(cp, p_nom, t, q, qd, u):
     cr = np.empty(n)
     if need_rigid:
         rigid_dynamics(p_nom, q, qd, Hr, cr)
-    ok, M, Minv, Cp, JR, kap, ps, psd = slow_task_model(p_nom, q, qd, coupled, Hr, cr)
+    ok, M, Minv, Cp, JR, kap, ps, psd = slow_task_model(p_nom, q, qd, coupled, Hr, cr, H, c, f, have_full)
     if not ok:
         u[:] = 0.0
         return False

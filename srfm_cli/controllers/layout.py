@@ -24,6 +24,7 @@ CP_PI = 6  # SMC pi_bar of eq 91
 CP_Q2 = 7  # SMC q2_bar
 CP_R2 = 8  # SMC r2_bar
 CP_NF = 9  # number of flexible coordinates 2N
+CP_SHARE = 10  # 1.0: plant = nominal robot x (1 + delta) + object, so one dynamics evaluation serves both
 # vectors of five
 CP_QP = 16  # NMPC Qp diagonal
 CP_RP = 21  # NMPC Rp diagonal

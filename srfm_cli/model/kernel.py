@@ -27,6 +27,9 @@ from numba import njit
 HEADER = 16
 # header slots
 P_N, P_MB, P_IB, P_LB, P_ALPHA, P_L1, P_L2, P_MH, P_IH, P_ME, P_IE = range(11)
+# the captured object's share of the payload (mE, IE above include it): set on post-impact
+# models so that the robot part, which uncertainty scales, can be told from the object's
+P_MO, P_IO = 11, 12
 
 
 @njit(cache=True)
@@ -253,8 +256,7 @@ def alloc(N):
 
 
 @njit(cache=True)
-def mass_bias(p, q, qd, H, c):
-    """Fill H(q) [n x n] and c(q, q') [n] (velocity-product forces), eq 19 without K q."""
+def _mass_bias(p, q, qd, H, c, with_object, Ho, co):
     N = int(p[P_N])
     nb = N + 2
     n = 5 + 2 * N
@@ -275,6 +277,28 @@ def mass_bias(p, q, qd, H, c):
     for i in range(n):
         for j in range(i):
             H[i, j] = H[j, i]
+    if with_object:
+        Ho[:] = 0.0
+        co[:] = 0.0
+        _add_point(Ho, co, JE, hE, p[P_MO], n)
+        _add_rotation(Ho, gE, p[P_IO], n)
+        for i in range(n):
+            for j in range(i):
+                Ho[i, j] = Ho[j, i]
+
+
+@njit(cache=True)
+def mass_bias(p, q, qd, H, c):
+    """Fill H(q) [n x n] and c(q, q') [n] (velocity-product forces), eq 19 without K q."""
+    _mass_bias(p, q, qd, H, c, False, H, c)
+
+
+@njit(cache=True)
+def mass_bias_object(p, q, qd, H, c, Ho, co):
+    """H and c as :func:`mass_bias`, and the captured object's share of them, Ho and co
+    (zero before the impact). H and c are linear in the masses and inertias, so a plant whose
+    robot masses and inertias are (1 + delta) times these has s H - (s - 1) Ho, s = 1 + delta."""
+    _mass_bias(p, q, qd, H, c, True, Ho, co)
 
 
 @njit(cache=True)

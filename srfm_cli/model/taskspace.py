@@ -132,20 +132,18 @@ def effective_rigid(H, c, f, Heff, ceff):
 
 
 @njit(cache=True)
-def slow_task_model(p, q, qd, coupled, Hr, cr):
+def slow_task_model(p, q, qd, coupled, Hr, cr, H, c, f, have_full):
     """The slow model in task space at (q, q'): (ok, M, M^-1, C p_s', J_R, (dJ_R/dt) q_R',
     p_s_bar, p_s_bar'). ``Hr, cr`` are the rigid dynamics (:func:`rigid_dynamics`), used when
-    not ``coupled``; the coupled model evaluates the full dynamics itself."""
-    n = q.shape[0]
+    not ``coupled``; the coupled model uses the full dynamics ``H, c`` and elastic forces ``f``
+    at (q, q'), evaluated here unless ``have_full``."""
     Heff = np.empty((5, 5))
     ceff = np.empty(5)
     ok = True
     if coupled:
-        H = np.empty((n, n))
-        c = np.empty(n)
-        f = np.empty(n)
-        k.mass_bias(p, q, qd, H, c)
-        k.elastic_forces(p, q, qd, f)
+        if not have_full:
+            k.mass_bias(p, q, qd, H, c)
+            k.elastic_forces(p, q, qd, f)
         ok = effective_rigid(H, c, f, Heff, ceff)
     else:
         for i in range(5):
@@ -171,7 +169,9 @@ def _slow_model(p, q, qd, coupled):
     cr = np.empty(n)
     if not coupled:
         rigid_dynamics(p, q, qd, Hr, cr)
-    ok, M, Minv, Cp, JR, kap, ps, psd = slow_task_model(p, q, qd, coupled, Hr, cr)
+    ok, M, Minv, Cp, JR, kap, ps, psd = slow_task_model(
+        p, q, qd, coupled, Hr, cr, np.empty((n, n)), np.empty(n), np.empty(n), False
+    )
     return ok, M, Minv, Cp, ps, psd
 
 
