@@ -137,3 +137,20 @@ def test_fast_subsystem_shapes_and_controllability():
     # the open-loop fast poles are +-j times the scaled flexible frequencies eps * w
     lam = np.linalg.eigvals(A)
     assert np.max(np.abs(lam.real)) < 1e-9
+
+
+def test_closed_form_rigid_block_equals_the_rigid_rows_of_the_full_model(rng):
+    from srfm_cli.model.taskspace import rigid_block, rigid_dynamics
+
+    for modes in (1, 2, 3):
+        robot = RobotParams(modes=modes, alpha=0.2, mL1=1.7, mL2=2.3)
+        p = Model(robot).p
+        for _ in range(5):
+            q, qd = random_state(rng, modes)
+            n = robot.dof
+            H, c = np.empty((n, n)), np.empty(n)
+            rigid_dynamics(p, q, qd, H, c)
+            Hb, cb = np.zeros((n, n)), np.zeros(n)
+            rigid_block(p, q, qd, Hb, cb)
+            np.testing.assert_allclose(Hb[:5, :5], H[:5, :5], rtol=1e-12, atol=1e-12)
+            np.testing.assert_allclose(cb[:5], c[:5], rtol=1e-11, atol=1e-12)

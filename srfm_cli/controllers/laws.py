@@ -12,7 +12,7 @@ import numpy as np
 from numba import njit
 
 from ..model.linalg import lu_solve_inplace, symmetric_eig_extremes
-from ..model.taskspace import quasi_steady_from_rigid, rigid_dynamics, slow_task_model, task_space_form
+from ..model.taskspace import quasi_steady_from_rigid, rigid_block, rigid_dynamics, slow_task_model, task_space_form
 from ..trajectory import quintic
 from . import layout as L
 
@@ -169,7 +169,10 @@ def control_law_hc(cp, p_nom, t, q, qd, u, H, c, f, have_full):
     Hr = np.empty((n, n))
     cr = np.empty(n)
     if need_rigid:
-        rigid_dynamics(p_nom, q, qd, Hr, cr)
+        if lqr:  # the fast part needs the flexible block too
+            rigid_dynamics(p_nom, q, qd, Hr, cr)
+        else:
+            rigid_block(p_nom, q, qd, Hr, cr)
     ok, M, Minv, Cp, JR, kap, ps, psd = slow_task_model(p_nom, q, qd, coupled, Hr, cr, H, c, f, have_full)
     if not ok:
         u[:] = 0.0

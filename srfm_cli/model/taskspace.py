@@ -63,6 +63,56 @@ def rigid_kinematics(p, q, qd, JR, kap, ps, psd):
 
 
 @njit(cache=True)
+def rigid_block(p, q, qd, H, c):
+    """H_RR [5 x 5] and c_R [5] of the robot at q_F = 0, q_F' = 0 in closed form (into the
+    top-left block of H and the head of c): base, two uniform rods (m L^2 / 12 about their
+    centres), hub and payload. Equal to the rigid rows of :func:`rigid_dynamics` (tested), at a
+    fraction of its cost, for laws that need no flexible block."""
+    o = k.offsets(int(p[k.P_N]))
+    mL1, mL2 = p[o[0]], p[o[5]]  # M_00 of each beam's Gram matrix is its mass
+    Lb, L1, L2 = p[k.P_LB], p[k.P_L1], p[k.P_L2]
+    a = q[2] + p[k.P_ALPHA]
+    ang = (a, a + q[3], a + q[3] + q[4])
+    w = (qd[2], qd[2] + qd[3], qd[2] + qd[3] + qd[4])
+    ex = (np.cos(ang[0]), np.cos(ang[1]), np.cos(ang[2]))
+    ey = (np.sin(ang[0]), np.sin(ang[1]), np.sin(ang[2]))
+    for i in range(5):
+        c[i] = 0.0
+        for j in range(5):
+            H[i, j] = 0.0
+    H[0, 0] = p[k.P_MB]
+    H[1, 1] = p[k.P_MB]
+    H[2, 2] = p[k.P_IB]
+    # (mass, inertia, distances along e0, e1, e2, index of the last joint that turns the body)
+    bodies = ((mL1, mL1 * L1 * L1 / 12.0, Lb, 0.5 * L1, 0.0, 3), (p[k.P_MH], p[k.P_IH], Lb, L1, 0.0, 3),
+              (mL2, mL2 * L2 * L2 / 12.0, Lb, L1, 0.5 * L2, 4), (p[k.P_ME], p[k.P_IE], Lb, L1, L2, 4))
+    Jx = np.empty(5)
+    Jy = np.empty(5)
+    for m, inertia, d0, d1, d2, last in bodies:
+        d = (d0, d1, d2)
+        Jx[0], Jy[0], Jx[1], Jy[1] = 1.0, 0.0, 0.0, 1.0
+        for col in range(2, 5):  # d r / d theta_{col-2}: the frames from that joint outwards
+            sx = 0.0
+            sy = 0.0
+            for f in range(col - 2, 3):
+                sx -= d[f] * ey[f]
+                sy += d[f] * ex[f]
+            Jx[col], Jy[col] = sx, sy
+        kx = 0.0
+        ky = 0.0
+        for f in range(3):
+            kx -= d[f] * w[f] * w[f] * ex[f]
+            ky -= d[f] * w[f] * w[f] * ey[f]
+        for i in range(5):
+            c[i] += m * (Jx[i] * kx + Jy[i] * ky)
+            for j in range(5):
+                H[i, j] += m * (Jx[i] * Jx[j] + Jy[i] * Jy[j])
+        for i in range(2, last + 1):
+            for j in range(2, last + 1):
+                H[i, j] += inertia
+
+
+@njit(cache=True)
 def rigid_dynamics(p, q, qd, H, c):
     """H, c of the rigid robot: the full model at q_F = 0, q_F' = 0."""
     n = q.shape[0]
