@@ -340,6 +340,9 @@ def _audit(ts: pd.DataFrame, starts, segments, n) -> dict:
     e_worst = 0.0
     m_worst = 0.0
     t = ts["t"].to_numpy()
+    energy, work, diss = ts["energy"].to_numpy(), ts["work"].to_numpy(), ts["dissipated"].to_numpy()
+    mom = ts[["px", "py", "lz"]].to_numpy()
+    imp = ts[["impulse_x", "impulse_y", "angular_impulse"]].to_numpy()
     last = len(starts) - 1
     for i, ((t0, y0, plant), seg) in enumerate(zip(starts, segments, strict=False)):
         # samples of this segment: [t0, t1), the last segment closed at t_end
@@ -350,13 +353,12 @@ def _audit(ts: pd.DataFrame, starts, segments, n) -> dict:
         E0 = sum(plant.energy(q0, qd0))
         M0 = plant.momentum(q0, qd0)
         aux0 = y0[2 * n :]
-        E = ts["energy"].to_numpy()[m]
-        res = energy_residual(E, E0, ts["work"].to_numpy()[m], aux0[0], ts["dissipated"].to_numpy()[m], aux0[1])
-        scale = max(np.max(np.abs(E)), np.max(np.abs(ts["work"].to_numpy()[m] - aux0[0])), 1e-12)
+        E = energy[m]
+        res = energy_residual(E, E0, work[m], aux0[0], diss[m], aux0[1])
+        scale = max(np.max(np.abs(E)), np.max(np.abs(work[m] - aux0[0])), 1e-12)
         e_worst = max(e_worst, float(np.max(np.abs(res)) / scale))
-        P = ts[["px", "py", "lz"]].to_numpy()[m]
-        I = ts[["impulse_x", "impulse_y", "angular_impulse"]].to_numpy()[m] - aux0[2:5]
-        mres = P - M0 - I
+        P = mom[m]
+        I = imp[m] - aux0[2:5]
         mscale = max(np.max(np.abs(P)), np.max(np.abs(I)), 1e-12)
-        m_worst = max(m_worst, float(np.max(np.abs(mres)) / mscale))
+        m_worst = max(m_worst, float(np.max(np.abs(P - M0 - I)) / mscale))
     return {"audit_energy": e_worst, "audit_momentum": m_worst}

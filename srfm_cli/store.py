@@ -40,11 +40,13 @@ def results_root(option: str | Path | None = None) -> Path:
 
 
 def _atomic_write_bytes(path: Path, data: bytes) -> None:
+    # rename makes the file appear whole or not at all to any reader, a killed process
+    # included; no fsync (it cost ~20 ms per run here): after a power loss a truncated file
+    # is caught by stored_ids(), which parses every summary and opens every time series, and
+    # that run is computed again
     tmp = path.with_name(path.name + f".{os.getpid()}.tmp")
     with open(tmp, "wb") as fh:
         fh.write(data)
-        fh.flush()
-        os.fsync(fh.fileno())
     os.replace(tmp, path)
 
 
@@ -93,9 +95,9 @@ class StudyStore:
     def write_run(self, run_id: str, timeseries: pd.DataFrame | None, summary: dict) -> None:
         """Store one run: its time series first, then its summary row (the completion mark)."""
         if timeseries is not None and len(timeseries):
-            ts = timeseries.copy()
-            ts.insert(0, "run_id", run_id)
-            _atomic_write_table(self.timeseries_path(run_id), pa.Table.from_pandas(ts, preserve_index=False))
+            columns = {"run_id": pa.array([run_id] * len(timeseries), pa.string())}
+            columns.update({c: pa.array(timeseries[c].to_numpy()) for c in timeseries.columns})
+            _atomic_write_table(self.timeseries_path(run_id), pa.table(columns))
             summary = {**summary, "timeseries": f"{TS_DIR}/{run_id}.parquet"}
         else:
             self.timeseries_path(run_id).unlink(missing_ok=True)

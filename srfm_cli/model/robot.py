@@ -4,7 +4,7 @@ kinematics, energy and momentum (DESIGN 1-2)."""
 from __future__ import annotations
 
 from dataclasses import dataclass
-from functools import cached_property
+from functools import cached_property, lru_cache
 
 import numpy as np
 
@@ -35,7 +35,14 @@ def modal_damping(robot: RobotParams) -> np.ndarray:
 
 
 def pack(robot: RobotParams) -> np.ndarray:
-    """Packed parameter vector of the compiled kernel (layout: :func:`kernel.offsets`)."""
+    """Packed parameter vector of the compiled kernel (layout: :func:`kernel.offsets`).
+
+    Cached per (frozen, hashable) robot: callers must copy before changing it."""
+    return _pack(robot)
+
+
+@lru_cache(maxsize=128)
+def _pack(robot: RobotParams) -> np.ndarray:
     N = robot.modes
     o = k.offsets(N)
     p = np.zeros(o[-1])
