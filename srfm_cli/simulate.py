@@ -15,7 +15,6 @@ from dataclasses import dataclass, field
 import numpy as np
 import pandas as pd
 from numba import njit
-from scipy.integrate import solve_ivp
 
 from . import integrator as ig
 from .controllers import Controller, Design
@@ -97,6 +96,7 @@ def _status_of(code: int) -> str:
 
 def _radau_segment(pp, cp, pn, active, period, y0, t0, t1, rec_t, Y, U, ri, sc: ScenarioParams, counters):
     """Implicit Radau IIA (scipy) on the compiled right-hand side, piecewise between samples."""
+    from scipy.integrate import solve_ivp  # imported here: it costs ~0.5 s per process start
     hold = period > 0.0
     n = (len(y0) - ig.NAUX) // 2
     u_hold = np.zeros(5)

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-import control
 import numpy as np
 
 from ..errors import ParameterError
@@ -25,6 +24,8 @@ def lqr_weights(nf: int, q_deflection: float, q_rate: float, r_base: float, r_jo
 
 def lqr_gain(design: Design, Q: np.ndarray, R: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(K, P) of eqs 94-96 on the fast subsystem (A_FS, B_FS) at the design state, python-control."""
+    import control  # imported here: it costs ~0.9 s per process (and worker) start
+
     A, B = fast_subsystem(design.model, design.q)
     K, P, _ = control.lqr(A, B, Q, R)
     return np.asarray(K), np.asarray(P)

@@ -13,7 +13,6 @@ from __future__ import annotations
 from functools import cache, lru_cache
 
 import numpy as np
-from scipy.optimize import brentq
 
 #: Gauss-Legendre points used for the beam integrals; the integrands are smooth
 #: (polynomial times hyperbolic/trigonometric of argument <= 7.9), and 64 points
@@ -24,6 +23,8 @@ QUADRATURE_POINTS = 64
 @cache
 def cantilever_roots(n: int) -> tuple[float, ...]:
     """The first ``n`` roots beta_j of 1 + cosh(beta) cos(beta) = 0 [-]."""
+    from scipy.optimize import brentq
+
     f = lambda b: 1.0 + np.cosh(b) * np.cos(b)  # noqa: E731
     roots = []
     for j in range(1, n + 1):
