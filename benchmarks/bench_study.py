@@ -59,8 +59,9 @@ def main() -> None:
         walls = {}
         for jobs in (1, 2):
             walls[jobs] = srfm("run", str(study), "--results", str(res), "--force", "--jobs", str(jobs))
-        runs = pd.read_parquet(res / "bench400" / "runs.parquet")
-        own = runs.wall_s.sum()
+            if jobs == 1:  # the runs' own time, measured without a second worker beside them
+                runs = pd.read_parquet(res / "bench400" / "runs.parquet")
+                own = runs.wall_s.sum()
         print(f"400-run study: --jobs 1 {walls[1]:.1f} s, --jobs 2 {walls[2]:.1f} s, "
               f"speed-up {walls[1] / walls[2]:.2f}x")
         per_run = (walls[1] - own) / len(runs)

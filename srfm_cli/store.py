@@ -50,9 +50,9 @@ def _atomic_write_bytes(path: Path, data: bytes) -> None:
     os.replace(tmp, path)
 
 
-def _atomic_write_table(path: Path, table: pa.Table) -> None:
+def _atomic_write_table(path: Path, table: pa.Table, dictionary=True) -> None:
     tmp = path.with_name(path.name + f".{os.getpid()}.tmp")
-    pq.write_table(table, tmp, compression="zstd")
+    pq.write_table(table, tmp, compression="zstd", use_dictionary=dictionary)
     os.replace(tmp, path)
 
 
@@ -97,7 +97,8 @@ class StudyStore:
         if timeseries is not None and len(timeseries):
             columns = {"run_id": pa.array([run_id] * len(timeseries), pa.string())}
             columns.update({c: pa.array(timeseries[c].to_numpy()) for c in timeseries.columns})
-            _atomic_write_table(self.timeseries_path(run_id), pa.table(columns))
+            # float samples do not repeat: dictionary-encode only the run id (smaller and faster)
+            _atomic_write_table(self.timeseries_path(run_id), pa.table(columns), dictionary=["run_id"])
             summary = {**summary, "timeseries": f"{TS_DIR}/{run_id}.parquet"}
         else:
             self.timeseries_path(run_id).unlink(missing_ok=True)
