@@ -71,11 +71,13 @@ def _run_batch(folder: str, study: str, runs: list[ResolvedRun]) -> list[tuple[s
 
 
 def _batches(runs: list[ResolvedRun], jobs: int) -> list[list[ResolvedRun]]:
+    """Four batches per worker (more when a batch would exceed 25 runs, for a lively progress
+    bar), filled round-robin so that every batch mixes controllers and deltas alike and the
+    workers finish together."""
     if not runs:
         return []
-    # about four batches per worker for load balance, at most 25 runs each for a lively progress bar
-    size = max(1, min(25, math.ceil(len(runs) / (4 * jobs))))
-    return [runs[i : i + size] for i in range(0, len(runs), size)]
+    count = min(len(runs), max(4 * jobs, math.ceil(len(runs) / 25)))
+    return [runs[i::count] for i in range(count)]
 
 
 def resolve_jobs(jobs: int | None) -> int:
