@@ -352,21 +352,26 @@ def rhs_vector(t, y, pp, cp, pn, active, hold, u_hold):
 
 
 @njit(cache=True)
-def rhs_jacobian(t, y, pp, cp, pn, active, hold, u_hold):
-    """Central finite-difference Jacobian of the closed-loop right-hand side."""
+def rhs_jacobian(t, y, pp, cp, pn, active, hold, u_hold, central=False):
+    """Finite-difference Jacobian of the closed-loop right-hand side: forward differences
+    (one evaluation per state, what Radau's Newton iteration needs) or ``central`` ones
+    (for eigenvalue analyses)."""
     ny = y.shape[0]
     J = np.zeros((ny, ny))
     dp = np.empty(ny)
     dm = np.empty(ny)
     u = np.zeros(5)
     yy = y.copy()
+    if not central:
+        rhs(t, y, pp, cp, pn, active, hold, u_hold, dm, u)
     for j in range(ny - NAUX):
-        h = 1e-7 * max(1.0, abs(y[j]))
+        h = (1e-7 if central else 1.5e-8) * max(1.0, abs(y[j]))
         yy[j] = y[j] + h
         rhs(t, yy, pp, cp, pn, active, hold, u_hold, dp, u)
-        yy[j] = y[j] - h
-        rhs(t, yy, pp, cp, pn, active, hold, u_hold, dm, u)
+        if central:
+            yy[j] = y[j] - h
+            rhs(t, yy, pp, cp, pn, active, hold, u_hold, dm, u)
         yy[j] = y[j]
         for i in range(ny):
-            J[i, j] = (dp[i] - dm[i]) / (2.0 * h)
+            J[i, j] = (dp[i] - dm[i]) / (2.0 * h if central else h)
     return J

@@ -115,7 +115,7 @@ def _radau_segment(pp, cp, pn, active, period, y0, t0, t1, rec_t, Y, U, ri, sc: 
         return dy if st == ig.ST_OK else np.full_like(yy, np.nan)
 
     def jac(t, yy):
-        counters[0] += 2 * (len(yy) - ig.NAUX)
+        counters[0] += len(yy) - ig.NAUX + 1
         return ig.rhs_jacobian(t, yy, pp, cp, pn, active, hold, u_hold)
 
     for a, b in zip(edges[:-1], edges[1:], strict=True):
@@ -137,7 +137,7 @@ def _radau_segment(pp, cp, pn, active, period, y0, t0, t1, rec_t, Y, U, ri, sc: 
             _, U[i], _ = ig.rhs_vector(rec_t[i], Y[i], pp, cp, pn, active, hold, u_hold)
         ri = idx[-1] + 1 if idx else ri
         y = sol.y[:, -1].copy()
-        counters[1] += 1
+        counters[1] += len(sol.t) - 1  # accepted steps
         if ig._bad(y, sc.divergence_bound):
             return ig.ST_DIVERGED, b, y, ri
     return ig.ST_OK, t1, y, ri
