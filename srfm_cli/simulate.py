@@ -236,7 +236,7 @@ def _simulate(config: RunConfig, wall0: float) -> RunResult:
     sc, imp, ctrl = config.scenario, config.impact, config.controller
     nominal_pre = Model(config.robot)
     plant_pre = Model(config.robot.scaled(config.delta))
-    captured = imp.enabled and 0.0 < imp.t < sc.t_end
+    captured = imp.enabled and 0.0 <= imp.t < sc.t_end
     nominal_post = Model(post_impact_robot(config.robot, imp)) if captured else nominal_pre
     plant_post = Model(post_impact_robot(config.robot.scaled(config.delta), imp)) if captured else plant_pre
     traj = pack_quintic(sc.start_task(), sc.goal_task(), *sc.move)
