@@ -44,26 +44,27 @@ STATUS_TEXT = {
 
 @njit(cache=True)
 def rhs(t, y, pp, cp, pn, active, hold, u_hold, dy, u):
-    """dy/dt of the closed loop; returns a status code (0 ok)."""
+    """dy/dt of the closed loop with freshly allocated work arrays; returns a status code."""
+    n = (y.shape[0] - NAUX) // 2
+    return rhs_ws(t, y, pp, cp, pn, active, hold, u_hold, dy, u, k.workspace((n - 5) // 2), np.zeros(n), np.empty(n))
+
+
+@njit(cache=True)
+def rhs_ws(t, y, pp, cp, pn, active, hold, u_hold, dy, u, w, tau, qdd):
+    """dy/dt of the closed loop; ``w`` the kernel's work arrays, ``tau`` (zeros on the flexible
+    rows) and ``qdd`` scratch vectors. Returns a status code (0 ok)."""
     n = (y.shape[0] - NAUX) // 2
     q = y[:n]
     qd = y[n : 2 * n]
-    qdd = np.empty(n)
     if active and not hold and cp[L.CP_SHARE] != 0.0:
         # one evaluation of the dynamics serves law and plant (mass-linearity, see simulate)
-        Hn = np.empty((n, n))
-        cn = np.empty(n)
-        Ho = np.empty((n, n))
-        co = np.empty(n)
-        fn = np.empty(n)
-        k.mass_bias_object(pn, q, qd, Hn, cn, Ho, co)
+        Hn, cn, fn, rhs_, Ho, co, fp = w[15], w[16], w[17], w[18], w[19], w[20], w[21]
+        k.mass_bias_object(pn, q, qd, Hn, cn, Ho, co, w)
         k.elastic_forces(pn, q, qd, fn)
         if not control_law_hc(cp, pn, t, q, qd, u, Hn, cn, fn, True):
             return ST_LAW_SINGULAR
         sc = pp[k.P_MB] / pn[k.P_MB]
-        fp = np.empty(n)
         k.elastic_forces(pp, q, qd, fp)
-        rhs_ = np.empty(n)
         for i in range(n):
             rhs_[i] = (u[i] if i < 5 else 0.0) - (sc * cn[i] - (sc - 1.0) * co[i]) - fp[i]
             for j in range(n):
@@ -79,10 +80,9 @@ def rhs(t, y, pp, cp, pn, active, hold, u_hold, dy, u):
                 return ST_LAW_SINGULAR
         else:
             u[:] = 0.0
-        tau = np.zeros(n)
         for i in range(5):
             tau[i] = u[i]
-        if not k.accel(pp, q, qd, tau, qdd):
+        if not k.accel_ws(pp, q, qd, tau, qdd, w):
             return ST_INERTIA
     for i in range(n):
         dy[i] = qd[i]
@@ -168,6 +168,9 @@ def rk_segment(pp, cp, pn, active, control_period, y0, t0, t1, rec_t, Y, U, rec_
         if not control_law(cp, pn, t, y[:n], y[n : 2 * n], u_hold):
             return ST_LAW_SINGULAR, t, y, rec_i0
     nsample = 1
+    w = k.workspace((n - 5) // 2)
+    tau_ws = np.zeros(n)
+    qdd_ws = np.empty(n)
     K = np.empty((max(ns_ + 1, AX.shape[0]), ny))
     F = np.empty((D.shape[0] + 3, ny))
     yi = np.empty(ny)
@@ -175,7 +178,7 @@ def rk_segment(pp, cp, pn, active, control_period, y0, t0, t1, rec_t, Y, U, rec_
     ylast = np.empty(ny)
     ynew = np.empty(ny)
     fk = np.empty(ny)
-    st = rhs(t, y, pp, cp, pn, active, hold, u_hold, fk, u)
+    st = rhs_ws(t, y, pp, cp, pn, active, hold, u_hold, fk, u, w, tau_ws, qdd_ws)
     counters[0] += 1
     if st != ST_OK:
         return st, t, y, rec_i0
@@ -217,7 +220,7 @@ def rk_segment(pp, cp, pn, active, control_period, y0, t0, t1, rec_t, Y, U, rec_
                 for j in range(s):
                     acc += A[s, j] * K[j, i]
                 yt[i] = y[i] + h * acc
-            st |= rhs(t + C[s] * h, yt, pp, cp, pn, active, hold, u_hold, K[s], u)
+            st |= rhs_ws(t + C[s] * h, yt, pp, cp, pn, active, hold, u_hold, K[s], u, w, tau_ws, qdd_ws)
             if s == ns_ - 1:
                 for i in range(ny):
                     ylast[i] = yt[i]
@@ -226,7 +229,7 @@ def rk_segment(pp, cp, pn, active, control_period, y0, t0, t1, rec_t, Y, U, rec_
             for j in range(ns_):
                 acc += B[j] * K[j, i]
             ynew[i] = y[i] + h * acc
-        st |= rhs(t + h, ynew, pp, cp, pn, active, hold, u_hold, K[ns_], u)
+        st |= rhs_ws(t + h, ynew, pp, cp, pn, active, hold, u_hold, K[ns_], u, w, tau_ws, qdd_ws)
         counters[0] += ns_
         if st != ST_OK:
             # a failed stage is treated as a too-large step first
@@ -277,7 +280,7 @@ def rk_segment(pp, cp, pn, active, control_period, y0, t0, t1, rec_t, Y, U, rec_
                         for j in range(s):
                             acc += AX[s, j] * K[j, i]
                         yt[i] = y[i] + h * acc
-                    st |= rhs(t + CX[s] * h, yt, pp, cp, pn, active, hold, u_hold, K[s], u)
+                    st |= rhs_ws(t + CX[s] * h, yt, pp, cp, pn, active, hold, u_hold, K[s], u, w, tau_ws, qdd_ws)
                     counters[0] += 1
                 for i in range(ny):
                     dyi = ynew[i] - y[i]
@@ -297,7 +300,7 @@ def rk_segment(pp, cp, pn, active, control_period, y0, t0, t1, rec_t, Y, U, rec_
                             v += F[F.shape[0] - 1 - m, i]
                             v *= x if m % 2 == 0 else 1.0 - x
                         yi[i] = v + y[i]
-                    st |= rhs(rec_t[ri], yi, pp, cp, pn, active, hold, u_hold, yt, u)
+                    st |= rhs_ws(rec_t[ri], yi, pp, cp, pn, active, hold, u_hold, yt, u, w, tau_ws, qdd_ws)
                     counters[0] += 1
                     Y[ri, :] = yi
                     U[ri, :] = u
@@ -322,13 +325,13 @@ def rk_segment(pp, cp, pn, active, control_period, y0, t0, t1, rec_t, Y, U, rec_
                         return ST_LAW_SINGULAR, t, y, ri
                     resample = True
                 if at_record:
-                    st = rhs(t, y, pp, cp, pn, active, hold, u_hold, fk, u)
+                    st = rhs_ws(t, y, pp, cp, pn, active, hold, u_hold, fk, u, w, tau_ws, qdd_ws)
                     counters[0] += 1
                     Y[ri, :] = y
                     U[ri, :] = u
                     ri += 1
                 elif resample:
-                    st = rhs(t, y, pp, cp, pn, active, hold, u_hold, fk, u)
+                    st = rhs_ws(t, y, pp, cp, pn, active, hold, u_hold, fk, u, w, tau_ws, qdd_ws)
                     counters[0] += 1
                 if st != ST_OK:
                     return st, t, y, ri

@@ -76,7 +76,7 @@ def _mass_linear(pp: np.ndarray, pn: np.ndarray, y: np.ndarray, n: int) -> bool:
     Hp, cp_ = np.empty((n, n)), np.empty(n)
     k.mass_bias(pp, q, qd, Hp, cp_)
     Hn, cn, Ho, co = np.empty((n, n)), np.empty(n), np.empty((n, n)), np.empty(n)
-    k.mass_bias_object(pn, q, qd, Hn, cn, Ho, co)
+    k.mass_bias_object(pn, q, qd, Hn, cn, Ho, co, k.workspace((n - 5) // 2))
     s = pp[k.P_MB] / pn[k.P_MB]
     H = s * Hn - (s - 1.0) * Ho
     c = s * cn - (s - 1.0) * co

@@ -196,9 +196,8 @@ def geometry(p, q, qd, G1, h1, R1, G2, h2, R2, JH, hH, rH, JE, hE, rE, gH, gE):
 
 
 @njit(cache=True, fastmath=True)
-def _add_virtual_points(H, c, G, h, p, co, nb, n):
+def _add_virtual_points(H, c, G, h, p, co, nb, n, Jm):
     # H += sum_m Jm^T Jm, c += sum_m Jm^T am with Jm = sum_k L_km G_k (upper triangle of H)
-    Jm = np.empty((2, n))
     for m in range(nb):
         Jm[:] = 0.0
         a0 = 0.0
@@ -256,11 +255,23 @@ def alloc(N):
 
 
 @njit(cache=True)
-def _mass_bias(p, q, qd, H, c, with_object, Ho, co):
+def workspace(N):
+    """Work arrays of the dynamics, allocated once per integration segment (allocation, not
+    arithmetic, dominates at this size: ~3 us per evaluation with fresh arrays, ~1.5 us
+    without): the geometry arrays of :func:`geometry`, then Jm, H, c, f, rhs, Ho, co, f2."""
+    n = 5 + 2 * N
+    G1, h1, R1, G2, h2, R2, JH, hH, rH, JE, hE, rE, gH, gE = alloc(N)
+    return (G1, h1, R1, G2, h2, R2, JH, hH, rH, JE, hE, rE, gH, gE, np.empty((2, n)),
+            np.empty((n, n)), np.empty(n), np.empty(n), np.empty(n), np.empty((n, n)), np.empty(n), np.empty(n))
+
+
+@njit(cache=True)
+def _mass_bias(p, q, qd, H, c, with_object, Ho, co, w):
     N = int(p[P_N])
     nb = N + 2
     n = 5 + 2 * N
-    G1, h1, R1, G2, h2, R2, JH, hH, rH, JE, hE, rE, gH, gE = alloc(N)
+    G1, h1, R1, G2, h2, R2, JH, hH, rH, JE, hE, rE, gH, gE, Jm = (
+        w[0], w[1], w[2], w[3], w[4], w[5], w[6], w[7], w[8], w[9], w[10], w[11], w[12], w[13], w[14])
     geometry(p, q, qd, G1, h1, R1, G2, h2, R2, JH, hH, rH, JE, hE, rE, gH, gE)
     o = offsets(N)
     H[:] = 0.0
@@ -268,8 +279,8 @@ def _mass_bias(p, q, qd, H, c, with_object, Ho, co):
     H[0, 0] = p[P_MB]
     H[1, 1] = p[P_MB]
     H[2, 2] = p[P_IB]
-    _add_virtual_points(H, c, G1, h1, p, o[1], nb, n)
-    _add_virtual_points(H, c, G2, h2, p, o[6], nb, n)
+    _add_virtual_points(H, c, G1, h1, p, o[1], nb, n, Jm)
+    _add_virtual_points(H, c, G2, h2, p, o[6], nb, n, Jm)
     _add_point(H, c, JH, hH, p[P_MH], n)
     _add_point(H, c, JE, hE, p[P_ME], n)
     _add_rotation(H, gH, p[P_IH], n)
@@ -290,15 +301,21 @@ def _mass_bias(p, q, qd, H, c, with_object, Ho, co):
 @njit(cache=True)
 def mass_bias(p, q, qd, H, c):
     """Fill H(q) [n x n] and c(q, q') [n] (velocity-product forces), eq 19 without K q."""
-    _mass_bias(p, q, qd, H, c, False, H, c)
+    _mass_bias(p, q, qd, H, c, False, H, c, workspace(int(p[P_N])))
 
 
 @njit(cache=True)
-def mass_bias_object(p, q, qd, H, c, Ho, co):
+def mass_bias_ws(p, q, qd, H, c, w):
+    """:func:`mass_bias` with the work arrays ``w`` of :func:`workspace`."""
+    _mass_bias(p, q, qd, H, c, False, H, c, w)
+
+
+@njit(cache=True)
+def mass_bias_object(p, q, qd, H, c, Ho, co, w):
     """H and c as :func:`mass_bias`, and the captured object's share of them, Ho and co
     (zero before the impact). H and c are linear in the masses and inertias, so a plant whose
     robot masses and inertias are (1 + delta) times these has s H - (s - 1) Ho, s = 1 + delta."""
-    _mass_bias(p, q, qd, H, c, True, Ho, co)
+    _mass_bias(p, q, qd, H, c, True, Ho, co, w)
 
 
 @njit(cache=True)
@@ -345,21 +362,22 @@ def cholesky_solve(A, b, x):
 
 
 @njit(cache=True)
-def accel(p, q, qd, tau, qdd):
-    """q'' = H^-1 (tau - c - K q - D q'); tau has all n entries (zeros on flexible rows).
-
-    Returns False when H is not positive definite.
-    """
+def accel_ws(p, q, qd, tau, qdd, w):
+    """q'' = H^-1 (tau - c - K q - D q'); tau has all n entries (zeros on flexible rows);
+    ``w`` the work arrays of :func:`workspace`. Returns False when H is not positive definite."""
     n = q.shape[0]
-    H = np.empty((n, n))
-    c = np.empty(n)
-    f = np.empty(n)
-    mass_bias(p, q, qd, H, c)
+    H, c, f, rhs = w[15], w[16], w[17], w[18]
+    _mass_bias(p, q, qd, H, c, False, H, c, w)
     elastic_forces(p, q, qd, f)
-    rhs = np.empty(n)
     for i in range(n):
         rhs[i] = tau[i] - c[i] - f[i]
     return cholesky_solve(H, rhs, qdd)
+
+
+@njit(cache=True)
+def accel(p, q, qd, tau, qdd):
+    """:func:`accel_ws` with freshly allocated work arrays."""
+    return accel_ws(p, q, qd, tau, qdd, workspace(int(p[P_N])))
 
 
 @njit(cache=True)
