@@ -138,6 +138,16 @@ def _bad(y, bound):
 
 
 @njit(cache=True)
+def _stage_state(y, K, A, s, h, out):
+    """out = y + h sum_{j < s} A[s, j] K[j]: the state at which stage s is evaluated."""
+    for i in range(y.shape[0]):
+        acc = 0.0
+        for j in range(s):
+            acc += A[s, j] * K[j, i]
+        out[i] = y[i] + h * acc
+
+
+@njit(cache=True)
 def rk_segment(pp, cp, pn, active, control_period, y0, t0, t1, rec_t, Y, U, rec_i0,
                rtol, atol, hmax, max_steps, bound, counters, A, B, C, E5, E3, expo, stiff_limit,
                dense, AX, CX, D):
@@ -215,11 +225,7 @@ def rk_segment(pp, cp, pn, active, control_period, y0, t0, t1, rec_t, Y, U, rec_
             K[0, i] = fk[i]
         st = ST_OK
         for s in range(1, ns_):
-            for i in range(ny):
-                acc = 0.0
-                for j in range(s):
-                    acc += A[s, j] * K[j, i]
-                yt[i] = y[i] + h * acc
+            _stage_state(y, K, A, s, h, yt)
             st |= rhs_ws(t + C[s] * h, yt, pp, cp, pn, active, hold, u_hold, K[s], u, w, tau_ws, qdd_ws)
             if s == ns_ - 1:
                 for i in range(ny):
@@ -275,11 +281,7 @@ def rk_segment(pp, cp, pn, active, control_period, y0, t0, t1, rec_t, Y, U, rec_
             if dense and ri < nrec and rec_t[ri] < t_new - tiny:
                 # extra stages and the interpolant of the accepted step (scipy's DOP853 layout)
                 for s in range(ns_ + 1, AX.shape[0]):
-                    for i in range(ny):
-                        acc = 0.0
-                        for j in range(s):
-                            acc += AX[s, j] * K[j, i]
-                        yt[i] = y[i] + h * acc
+                    _stage_state(y, K, AX, s, h, yt)
                     st |= rhs_ws(t + CX[s] * h, yt, pp, cp, pn, active, hold, u_hold, K[s], u, w, tau_ws, qdd_ws)
                     counters[0] += 1
                 for i in range(ny):

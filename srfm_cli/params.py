@@ -8,7 +8,7 @@ Validation happens once, in ``__post_init__``; an invalid value raises
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import dataclass, field, replace
 
 from .errors import ParameterError
 
@@ -16,6 +16,14 @@ METHODS = ("dop853", "dopri5", "radau")
 _MASS_FIELDS = ("mb", "mL1", "mL2", "mH", "mE")
 _INERTIA_FIELDS = ("Ib", "IH", "IE")
 _POSITIVE_FIELDS = (*_MASS_FIELDS, *_INERTIA_FIELDS, "Lb", "L1", "L2", "EI1", "EI2")
+
+
+def require(obj, names, ok, expected: str) -> None:
+    """Raise ParameterError for the first field of ``obj`` in ``names`` whose value fails ``ok``."""
+    for name in names:
+        value = getattr(obj, name)
+        if not ok(value):
+            raise ParameterError(f"{name}: expected {expected}, got {value!r}")
 
 
 def _finite(name: str, value: float) -> float:
@@ -93,9 +101,6 @@ class RobotParams:
     def with_payload(self, mass: float, inertia: float) -> RobotParams:
         """The robot after capturing an object of ``mass`` [kg] and ``inertia`` [kg m^2]."""
         return replace(self, mE=self.mE + mass, IE=self.IE + inertia)
-
-    def as_dict(self) -> dict:
-        return asdict(self)
 
 
 @dataclass(frozen=True)

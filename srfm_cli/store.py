@@ -150,9 +150,6 @@ class StudyStore:
         return df
 
     # ------------------------------------------------------------------ reading
-    def exists(self) -> bool:
-        return self.runs_path.exists()
-
     def runs_columns(self) -> list[str]:
         """Column names of the run index (reads only its schema)."""
         if not self.runs_path.exists():
@@ -182,9 +179,6 @@ class StudyStore:
             raise StoreError(f"{path}: missing time series of run {run_id}") from None
         except Exception as exc:  # noqa: BLE001
             raise StoreError(f"{path}: unreadable time series ({exc})") from None
-
-    def study_text(self) -> str:
-        return (self.folder / "study.toml").read_text()
 
 
 def list_studies(root: Path) -> list[Path]:

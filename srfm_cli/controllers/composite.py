@@ -8,6 +8,7 @@ import numpy as np
 
 from ..errors import ParameterError
 from ..model.split import fast_subsystem
+from ..params import require
 from . import layout as L
 from .base import Controller, Design
 
@@ -58,11 +59,9 @@ class Composite(Controller):
             raise ParameterError(f"slow_model: expected 'coupled' or 'rigid', got {self.slow_model!r}")
         if not isinstance(self.lqr, bool):
             raise ParameterError(f"lqr: expected true or false, got {self.lqr!r}")
-        for name in ("lqr_q_deflection", "lqr_q_rate", "lqr_r_base", "lqr_r_joint"):
-            if not getattr(self, name) > 0:
-                raise ParameterError(f"{name}: expected a positive weight, got {getattr(self, name)!r}")
-        if not self.lqr_update >= 0:
-            raise ParameterError(f"lqr_update: expected a non-negative period [s], got {self.lqr_update!r}")
+        require(self, ("lqr_q_deflection", "lqr_q_rate", "lqr_r_base", "lqr_r_joint"), lambda v: v > 0,
+                "a positive weight")
+        require(self, ("lqr_update",), lambda v: v >= 0, "a non-negative period [s]")
         self._validate_slow()
 
     def _validate_slow(self) -> None:

@@ -16,10 +16,6 @@ from ..model.taskspace import quasi_steady_from_rigid, rigid_block, rigid_dynami
 from ..trajectory import quintic
 from . import layout as L
 
-# status codes a law may report
-LAW_OK = 0
-LAW_SINGULAR = 1
-
 
 @njit(cache=True)
 def _matvec(A, x):

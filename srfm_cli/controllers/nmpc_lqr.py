@@ -6,7 +6,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..errors import ParameterError
+from ..params import require
 from . import layout as L
 from .base import register
 from .composite import Composite
@@ -28,12 +28,9 @@ class NmpcLqr(Composite):
     rp: float = 1.0e-7
 
     def _validate_slow(self) -> None:
-        if not self.horizon > 0:
-            raise ParameterError(f"horizon: expected a positive time [s], got {self.horizon!r}")
-        if not self.qp > 0:
-            raise ParameterError(f"qp: expected a positive weight, got {self.qp!r}")
-        if not self.rp >= 0:
-            raise ParameterError(f"rp: expected a non-negative weight, got {self.rp!r}")
+        require(self, ("horizon",), lambda v: v > 0, "a positive time [s]")
+        require(self, ("qp",), lambda v: v > 0, "a positive weight")
+        require(self, ("rp",), lambda v: v >= 0, "a non-negative weight")
 
     def _fill_slow(self, cp: np.ndarray) -> None:
         cp[L.CP_TS] = self.horizon

@@ -7,7 +7,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..errors import ParameterError
+from ..params import require
 from . import layout as L
 from .base import register
 from .composite import Composite
@@ -26,9 +26,7 @@ class ComputedTorquePd(Composite):
     lqr: bool = False
 
     def _validate_slow(self) -> None:
-        for name in ("kp", "kd"):
-            if not getattr(self, name) >= 0:
-                raise ParameterError(f"{name}: expected a non-negative gain, got {getattr(self, name)!r}")
+        require(self, ("kp", "kd"), lambda v: v >= 0, "a non-negative gain")
 
     def _fill_slow(self, cp: np.ndarray) -> None:
         cp[L.CP_KP : L.CP_KP + 5] = self.kp

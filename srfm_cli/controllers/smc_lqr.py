@@ -6,7 +6,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..errors import ParameterError
+from ..params import require
 from . import layout as L
 from .base import register
 from .composite import Composite
@@ -34,12 +34,8 @@ class SmcLqr(Composite):
     tau_max: float = 100.0
 
     def _validate_slow(self) -> None:
-        for name in ("lambda_", "boundary_layer", "tau_max"):
-            if not getattr(self, name) > 0:
-                raise ParameterError(f"{name}: expected a positive number, got {getattr(self, name)!r}")
-        for name in ("alpha", "pi_bar", "q2", "r2"):
-            if not getattr(self, name) >= 0:
-                raise ParameterError(f"{name}: expected a non-negative number, got {getattr(self, name)!r}")
+        require(self, ("lambda_", "boundary_layer", "tau_max"), lambda v: v > 0, "a positive number")
+        require(self, ("alpha", "pi_bar", "q2", "r2"), lambda v: v >= 0, "a non-negative number")
 
     def _fill_slow(self, cp: np.ndarray) -> None:
         cp[L.CP_LAMBDA : L.CP_LAMBDA + 5] = self.lambda_

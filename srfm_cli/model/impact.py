@@ -47,8 +47,3 @@ def object_momentum(model: Model, q, impact: ImpactParams) -> np.ndarray:
     mo, (vx, vy) = impact.mass, impact.velocity
     return np.array([mo * vx, mo * vy, mo * (xe * vy - ye * vx) + impact.inertia * impact.angular_velocity])
 
-
-def object_energy(impact: ImpactParams) -> float:
-    """Kinetic energy of the free object [J]."""
-    vx, vy = impact.velocity
-    return 0.5 * impact.mass * (vx * vx + vy * vy) + 0.5 * impact.inertia * impact.angular_velocity**2

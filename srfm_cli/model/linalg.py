@@ -44,16 +44,6 @@ def lu_solve_inplace(A, B):
 
 
 @njit(cache=True)
-def inverse(A):
-    """A^-1 of a small square matrix (a copy); raises nothing, returns (ok, Ainv)."""
-    n = A.shape[0]
-    W = A.copy()
-    X = np.eye(n)
-    ok = lu_solve_inplace(W, X)
-    return ok, X
-
-
-@njit(cache=True)
 def symmetric_eig_extremes(S):
     """(smallest, largest) eigenvalue of a small symmetric matrix by cyclic Jacobi rotations
     (converged to round-off; no LAPACK call in the hot path)."""
