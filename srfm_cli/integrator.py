@@ -15,8 +15,9 @@ import numpy as np
 from numba import njit
 
 from .controllers import layout as L
-from .controllers.laws import control_law, control_law_hc
+from .controllers.laws import control_law_hc, control_law_ws, law_workspace
 from .model import kernel as k
+from .model.jit import njit_noref
 
 NAUX = 5
 
@@ -46,13 +47,14 @@ STATUS_TEXT = {
 def rhs(t, y, pp, cp, pn, active, hold, u_hold, dy, u):
     """dy/dt of the closed loop with freshly allocated work arrays; returns a status code."""
     n = (y.shape[0] - NAUX) // 2
-    return rhs_ws(t, y, pp, cp, pn, active, hold, u_hold, dy, u, k.workspace((n - 5) // 2), np.zeros(n), np.empty(n))
+    return rhs_ws(t, y, pp, cp, pn, active, hold, u_hold, dy, u, k.workspace((n - 5) // 2), law_workspace(n),
+                  np.zeros(n), np.empty(n))
 
 
-@njit(cache=True)
-def rhs_ws(t, y, pp, cp, pn, active, hold, u_hold, dy, u, w, tau, qdd):
-    """dy/dt of the closed loop; ``w`` the kernel's work arrays, ``tau`` (zeros on the flexible
-    rows) and ``qdd`` scratch vectors. Returns a status code (0 ok)."""
+@njit_noref
+def rhs_ws(t, y, pp, cp, pn, active, hold, u_hold, dy, u, w, lw, tau, qdd):
+    """dy/dt of the closed loop; ``w`` the kernel's and ``lw`` the laws' work arrays, ``tau``
+    (zeros on the flexible rows) and ``qdd`` scratch vectors. Returns a status code (0 ok)."""
     n = (y.shape[0] - NAUX) // 2
     q = y[:n]
     qd = y[n : 2 * n]
@@ -61,7 +63,7 @@ def rhs_ws(t, y, pp, cp, pn, active, hold, u_hold, dy, u, w, tau, qdd):
         Hn, cn, fn, rhs_, Ho, co, fp = w[15], w[16], w[17], w[18], w[19], w[20], w[21]
         k.mass_bias_object(pn, q, qd, Hn, cn, Ho, co, w)
         k.elastic_forces(pn, q, qd, fn)
-        if not control_law_hc(cp, pn, t, q, qd, u, Hn, cn, fn, True):
+        if not control_law_hc(cp, pn, t, q, qd, u, Hn, cn, fn, True, w, lw):
             return ST_LAW_SINGULAR
         sc = pp[k.P_MB] / pn[k.P_MB]
         k.elastic_forces(pp, q, qd, fp)
@@ -76,7 +78,7 @@ def rhs_ws(t, y, pp, cp, pn, active, hold, u_hold, dy, u, w, tau, qdd):
             if hold:
                 for i in range(5):
                     u[i] = u_hold[i]
-            elif not control_law(cp, pn, t, q, qd, u):
+            elif not control_law_ws(cp, pn, t, q, qd, u, w, lw):
                 return ST_LAW_SINGULAR
         else:
             u[:] = 0.0
@@ -128,7 +130,7 @@ def _tableaus():
 TABLEAUS = _tableaus()
 
 
-@njit(cache=True)
+@njit_noref
 def _bad(y, bound):
     for i in range(y.shape[0] - NAUX):
         v = y[i]
@@ -137,7 +139,7 @@ def _bad(y, bound):
     return False
 
 
-@njit(cache=True)
+@njit_noref
 def _stage_state(y, K, A, s, h, out):
     """out = y + h sum_{j < s} A[s, j] K[j]: the state at which stage s is evaluated."""
     for i in range(y.shape[0]):
@@ -174,11 +176,12 @@ def rk_segment(pp, cp, pn, active, control_period, y0, t0, t1, rec_t, Y, U, rec_
     hold = control_period > 0.0
     u = np.zeros(5)
     u_hold = np.zeros(5)
-    if hold and active:
-        if not control_law(cp, pn, t, y[:n], y[n : 2 * n], u_hold):
-            return ST_LAW_SINGULAR, t, y, rec_i0
     nsample = 1
     w = k.workspace((n - 5) // 2)
+    lw = law_workspace(n)
+    if hold and active:
+        if not control_law_ws(cp, pn, t, y[:n], y[n : 2 * n], u_hold, w, lw):
+            return ST_LAW_SINGULAR, t, y, rec_i0
     tau_ws = np.zeros(n)
     qdd_ws = np.empty(n)
     K = np.empty((max(ns_ + 1, AX.shape[0]), ny))
@@ -188,7 +191,7 @@ def rk_segment(pp, cp, pn, active, control_period, y0, t0, t1, rec_t, Y, U, rec_
     ylast = np.empty(ny)
     ynew = np.empty(ny)
     fk = np.empty(ny)
-    st = rhs_ws(t, y, pp, cp, pn, active, hold, u_hold, fk, u, w, tau_ws, qdd_ws)
+    st = rhs_ws(t, y, pp, cp, pn, active, hold, u_hold, fk, u, w, lw, tau_ws, qdd_ws)
     counters[0] += 1
     if st != ST_OK:
         return st, t, y, rec_i0
@@ -226,7 +229,7 @@ def rk_segment(pp, cp, pn, active, control_period, y0, t0, t1, rec_t, Y, U, rec_
         st = ST_OK
         for s in range(1, ns_):
             _stage_state(y, K, A, s, h, yt)
-            st |= rhs_ws(t + C[s] * h, yt, pp, cp, pn, active, hold, u_hold, K[s], u, w, tau_ws, qdd_ws)
+            st |= rhs_ws(t + C[s] * h, yt, pp, cp, pn, active, hold, u_hold, K[s], u, w, lw, tau_ws, qdd_ws)
             if s == ns_ - 1:
                 for i in range(ny):
                     ylast[i] = yt[i]
@@ -235,7 +238,7 @@ def rk_segment(pp, cp, pn, active, control_period, y0, t0, t1, rec_t, Y, U, rec_
             for j in range(ns_):
                 acc += B[j] * K[j, i]
             ynew[i] = y[i] + h * acc
-        st |= rhs_ws(t + h, ynew, pp, cp, pn, active, hold, u_hold, K[ns_], u, w, tau_ws, qdd_ws)
+        st |= rhs_ws(t + h, ynew, pp, cp, pn, active, hold, u_hold, K[ns_], u, w, lw, tau_ws, qdd_ws)
         counters[0] += ns_
         if st != ST_OK:
             # a failed stage is treated as a too-large step first
@@ -282,7 +285,7 @@ def rk_segment(pp, cp, pn, active, control_period, y0, t0, t1, rec_t, Y, U, rec_
                 # extra stages and the interpolant of the accepted step (scipy's DOP853 layout)
                 for s in range(ns_ + 1, AX.shape[0]):
                     _stage_state(y, K, AX, s, h, yt)
-                    st |= rhs_ws(t + CX[s] * h, yt, pp, cp, pn, active, hold, u_hold, K[s], u, w, tau_ws, qdd_ws)
+                    st |= rhs_ws(t + CX[s] * h, yt, pp, cp, pn, active, hold, u_hold, K[s], u, w, lw, tau_ws, qdd_ws)
                     counters[0] += 1
                 for i in range(ny):
                     dyi = ynew[i] - y[i]
@@ -302,7 +305,7 @@ def rk_segment(pp, cp, pn, active, control_period, y0, t0, t1, rec_t, Y, U, rec_
                             v += F[F.shape[0] - 1 - m, i]
                             v *= x if m % 2 == 0 else 1.0 - x
                         yi[i] = v + y[i]
-                    st |= rhs_ws(rec_t[ri], yi, pp, cp, pn, active, hold, u_hold, yt, u, w, tau_ws, qdd_ws)
+                    st |= rhs_ws(rec_t[ri], yi, pp, cp, pn, active, hold, u_hold, yt, u, w, lw, tau_ws, qdd_ws)
                     counters[0] += 1
                     Y[ri, :] = yi
                     U[ri, :] = u
@@ -323,17 +326,17 @@ def rk_segment(pp, cp, pn, active, control_period, y0, t0, t1, rec_t, Y, U, rec_
                 resample = False
                 if hold and abs(t - (t0 + nsample * control_period)) <= tiny:
                     nsample += 1
-                    if active and not control_law(cp, pn, t, y[:n], y[n : 2 * n], u_hold):
+                    if active and not control_law_ws(cp, pn, t, y[:n], y[n : 2 * n], u_hold, w, lw):
                         return ST_LAW_SINGULAR, t, y, ri
                     resample = True
                 if at_record:
-                    st = rhs_ws(t, y, pp, cp, pn, active, hold, u_hold, fk, u, w, tau_ws, qdd_ws)
+                    st = rhs_ws(t, y, pp, cp, pn, active, hold, u_hold, fk, u, w, lw, tau_ws, qdd_ws)
                     counters[0] += 1
                     Y[ri, :] = y
                     U[ri, :] = u
                     ri += 1
                 elif resample:
-                    st = rhs_ws(t, y, pp, cp, pn, active, hold, u_hold, fk, u, w, tau_ws, qdd_ws)
+                    st = rhs_ws(t, y, pp, cp, pn, active, hold, u_hold, fk, u, w, lw, tau_ws, qdd_ws)
                     counters[0] += 1
                 if st != ST_OK:
                     return st, t, y, ri

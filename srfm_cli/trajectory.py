@@ -5,7 +5,8 @@ velocity and acceleration at both ends (Section 6, Khalil and Dombre), held cons
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
+
+from .model.jit import njit_noref
 
 #: packed layout: [t0, t1, start (5), goal (5)]
 TRAJ_SIZE = 12
@@ -19,7 +20,7 @@ def pack_quintic(start, goal, t0: float, t1: float) -> np.ndarray:
     return out
 
 
-@njit(cache=True)
+@njit_noref
 def quintic(tr, t, pd, pdd, pddd):
     """Fill p_d(t), p_d'(t), p_d''(t) [5 each] from the packed trajectory ``tr``."""
     t0 = tr[0]

@@ -24,6 +24,9 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
+from .jit import njit_noref
+from .linalg import cholesky_solve
+
 HEADER = 16
 # header slots
 P_N, P_MB, P_IB, P_LB, P_ALPHA, P_L1, P_L2, P_MH, P_IH, P_ME, P_IE = range(11)
@@ -32,7 +35,7 @@ P_N, P_MB, P_IB, P_LB, P_ALPHA, P_L1, P_L2, P_MH, P_IH, P_ME, P_IE = range(11)
 P_MO, P_IO = 11, 12
 
 
-@njit(cache=True)
+@njit_noref
 def offsets(N):
     """Offsets into p: (gram1, chol1, mom1, tip1, slope1, gram2, chol2, mom2, tip2, slope2, K, D, end)."""
     nb = N + 2
@@ -53,7 +56,7 @@ def offsets(N):
     return g1, c1, m1, t1, s1, g2, c2, m2, t2, s2, k, d, end
 
 
-@njit(cache=True)
+@njit_noref
 def geometry(p, q, qd, G1, h1, R1, G2, h2, R2, JH, hH, rH, JE, hE, rE, gH, gE):
     """Fill the basis coefficients R_k, their Jacobians G_k and accelerations h_k of both beams,
     and the point Jacobians of hub (JH, hH, rH) and payload (JE, hE, rE), rotation Jacobians gH, gE.
@@ -195,7 +198,7 @@ def geometry(p, q, qd, G1, h1, R1, G2, h2, R2, JH, hH, rH, JE, hE, rE, gH, gE):
         gE[5 + N + j] = p[s2o + j]
 
 
-@njit(cache=True, fastmath=True)
+@njit_noref(fastmath=True)
 def _add_virtual_points(H, c, G, h, p, co, nb, n, Jm):
     # H += sum_m Jm^T Jm, c += sum_m Jm^T am with Jm = sum_k L_km G_k (upper triangle of H)
     for m in range(nb):
@@ -220,7 +223,7 @@ def _add_virtual_points(H, c, G, h, p, co, nb, n, Jm):
                 H[i, j] += ji0 * Jm[0, j] + ji1 * Jm[1, j]
 
 
-@njit(cache=True, fastmath=True)
+@njit_noref(fastmath=True)
 def _add_point(H, c, J, hv, m, n):
     for i in range(n):
         ji0 = J[0, i]
@@ -232,7 +235,7 @@ def _add_point(H, c, J, hv, m, n):
             H[i, j] += m * (ji0 * J[0, j] + ji1 * J[1, j])
 
 
-@njit(cache=True, fastmath=True)
+@njit_noref(fastmath=True)
 def _add_rotation(H, g, inertia, n):
     for i in range(n):
         if g[i] != 0.0:
@@ -265,7 +268,7 @@ def workspace(N):
             np.empty((n, n)), np.empty(n), np.empty(n), np.empty(n), np.empty((n, n)), np.empty(n), np.empty(n))
 
 
-@njit(cache=True)
+@njit_noref
 def _mass_bias(p, q, qd, H, c, with_object, Ho, co, w):
     N = int(p[P_N])
     nb = N + 2
@@ -304,13 +307,13 @@ def mass_bias(p, q, qd, H, c):
     _mass_bias(p, q, qd, H, c, False, H, c, workspace(int(p[P_N])))
 
 
-@njit(cache=True)
+@njit_noref
 def mass_bias_ws(p, q, qd, H, c, w):
     """:func:`mass_bias` with the work arrays ``w`` of :func:`workspace`."""
     _mass_bias(p, q, qd, H, c, False, H, c, w)
 
 
-@njit(cache=True)
+@njit_noref
 def mass_bias_object(p, q, qd, H, c, Ho, co, w):
     """H and c as :func:`mass_bias`, and the captured object's share of them, Ho and co
     (zero before the impact). H and c are linear in the masses and inertias, so a plant whose
@@ -318,7 +321,7 @@ def mass_bias_object(p, q, qd, H, c, Ho, co, w):
     _mass_bias(p, q, qd, H, c, True, Ho, co, w)
 
 
-@njit(cache=True)
+@njit_noref
 def elastic_forces(p, q, qd, out):
     """out = K q + D q' (zero on the rigid rows) [N, N m]."""
     N = int(p[P_N])
@@ -328,40 +331,7 @@ def elastic_forces(p, q, qd, out):
         out[5 + j] = p[o[10] + j] * q[5 + j] + p[o[11] + j] * qd[5 + j]
 
 
-@njit(cache=True)
-def cholesky_solve(A, b, x):
-    """Solve A x = b for symmetric positive definite A (A is overwritten by its factor).
-
-    Returns False when A is not positive definite.
-    """
-    n = A.shape[0]
-    for j in range(n):
-        s = A[j, j]
-        for k in range(j):
-            s -= A[j, k] * A[j, k]
-        if not s > 0.0:
-            return False
-        d = np.sqrt(s)
-        A[j, j] = d
-        for i in range(j + 1, n):
-            t = A[i, j]
-            for k in range(j):
-                t -= A[i, k] * A[j, k]
-            A[i, j] = t / d
-    for i in range(n):
-        t = b[i]
-        for k in range(i):
-            t -= A[i, k] * x[k]
-        x[i] = t / A[i, i]
-    for i in range(n - 1, -1, -1):
-        t = x[i]
-        for k in range(i + 1, n):
-            t -= A[k, i] * x[k]
-        x[i] = t / A[i, i]
-    return True
-
-
-@njit(cache=True)
+@njit_noref
 def accel_ws(p, q, qd, tau, qdd, w):
     """q'' = H^-1 (tau - c - K q - D q'); tau has all n entries (zeros on flexible rows);
     ``w`` the work arrays of :func:`workspace`. Returns False when H is not positive definite."""

@@ -5,8 +5,10 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
+from .jit import njit_noref
 
-@njit(cache=True)
+
+@njit_noref
 def lu_solve_inplace(A, B):
     """Solve A X = B by Gaussian elimination with partial pivoting; A and B are overwritten,
     X is returned in B (B is 2-D, one column per right-hand side). Returns False if singular."""
@@ -43,43 +45,166 @@ def lu_solve_inplace(A, B):
     return True
 
 
+@njit_noref
+def cholesky_factor(A):
+    """A = L L^T in place: L's strict lower triangle below the diagonal, the reciprocals 1 / L_ii
+    on it (the solves multiply by them: at this size division latency, not arithmetic, is what
+    costs), the strict upper triangle left as it was. Returns False when A is not positive definite."""
+    n = A.shape[0]
+    for j in range(n):
+        s = A[j, j]
+        for k in range(j):
+            s -= A[j, k] * A[j, k]
+        if not s > 0.0:
+            return False
+        r = 1.0 / np.sqrt(s)
+        A[j, j] = r
+        for i in range(j + 1, n):
+            t = A[i, j]
+            for k in range(j):
+                t -= A[i, k] * A[j, k]
+            A[i, j] = t * r
+    return True
+
+
+@njit_noref
+def cholesky_solve_factored(L, B):
+    """Solve L L^T X = B in place (B is 2-D, one column per right-hand side), L from
+    :func:`cholesky_factor`."""
+    n = L.shape[0]
+    m = B.shape[1]
+    for i in range(n):
+        r = L[i, i]
+        for c in range(m):
+            t = B[i, c]
+            for k in range(i):
+                t -= L[i, k] * B[k, c]
+            B[i, c] = t * r
+    for i in range(n - 1, -1, -1):
+        r = L[i, i]
+        for c in range(m):
+            t = B[i, c]
+            for k in range(i + 1, n):
+                t -= L[k, i] * B[k, c]
+            B[i, c] = t * r
+
+
+@njit_noref
+def cholesky_solve(A, b, x):
+    """Solve A x = b for symmetric positive definite A (A is overwritten by its factor, see
+    :func:`cholesky_factor`). Returns False when A is not positive definite."""
+    if not cholesky_factor(A):
+        return False
+    n = A.shape[0]
+    for i in range(n):
+        t = b[i]
+        for k in range(i):
+            t -= A[i, k] * x[k]
+        x[i] = t * A[i, i]
+    for i in range(n - 1, -1, -1):
+        t = x[i]
+        for k in range(i + 1, n):
+            t -= A[k, i] * x[k]
+        x[i] = t * A[i, i]
+    return True
+
+
+@njit_noref
+def symmetric_eig_extremes_ws(S, A, d, e):
+    """(smallest, largest) eigenvalue of a small symmetric matrix S: Householder reduction to
+    tridiagonal form, then implicit QL iterations with Wilkinson-type shifts (the eigenvalue
+    part of EISPACK's tred1/tql1), converged to round-off. A [n x n], d, e [n] are scratch."""
+    n = S.shape[0]
+    for i in range(n):
+        for j in range(n):
+            A[i, j] = S[i, j]
+    for kk in range(n - 2):
+        # reflect the column below the diagonal onto its first entry
+        sigma = 0.0
+        for i in range(kk + 1, n):
+            sigma += A[i, kk] * A[i, kk]
+        d[kk] = A[kk, kk]
+        if sigma == 0.0:
+            e[kk] = 0.0
+            continue
+        x0 = A[kk + 1, kk]
+        alpha = -np.sqrt(sigma) if x0 >= 0.0 else np.sqrt(sigma)
+        e[kk] = alpha
+        # v = x - alpha e1 (kept in column kk), P = I - beta v v^T
+        A[kk + 1, kk] = x0 - alpha
+        beta = 1.0 / (sigma - x0 * alpha)
+        # p = beta A v, w = p - (beta/2)(v^T p) v, A <- A - v w^T - w v^T (trailing block)
+        vp = 0.0
+        for i in range(kk + 1, n):
+            s = 0.0
+            for j in range(kk + 1, n):
+                s += A[i, j] * A[j, kk]
+            d[i] = beta * s  # p, kept in d's tail until d[i] is set
+            vp += A[i, kk] * d[i]
+        half = 0.5 * beta * vp
+        for i in range(kk + 1, n):
+            d[i] -= half * A[i, kk]
+        for i in range(kk + 1, n):
+            for j in range(kk + 1, n):
+                A[i, j] -= A[i, kk] * d[j] + d[i] * A[j, kk]
+    if n >= 2:
+        d[n - 2] = A[n - 2, n - 2]
+        e[n - 2] = A[n - 1, n - 2]
+    d[n - 1] = A[n - 1, n - 1]
+    e[n - 1] = 0.0
+    # implicit QL on the tridiagonal (d diagonal, e[i] couples i and i + 1)
+    for l in range(n):
+        for _iteration in range(60):
+            m = l
+            while m < n - 1:
+                dd = abs(d[m]) + abs(d[m + 1])
+                if abs(e[m]) + dd == dd:
+                    break
+                m += 1
+            if m == l:
+                break
+            g = (d[l + 1] - d[l]) / (2.0 * e[l])
+            r = np.sqrt(g * g + 1.0)
+            g = d[m] - d[l] + e[l] / (g + (r if g >= 0.0 else -r))
+            s = 1.0
+            c = 1.0
+            p = 0.0
+            i = m - 1
+            deflated = False
+            while i >= l:
+                f = s * e[i]
+                b = c * e[i]
+                r = np.sqrt(f * f + g * g)  # no overflow guard: entries here are far from 1e150
+                e[i + 1] = r
+                if r == 0.0:
+                    d[i + 1] -= p
+                    e[m] = 0.0
+                    deflated = True
+                    break
+                s = f / r
+                c = g / r
+                g = d[i + 1] - p
+                r = (d[i] - g) * s + 2.0 * c * b
+                p = s * r
+                d[i + 1] = g + p
+                g = c * r - b
+                i -= 1
+            if deflated:
+                continue
+            d[l] -= p
+            e[l] = g
+            e[m] = 0.0
+    lo = d[0]
+    hi = d[0]
+    for i in range(1, n):
+        lo = min(lo, d[i])
+        hi = max(hi, d[i])
+    return lo, hi
+
+
 @njit(cache=True)
 def symmetric_eig_extremes(S):
-    """(smallest, largest) eigenvalue of a small symmetric matrix by cyclic Jacobi rotations
-    (converged to round-off; no LAPACK call in the hot path)."""
+    """(smallest, largest) eigenvalue of a small symmetric matrix (:func:`symmetric_eig_extremes_ws`
+    with fresh scratch arrays)."""
     n = S.shape[0]
-    A = S.copy()
-    for _sweep in range(50):
-        off = 0.0
-        diag = 0.0
-        for i in range(n):
-            diag += A[i, i] * A[i, i]
-            for j in range(i + 1, n):
-                off += A[i, j] * A[i, j]
-        if off <= 1e-32 * diag:
-            break
-        for pi in range(n - 1):
-            for qi in range(pi + 1, n):
-                apq = A[pi, qi]
-                if apq == 0.0:
-                    continue
-                theta = (A[qi, qi] - A[pi, pi]) / (2.0 * apq)
-                t = (1.0 if theta >= 0 else -1.0) / (abs(theta) + np.sqrt(theta * theta + 1.0))
-                c = 1.0 / np.sqrt(t * t + 1.0)
-                s = t * c
-                for r in range(n):
-                    arp = A[r, pi]
-                    arq = A[r, qi]
-                    A[r, pi] = c * arp - s * arq
-                    A[r, qi] = s * arp + c * arq
-                for r in range(n):
-                    apr = A[pi, r]
-                    aqr = A[qi, r]
-                    A[pi, r] = c * apr - s * aqr
-                    A[qi, r] = s * apr + c * aqr
-    lo = A[0, 0]
-    hi = A[0, 0]
-    for i in range(1, n):
-        lo = min(lo, A[i, i])
-        hi = max(hi, A[i, i])
-    return lo, hi
+    return symmetric_eig_extremes_ws(S, np.empty((n, n)), np.empty(n), np.empty(n))

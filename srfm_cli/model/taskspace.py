@@ -18,10 +18,11 @@ import numpy as np
 from numba import njit
 
 from . import kernel as k
-from .linalg import lu_solve_inplace
+from .jit import njit_noref
+from .linalg import cholesky_factor, cholesky_solve_factored
 
 
-@njit(cache=True)
+@njit_noref
 def rigid_kinematics(p, q, qd, JR, kap, ps, psd):
     """Closed-form rigid two-link kinematics at q_F = 0: J_R [5 x 5], (dJ_R/dt) q_R' [5],
     p_s_bar [5] and its rate [5] (eqs 3-7 with u = 0)."""
@@ -62,7 +63,7 @@ def rigid_kinematics(p, q, qd, JR, kap, ps, psd):
         psd[i] = s
 
 
-@njit(cache=True)
+@njit_noref
 def rigid_block(p, q, qd, H, c):
     """H_RR [5 x 5] and c_R [5] of the robot at q_F = 0, q_F' = 0 in closed form (into the
     top-left block of H and the head of c): base, two uniform rods (m L^2 / 12 about their
@@ -86,18 +87,13 @@ def rigid_block(p, q, qd, H, c):
     # (mass, inertia, distances along e0, e1, e2, index of the last joint that turns the body)
     bodies = ((mL1, mL1 * L1 * L1 / 12.0, Lb, 0.5 * L1, 0.0, 3), (p[k.P_MH], p[k.P_IH], Lb, L1, 0.0, 3),
               (mL2, mL2 * L2 * L2 / 12.0, Lb, L1, 0.5 * L2, 4), (p[k.P_ME], p[k.P_IE], Lb, L1, L2, 4))
-    Jx = np.empty(5)
-    Jy = np.empty(5)
     for m, inertia, d0, d1, d2, last in bodies:
         d = (d0, d1, d2)
-        Jx[0], Jy[0], Jx[1], Jy[1] = 1.0, 0.0, 0.0, 1.0
-        for col in range(2, 5):  # d r / d theta_{col-2}: the frames from that joint outwards
-            sx = 0.0
-            sy = 0.0
-            for f in range(col - 2, 3):
-                sx -= d[f] * ey[f]
-                sy += d[f] * ex[f]
-            Jx[col], Jy[col] = sx, sy
+        # d r / d theta_j: the frames from joint j outwards (tuples: no allocation)
+        x4, y4 = -d2 * ey[2], d2 * ex[2]
+        x3, y3 = x4 - d1 * ey[1], y4 + d1 * ex[1]
+        Jx = (1.0, 0.0, x3 - d0 * ey[0], x3, x4)
+        Jy = (0.0, 1.0, y3 + d0 * ex[0], y3, y4)
         kx = 0.0
         ky = 0.0
         for f in range(3):
@@ -112,117 +108,141 @@ def rigid_block(p, q, qd, H, c):
                 H[i, j] += inertia
 
 
+@njit_noref
+def rigid_dynamics_ws(p, q, qd, H, c, w, qr, qdr):
+    """H, c of the rigid robot: the full model at q_F = 0, q_F' = 0 (``w`` the kernel's work
+    arrays, ``qr``, ``qdr`` [n] scratch)."""
+    n = q.shape[0]
+    for i in range(n):
+        qr[i] = q[i] if i < 5 else 0.0
+        qdr[i] = qd[i] if i < 5 else 0.0
+    k.mass_bias_ws(p, qr, qdr, H, c, w)
+
+
 @njit(cache=True)
 def rigid_dynamics(p, q, qd, H, c):
     """H, c of the rigid robot: the full model at q_F = 0, q_F' = 0."""
     n = q.shape[0]
-    qr = np.zeros(n)
-    qdr = np.zeros(n)
-    for i in range(5):
-        qr[i] = q[i]
-        qdr[i] = qd[i]
-    k.mass_bias(p, qr, qdr, H, c)
+    rigid_dynamics_ws(p, q, qd, H, c, k.workspace((n - 5) // 2), np.empty(n), np.empty(n))
 
 
-@njit(cache=True)
-def task_space_form(Heff, ceff, JR, kap, M, Minv, Cp):
-    """M = Heff J_R^-1, M^-1 = J_R Heff^-1, C p_s' = ceff - M kap. Returns False if singular."""
-    A = np.empty((5, 5))
-    X = np.empty((5, 5))
+@njit_noref
+def task_space_form(Heff, ceff, JR, kap, M, Minv, Cp, S):
+    """M = Heff J_R^-1, M^-1 = J_R Heff^-1, C p_s' = ceff - M kap for a symmetric positive
+    definite Heff [5 x 5]; ``S`` [5 x 5] scratch. J_R = [[I, 0], [A, B]] with B the 2 x 2 arm
+    block, so J_R^-1 = [[I, 0], [-B^-1 A, B^-1]] in closed form; Heff^-1 by Cholesky.
+    Returns False if J_R is singular (straight arm) or Heff not positive definite."""
+    det = JR[3, 3] * JR[4, 4] - JR[3, 4] * JR[4, 3]
+    if not abs(det) > 1e-300:
+        return False
+    i00, i01, i10, i11 = JR[4, 4] / det, -JR[3, 4] / det, -JR[4, 3] / det, JR[3, 3] / det
+    for r in range(5):
+        m3 = Heff[r, 3] * i00 + Heff[r, 4] * i10
+        m4 = Heff[r, 3] * i01 + Heff[r, 4] * i11
+        M[r, 3] = m3
+        M[r, 4] = m4
+        for j in range(3):
+            M[r, j] = Heff[r, j] - (m3 * JR[3, j] + m4 * JR[4, j])
+        s = ceff[r]
+        for j in range(5):
+            s -= M[r, j] * kap[j]
+        Cp[r] = s
     for i in range(5):
         for j in range(5):
-            A[i, j] = JR[j, i]  # J_R^T
-            X[i, j] = Heff[j, i]  # Heff^T
-    ok = lu_solve_inplace(A, X)  # X = J_R^-T Heff^T = M^T
-    for i in range(5):
-        for j in range(5):
-            M[i, j] = X[j, i]
-    for i in range(5):
-        s = ceff[i]
-        for j in range(5):
-            s -= M[i, j] * kap[j]
-        Cp[i] = s
-    # M^-1 = J_R Heff^-1: solve Heff^T Y = J_R^T, Y = Heff^-T J_R^T = (M^-1)^T
-    for i in range(5):
-        for j in range(5):
-            A[i, j] = Heff[j, i]
-            X[i, j] = JR[j, i]
-    ok2 = lu_solve_inplace(A, X)
-    for i in range(5):
-        for j in range(5):
-            Minv[i, j] = X[j, i]
-    return ok and ok2
+            S[i, j] = Heff[i, j]
+            Minv[i, j] = 1.0 if i == j else 0.0
+    if not cholesky_factor(S):
+        return False
+    cholesky_solve_factored(S, Minv)  # Minv = Heff^-1 for now
+    for j in range(5):
+        a3 = 0.0
+        a4 = 0.0
+        for m in range(5):
+            a3 += JR[3, m] * Minv[m, j]
+            a4 += JR[4, m] * Minv[m, j]
+        S[0, j] = a3  # rows 3, 4 of J_R Heff^-1, kept until the loop ends
+        S[1, j] = a4
+    for j in range(5):
+        Minv[3, j] = S[0, j]
+        Minv[4, j] = S[1, j]
+    return True
 
 
-@njit(cache=True)
-def effective_rigid(H, c, f, Heff, ceff):
-    """Heff = H_RR - H_RF H_FF^-1 H_FR, ceff = c_R - H_RF H_FF^-1 (c_F + f_F). False if singular."""
+@njit_noref
+def effective_rigid(H, c, f, Heff, ceff, HFF, RF):
+    """Heff = H_RR - H_RF H_FF^-1 H_FR, ceff = c_R - H_RF H_FF^-1 (c_F + f_F) (H_FF by
+    Cholesky; ``HFF`` [nf x nf], ``RF`` [nf x 6] scratch). False if H_FF is not positive definite."""
     n = H.shape[0]
     nf = n - 5
-    HFF = np.empty((nf, nf))
-    rhs = np.empty((nf, 6))
     for i in range(nf):
         for j in range(nf):
             HFF[i, j] = H[5 + i, 5 + j]
         for j in range(5):
-            rhs[i, j] = H[5 + i, j]
-        rhs[i, 5] = c[5 + i] + f[5 + i]
-    ok = lu_solve_inplace(HFF, rhs)
+            RF[i, j] = H[5 + i, j]
+        RF[i, 5] = c[5 + i] + f[5 + i]
+    if not cholesky_factor(HFF):
+        return False
+    cholesky_solve_factored(HFF, RF)
     for i in range(5):
-        for j in range(5):
+        for j in range(i, 5):
             s = H[i, j]
             for m in range(nf):
-                s -= H[i, 5 + m] * rhs[m, j]
+                s -= H[i, 5 + m] * RF[m, j]
             Heff[i, j] = s
+            Heff[j, i] = s
         s = c[i]
         for m in range(nf):
-            s -= H[i, 5 + m] * rhs[m, 5]
+            s -= H[i, 5 + m] * RF[m, 5]
         ceff[i] = s
-    return ok
+    return True
 
 
 @njit(cache=True)
-def slow_task_model(p, q, qd, coupled, Hr, cr, H, c, f, have_full):
-    """The slow model in task space at (q, q'): (ok, M, M^-1, C p_s', J_R, (dJ_R/dt) q_R',
-    p_s_bar, p_s_bar'). ``Hr, cr`` are the rigid dynamics (:func:`rigid_dynamics`), used when
-    not ``coupled``; the coupled model uses the full dynamics ``H, c`` and elastic forces ``f``
-    at (q, q'), evaluated here unless ``have_full``."""
-    Heff = np.empty((5, 5))
-    ceff = np.empty(5)
+def slow_workspace(n):
+    """Work arrays of :func:`slow_task_model`, one flat tuple: (Hr, cr, H, c, f, qr, qdr, Heff,
+    ceff, J_R, kappa, p_s, p_s', M, M^-1, C p_s', S, H_FF, R_F); allocated once per integration
+    segment (at this size allocation costs as much as the arithmetic)."""
+    nf = n - 5
+    return (np.empty((n, n)), np.empty(n), np.empty((n, n)), np.empty(n), np.empty(n), np.empty(n), np.empty(n),
+            np.empty((5, 5)), np.empty(5), np.empty((5, 5)), np.empty(5), np.empty(5), np.empty(5),
+            np.empty((5, 5)), np.empty((5, 5)), np.empty(5), np.empty((5, 5)), np.empty((nf, nf)), np.empty((nf, 6)))
+
+
+@njit_noref
+def slow_task_model(p, q, qd, coupled, H, c, f, have_full, w, sw):
+    """The slow model in task space at (q, q'), written into the work arrays ``sw`` of
+    :func:`slow_workspace` (or a tuple that starts with them): M, M^-1, C p_s', J_R,
+    (dJ_R/dt) q_R', p_s_bar, p_s_bar'. The rigid model uses the rigid H_RR, c_R that the
+    caller has put in sw's Hr, cr; the coupled model the full dynamics ``H, c`` and elastic
+    forces ``f`` at (q, q'), evaluated here (with the kernel's work arrays ``w``) unless
+    ``have_full``. Returns False if singular."""
+    Hr, cr, Heff, ceff, JR, kap, ps, psd = sw[0], sw[1], sw[7], sw[8], sw[9], sw[10], sw[11], sw[12]
+    M, Minv, Cp, S, HFF, RF = sw[13], sw[14], sw[15], sw[16], sw[17], sw[18]
     ok = True
     if coupled:
         if not have_full:
-            k.mass_bias(p, q, qd, H, c)
+            k.mass_bias_ws(p, q, qd, H, c, w)
             k.elastic_forces(p, q, qd, f)
-        ok = effective_rigid(H, c, f, Heff, ceff)
+        ok = effective_rigid(H, c, f, Heff, ceff, HFF, RF)
     else:
         for i in range(5):
             ceff[i] = cr[i]
             for j in range(5):
                 Heff[i, j] = Hr[i, j]
-    JR = np.empty((5, 5))
-    kap = np.empty(5)
-    ps = np.empty(5)
-    psd = np.empty(5)
     rigid_kinematics(p, q, qd, JR, kap, ps, psd)
-    M = np.empty((5, 5))
-    Minv = np.empty((5, 5))
-    Cp = np.empty(5)
-    ok = task_space_form(Heff, ceff, JR, kap, M, Minv, Cp) and ok
-    return ok, M, Minv, Cp, JR, kap, ps, psd
+    return task_space_form(Heff, ceff, JR, kap, M, Minv, Cp, S) and ok
 
 
 @njit(cache=True)
 def _slow_model(p, q, qd, coupled):
     n = q.shape[0]
-    Hr = np.empty((n, n))
-    cr = np.empty(n)
+    w = k.workspace((n - 5) // 2)
+    sw = slow_workspace(n)
+    Hr, cr, H, c, f = sw[0], sw[1], sw[2], sw[3], sw[4]
     if not coupled:
-        rigid_dynamics(p, q, qd, Hr, cr)
-    ok, M, Minv, Cp, JR, kap, ps, psd = slow_task_model(
-        p, q, qd, coupled, Hr, cr, np.empty((n, n)), np.empty(n), np.empty(n), False
-    )
-    return ok, M, Minv, Cp, ps, psd
+        rigid_dynamics_ws(p, q, qd, Hr, cr, w, sw[5], sw[6])
+    ok = slow_task_model(p, q, qd, coupled, H, c, f, False, w, sw)
+    return ok, sw[13].copy(), sw[14].copy(), sw[15].copy(), sw[11].copy(), sw[12].copy()
 
 
 @njit(cache=True)
@@ -237,25 +257,27 @@ def coupled_slow_model(p, q, qd):
     return _slow_model(p, q, qd, True)
 
 
-@njit(cache=True)
-def quasi_steady_from_rigid(p, Hr, cr, tau_R, out):
+@njit_noref
+def quasi_steady_from_rigid(p, Hr, cr, tau_R, out, A, b):
     """q_F_bar of eq 49 from the rigid H, c: K q_F_bar = -H_FR a_R - c_F, a_R = H_RR^-1 (tau_R - c_R)
-    (W_FF^-1 W_FR = -H_FR H_RR^-1 by the block-inverse identities of eq 42)."""
+    (W_FF^-1 W_FR = -H_FR H_RR^-1 by the block-inverse identities of eq 42); ``A`` [5 x 5] and
+    ``b`` [5 x 1] scratch. Returns False if H_RR is not positive definite."""
     n = Hr.shape[0]
     N = (n - 5) // 2
-    A = np.empty((5, 5))
-    b = np.empty((5, 1))
     for i in range(5):
         for j in range(5):
             A[i, j] = Hr[i, j]
         b[i, 0] = tau_R[i] - cr[i]
-    lu_solve_inplace(A, b)
+    if not cholesky_factor(A):
+        return False
+    cholesky_solve_factored(A, b)
     ko = k.offsets(N)[10]
     for i in range(n - 5):
         t = cr[5 + i]
         for j in range(5):
             t += Hr[5 + i, j] * b[j, 0]
         out[i] = -t / p[ko + i]
+    return True
 
 
 @njit(cache=True)
@@ -266,5 +288,5 @@ def quasi_steady_deflection(p, q, qd, tau_R):
     c = np.empty(n)
     rigid_dynamics(p, q, qd, H, c)
     out = np.empty(n - 5)
-    quasi_steady_from_rigid(p, H, c, tau_R, out)
+    quasi_steady_from_rigid(p, H, c, tau_R, out, np.empty((5, 5)), np.empty((5, 1)))
     return out

@@ -1,0 +1,21 @@
+"""The decorator of the compiled hot path."""
+
+from __future__ import annotations
+
+from numba import njit
+
+
+def njit_noref(fn=None, **options):
+    """``numba.njit(cache=True)`` without numba's reference-counting runtime, for compiled
+    functions that allocate nothing and return no array (they work on work arrays allocated
+    once per integration segment).
+
+    With the runtime on, a compiled function increments and decrements the reference count
+    of every array it receives, atomically, on every call: with the ~60 work arrays the laws
+    and the dynamics pass down, that was ~0.5 us per call level, more than the arithmetic.
+    Such functions may still be called from ordinary compiled code and from Python.
+    """
+    options = {"cache": True, "_nrt": False, **options}
+    if fn is None:
+        return lambda f: njit(**options)(f)
+    return njit(**options)(fn)

@@ -1,0 +1,49 @@
+"""The hot path's small dense linear algebra against LAPACK (numpy): the control laws' gains and
+solves rest on these, so they must agree to round-off, and fail cleanly on bad input."""
+
+import numpy as np
+import pytest
+
+from srfm_cli.model.linalg import cholesky_factor, cholesky_solve, cholesky_solve_factored, symmetric_eig_extremes
+
+
+@pytest.mark.parametrize("n", [1, 2, 3, 5, 9])
+def test_eigenvalue_extremes_match_lapack(n):
+    # symmetric, definite and indefinite, entries spread over six decades (cond(M_O) ~ 35 in
+    # the SMC gain; far worse here): extremes to 1e-13 of the largest magnitude
+    rng = np.random.default_rng(n)
+    worst = 0.0
+    for i in range(200):
+        X = rng.normal(size=(n, n)) * 10.0 ** rng.uniform(-3, 3, size=n)
+        S = X @ X.T if i % 2 else X + X.T
+        lo, hi = symmetric_eig_extremes(S)
+        ev = np.linalg.eigvalsh(S)
+        scale = np.abs(ev).max()
+        worst = max(worst, abs(lo - ev[0]) / scale, abs(hi - ev[-1]) / scale)
+    assert worst < 1e-13
+
+
+def test_eigenvalues_of_diagonal_and_repeated_spectra():
+    # already tridiagonal, and a multiple eigenvalue (no reflection, no QL sweep needed)
+    assert symmetric_eig_extremes(np.diag([3.0, -1.0, 2.0])) == (-1.0, 3.0)
+    Q, _ = np.linalg.qr(np.random.default_rng(0).normal(size=(5, 5)))
+    lo, hi = symmetric_eig_extremes(Q @ np.diag([2.0, 2.0, 2.0, 7.0, 7.0]) @ Q.T)
+    assert abs(lo - 2.0) < 1e-13 and abs(hi - 7.0) < 1e-13
+
+
+def test_cholesky_solves_match_and_reject_indefinite():
+    rng = np.random.default_rng(3)
+    X = rng.normal(size=(9, 9))
+    A = X @ X.T + 0.1 * np.eye(9)
+    B = rng.normal(size=(9, 4))
+    L = A.copy()
+    assert cholesky_factor(L)
+    Y = B.copy()
+    cholesky_solve_factored(L, Y)
+    np.testing.assert_allclose(A @ Y, B, atol=1e-10 * np.abs(B).max() * np.linalg.cond(A) ** 0.5)
+    x = np.empty(9)
+    assert cholesky_solve(A.copy(), B[:, 0].copy(), x)
+    np.testing.assert_allclose(x, np.linalg.solve(A, B[:, 0]), rtol=1e-10)
+    # an indefinite matrix and a non-finite one are refused, not factored into garbage
+    assert not cholesky_factor(np.diag([1.0, -1.0, 2.0]))
+    assert not cholesky_factor(np.array([[np.nan, 0.0], [0.0, 1.0]]))
