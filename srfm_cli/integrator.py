@@ -106,9 +106,11 @@ def rhs_ws(t, y, pp, cp, pn, active, hold, u_hold, dy, u, w, lw, tau, qdd):
 
 
 def _tableaus():
-    """Explicit embedded pairs (A, B, C, E5, E3, exponent, stiffness threshold, dense output,
-    extended A, C and the interpolant's D): Dormand-Prince 5(4) and Dormand-Prince 8(5,3) with
-    its 7th-order dense output, coefficients from scipy (Hairer, Norsett and Wanner)."""
+    """Explicit embedded pairs (A, B, C, E5, E3, step-size exponent and its stabilising beta,
+    stiffness threshold, dense output, extended A, C and the interpolant's D): Dormand-Prince
+    5(4) and Dormand-Prince 8(5,3) with its 7th-order dense output, coefficients from scipy;
+    step-size control and beta = 0.04 as in Hairer's DOPRI5 and DOP853 codes (Hairer, Norsett
+    and Wanner)."""
     from scipy.integrate._ivp import dop853_coefficients as dc
     from scipy.integrate._ivp.rk import RK45
 
@@ -116,12 +118,12 @@ def _tableaus():
     dp5 = (
         np.ascontiguousarray(RK45.A, dtype=float), np.ascontiguousarray(RK45.B, dtype=float),
         np.ascontiguousarray(RK45.C, dtype=float), np.ascontiguousarray(RK45.E, dtype=float),
-        np.zeros(s5 + 1), 1.0 / 5.0, 3.25, False, np.zeros((1, 1)), np.zeros(1), np.zeros((1, 1)),
+        np.zeros(s5 + 1), 0.2 - 0.75 * 0.04, 0.04, 3.25, False, np.zeros((1, 1)), np.zeros(1), np.zeros((1, 1)),
     )
     s8 = dc.N_STAGES
     dp8 = (
         np.ascontiguousarray(dc.A[:s8, :s8]), np.ascontiguousarray(dc.B), np.ascontiguousarray(dc.C[:s8]),
-        np.ascontiguousarray(dc.E5), np.ascontiguousarray(dc.E3), 1.0 / 8.0, 6.1,
+        np.ascontiguousarray(dc.E5), np.ascontiguousarray(dc.E3), 1.0 / 8.0 - 0.2 * 0.04, 0.04, 6.1,
         True, np.ascontiguousarray(dc.A), np.ascontiguousarray(dc.C), np.ascontiguousarray(dc.D),
     )
     return {"dopri5": dp5, "dop853": dp8}
@@ -151,7 +153,7 @@ def _stage_state(y, K, A, s, h, out):
 
 @njit(cache=True)
 def rk_segment(pp, cp, pn, active, control_period, y0, t0, t1, rec_t, Y, U, rec_i0,
-               rtol, atol, hmax, max_steps, bound, counters, A, B, C, E5, E3, expo, stiff_limit,
+               rtol, atol, hmax, max_steps, bound, counters, A, B, C, E5, E3, expo, beta, stiff_limit,
                dense, AX, CX, D):
     """Integrate the closed loop over [t0, t1] with an explicit embedded Runge-Kutta pair and
     store the state and input at every record time in ``rec_t`` (from index ``rec_i0``) in [t0, t1).
@@ -159,9 +161,12 @@ def rk_segment(pp, cp, pn, active, control_period, y0, t0, t1, rec_t, Y, U, rec_
     Error control on q and q' (rms norm, scale atol + rtol |y|; for the 8(5,3) pair the
     combined 5th/3rd-order estimate of Hairer's DOP853); the audit quadratures follow.
     ``control_period`` > 0 holds the input (zero-order hold) between samples t0 + k Tc; sample
-    instants are exact breakpoints, and so are record instants unless ``dense`` (DOP853's
-    7th-order interpolant then gives the recorded states, at 3 extra evaluations per step
-    that holds record instants). Stiffness detection after Hairer: when
+    instants are exact breakpoints, and so are record instants unless ``dense``: DOP853's
+    7th-order interpolant then gives the recorded states (at 3 extra evaluations per step
+    that holds record instants and one per record for its input), except that a step whose
+    second half, or the next 10% beyond it, holds a record instant ends there instead (the
+    state and input at the step's end are recorded as they are). Step sizes: Hairer's
+    stabilised control with ``beta``. Stiffness detection after Hairer: when
     h |lambda| estimated from the last two stages at c = 1 exceeds ``stiff_limit`` 15 times
     without 6 calm steps between, the run stops as stiff.
     counters: [rhs evaluations, accepted steps, rejected steps] (accumulated).
@@ -175,6 +180,7 @@ def rk_segment(pp, cp, pn, active, control_period, y0, t0, t1, rec_t, Y, U, rec_
     t = t0
     hold = control_period > 0.0
     u = np.zeros(5)
+    u_end = np.zeros(5)
     u_hold = np.zeros(5)
     nsample = 1
     w = k.workspace((n - 5) // 2)
@@ -204,12 +210,21 @@ def rk_segment(pp, cp, pn, active, control_period, y0, t0, t1, rec_t, Y, U, rec_
     h = min(hmax, 1e-4, t1 - t0)
     iasti = 0
     nonsti = 0
+    facold = 1e-4
     steps = 0
     tiny = 1e-12 * max(1.0, abs(t1))
     while t1 - t > tiny:
         target = t1
-        if not dense and ri < nrec and rec_t[ri] < target:
-            target = rec_t[ri]
+        if ri < nrec and rec_t[ri] < target:
+            d = rec_t[ri] - t
+            if not dense or (0.5 * h <= d <= min(1.1 * h, hmax) + tiny):
+                # land on the record instant: always when there is no interpolant; with one,
+                # when the instant lies in the second half of the step or at most 10% beyond
+                # it (the shortened or stretched step costs no more than the interpolant's
+                # extra stages, and its end state is recorded as it is)
+                target = rec_t[ri]
+                if dense and h < d:
+                    h = d
         if hold:
             ts = t0 + nsample * control_period
             if ts < target:
@@ -240,6 +255,8 @@ def rk_segment(pp, cp, pn, active, control_period, y0, t0, t1, rec_t, Y, U, rec_
             ynew[i] = y[i] + h * acc
         st |= rhs_ws(t + h, ynew, pp, cp, pn, active, hold, u_hold, K[ns_], u, w, lw, tau_ws, qdd_ws)
         counters[0] += ns_
+        for i in range(5):
+            u_end[i] = u[i]  # the input at the step's end (the first stage of the next step)
         if st != ST_OK:
             # a failed stage is treated as a too-large step first
             if h > 1e-10:
@@ -319,7 +336,9 @@ def rk_segment(pp, cp, pn, active, control_period, y0, t0, t1, rec_t, Y, U, rec_
             counters[1] += 1
             if _bad(y, bound):
                 return ST_DIVERGED, t, y, ri
-            fac = 0.9 * err ** (-expo) if err > 0.0 else 5.0
+            # stabilised (PI) step-size control of Hairer's DOPRI5/DOP853: fewer rejections
+            fac = 0.9 * err ** (-expo) * facold ** beta if err > 0.0 else 5.0
+            facold = max(err, 1e-4)
             hn = h * min(5.0, max(0.2, fac))
             at_record = ri < nrec and abs(rec_t[ri] - t) <= tiny and t1 - t > tiny
             if land or at_record:
@@ -330,10 +349,11 @@ def rk_segment(pp, cp, pn, active, control_period, y0, t0, t1, rec_t, Y, U, rec_
                         return ST_LAW_SINGULAR, t, y, ri
                     resample = True
                 if at_record:
-                    st = rhs_ws(t, y, pp, cp, pn, active, hold, u_hold, fk, u, w, lw, tau_ws, qdd_ws)
-                    counters[0] += 1
+                    if resample:  # a new input sample: derivative and input change here
+                        st = rhs_ws(t, y, pp, cp, pn, active, hold, u_hold, fk, u_end, w, lw, tau_ws, qdd_ws)
+                        counters[0] += 1
                     Y[ri, :] = y
-                    U[ri, :] = u
+                    U[ri, :] = u_end
                     ri += 1
                 elif resample:
                     st = rhs_ws(t, y, pp, cp, pn, active, hold, u_hold, fk, u, w, lw, tau_ws, qdd_ws)

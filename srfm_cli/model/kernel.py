@@ -199,28 +199,43 @@ def geometry(p, q, qd, G1, h1, R1, G2, h2, R2, JH, hH, rH, JE, hE, rE, gH, gE):
 
 
 @njit_noref(fastmath=True)
-def _add_virtual_points(H, c, G, h, p, co, nb, n, Jm):
-    # H += sum_m Jm^T Jm, c += sum_m Jm^T am with Jm = sum_k L_km G_k (upper triangle of H)
+def _beam_rows(At, b, r0, G, h, p, co, nb, n):
+    # the beam's nb virtual points: rows r0 .. r0 + 2 nb of A, Jm = sum_k L_km G_k, am = sum_k L_km h_k
     for m in range(nb):
-        Jm[:] = 0.0
+        r = r0 + 2 * m
+        for col in range(n):
+            At[col, r] = 0.0
+            At[col, r + 1] = 0.0
         a0 = 0.0
         a1 = 0.0
-        for k in range(m, nb):
-            lkm = p[co + k * nb + m]
-            if lkm != 0.0:
-                for col in range(n):
-                    Jm[0, col] += lkm * G[k, 0, col]
-                    Jm[1, col] += lkm * G[k, 1, col]
-                a0 += lkm * h[k, 0]
-                a1 += lkm * h[k, 1]
-        for i in range(n):
-            ji0 = Jm[0, i]
-            ji1 = Jm[1, i]
-            if ji0 == 0.0 and ji1 == 0.0:
-                continue
-            c[i] += ji0 * a0 + ji1 * a1
-            for j in range(i, n):
-                H[i, j] += ji0 * Jm[0, j] + ji1 * Jm[1, j]
+        for kk in range(m, nb):
+            lkm = p[co + kk * nb + m]
+            for col in range(n):
+                At[col, r] += lkm * G[kk, 0, col]
+                At[col, r + 1] += lkm * G[kk, 1, col]
+            a0 += lkm * h[kk, 0]
+            a1 += lkm * h[kk, 1]
+        b[r] = a0
+        b[r + 1] = a1
+
+
+@njit_noref(fastmath=True)
+def _gram(H, c, At, b, R, n):
+    # H = A^T A (upper triangle, then mirrored), c = A^T b over the first R rows of A: dot
+    # products over contiguous rows of A^T, which the compiler vectorises
+    for i in range(n):
+        s = 0.0
+        for r in range(R):
+            s += At[i, r] * b[r]
+        c[i] = s
+        for j in range(i, n):
+            s = 0.0
+            for r in range(R):
+                s += At[i, r] * At[j, r]
+            H[i, j] = s
+    for i in range(n):
+        for j in range(i):
+            H[i, j] = H[j, i]
 
 
 @njit_noref(fastmath=True)
@@ -261,36 +276,53 @@ def alloc(N):
 def workspace(N):
     """Work arrays of the dynamics, allocated once per integration segment (allocation, not
     arithmetic, dominates at this size: ~3 us per evaluation with fresh arrays, ~1.5 us
-    without): the geometry arrays of :func:`geometry`, then Jm, H, c, f, rhs, Ho, co, f2."""
+    without): the geometry arrays of :func:`geometry`, then A^T [n x R], H, c, f, rhs, Ho, co,
+    f2 and b [R] (R = 4 nb + 6 rows of A, see :func:`_mass_bias`)."""
     n = 5 + 2 * N
+    R = 4 * (N + 2) + 6
     G1, h1, R1, G2, h2, R2, JH, hH, rH, JE, hE, rE, gH, gE = alloc(N)
-    return (G1, h1, R1, G2, h2, R2, JH, hH, rH, JE, hE, rE, gH, gE, np.empty((2, n)),
-            np.empty((n, n)), np.empty(n), np.empty(n), np.empty(n), np.empty((n, n)), np.empty(n), np.empty(n))
+    return (G1, h1, R1, G2, h2, R2, JH, hH, rH, JE, hE, rE, gH, gE, np.empty((n, R)),
+            np.empty((n, n)), np.empty(n), np.empty(n), np.empty(n), np.empty((n, n)), np.empty(n), np.empty(n),
+            np.empty(R))
 
 
 @njit_noref
 def _mass_bias(p, q, qd, H, c, with_object, Ho, co, w):
+    """H = A^T A + diag(mB, mB, IB, 0..), c = A^T b: every mass element is a row pair of A
+    (sqrt(m) J) and of b (sqrt(m) (dJ/dt) q'): the nb virtual points of each beam (their
+    masses are in the Cholesky factor of the Gram matrix), hub and payload; the rotary
+    inertias of hub and payload are one row each (sqrt(I) g, no bias: g is constant)."""
     N = int(p[P_N])
     nb = N + 2
     n = 5 + 2 * N
-    G1, h1, R1, G2, h2, R2, JH, hH, rH, JE, hE, rE, gH, gE, Jm = (
-        w[0], w[1], w[2], w[3], w[4], w[5], w[6], w[7], w[8], w[9], w[10], w[11], w[12], w[13], w[14])
+    G1, h1, R1, G2, h2, R2, JH, hH, rH, JE, hE, rE, gH, gE, At, b = (
+        w[0], w[1], w[2], w[3], w[4], w[5], w[6], w[7], w[8], w[9], w[10], w[11], w[12], w[13], w[14], w[22])
     geometry(p, q, qd, G1, h1, R1, G2, h2, R2, JH, hH, rH, JE, hE, rE, gH, gE)
     o = offsets(N)
-    H[:] = 0.0
-    c[:] = 0.0
-    H[0, 0] = p[P_MB]
-    H[1, 1] = p[P_MB]
-    H[2, 2] = p[P_IB]
-    _add_virtual_points(H, c, G1, h1, p, o[1], nb, n, Jm)
-    _add_virtual_points(H, c, G2, h2, p, o[6], nb, n, Jm)
-    _add_point(H, c, JH, hH, p[P_MH], n)
-    _add_point(H, c, JE, hE, p[P_ME], n)
-    _add_rotation(H, gH, p[P_IH], n)
-    _add_rotation(H, gE, p[P_IE], n)
-    for i in range(n):
-        for j in range(i):
-            H[i, j] = H[j, i]
+    _beam_rows(At, b, 0, G1, h1, p, o[1], nb, n)
+    _beam_rows(At, b, 2 * nb, G2, h2, p, o[6], nb, n)
+    r = 4 * nb
+    sH = np.sqrt(p[P_MH])
+    sE = np.sqrt(p[P_ME])
+    iH = np.sqrt(p[P_IH])
+    iE = np.sqrt(p[P_IE])
+    for col in range(n):
+        At[col, r] = sH * JH[0, col]
+        At[col, r + 1] = sH * JH[1, col]
+        At[col, r + 2] = sE * JE[0, col]
+        At[col, r + 3] = sE * JE[1, col]
+        At[col, r + 4] = iH * gH[col]
+        At[col, r + 5] = iE * gE[col]
+    b[r] = sH * hH[0]
+    b[r + 1] = sH * hH[1]
+    b[r + 2] = sE * hE[0]
+    b[r + 3] = sE * hE[1]
+    b[r + 4] = 0.0
+    b[r + 5] = 0.0
+    _gram(H, c, At, b, r + 6, n)
+    H[0, 0] += p[P_MB]
+    H[1, 1] += p[P_MB]
+    H[2, 2] += p[P_IB]
     if with_object:
         Ho[:] = 0.0
         co[:] = 0.0
