@@ -105,6 +105,21 @@ def rhs_ws(t, y, pp, cp, pn, active, hold, u_hold, dy, u, w, lw, tau, qdd):
     return ST_OK
 
 
+@njit_noref
+def input_at(t, y, cp, pn, active, hold, u_hold, u, w, lw):
+    """The input alone at (t, y), what a record between steps stores (no plant solve; no
+    evaluation at all without an active law). Returns a status code."""
+    n = (y.shape[0] - NAUX) // 2
+    if not active:
+        u[:] = 0.0
+    elif hold:
+        for i in range(5):
+            u[i] = u_hold[i]
+    elif not control_law_ws(cp, pn, t, y[:n], y[n : 2 * n], u, w, lw):
+        return ST_LAW_SINGULAR
+    return ST_OK
+
+
 def _tableaus():
     """Explicit embedded pairs (A, B, C, E5, E3, step-size exponent and its stabilising beta,
     stiffness threshold, dense output, extended A, C and the interpolant's D): Dormand-Prince
@@ -322,8 +337,7 @@ def rk_segment(pp, cp, pn, active, control_period, y0, t0, t1, rec_t, Y, U, rec_
                             v += F[F.shape[0] - 1 - m, i]
                             v *= x if m % 2 == 0 else 1.0 - x
                         yi[i] = v + y[i]
-                    st |= rhs_ws(rec_t[ri], yi, pp, cp, pn, active, hold, u_hold, yt, u, w, lw, tau_ws, qdd_ws)
-                    counters[0] += 1
+                    st |= input_at(rec_t[ri], yi, cp, pn, active, hold, u_hold, u, w, lw)
                     Y[ri, :] = yi
                     U[ri, :] = u
                     ri += 1
@@ -379,27 +393,53 @@ def rhs_vector(t, y, pp, cp, pn, active, hold, u_hold):
     return dy, u, st
 
 
+@njit_noref
+def fd_jacobian(t, y, f0, pp, cp, pn, active, hold, u_hold, J, yy, dp, u, w, lw, tau, qdd):
+    """Forward-difference Jacobian of the closed-loop right-hand side into J (f0 = f(t, y));
+    the quadrature columns are zero. Returns the number of evaluations."""
+    ny = y.shape[0]
+    for i in range(ny):
+        yy[i] = y[i]
+    for j in range(ny - NAUX):
+        h = 1.5e-8 * max(1.0, abs(y[j]))
+        yy[j] = y[j] + h
+        rhs_ws(t, yy, pp, cp, pn, active, hold, u_hold, dp, u, w, lw, tau, qdd)
+        yy[j] = y[j]
+        for i in range(ny):
+            J[i, j] = (dp[i] - f0[i]) / h
+    for j in range(ny - NAUX, ny):
+        for i in range(ny):
+            J[i, j] = 0.0
+    return ny - NAUX
+
+
 @njit(cache=True)
 def rhs_jacobian(t, y, pp, cp, pn, active, hold, u_hold, central=False):
-    """Finite-difference Jacobian of the closed-loop right-hand side: forward differences
-    (one evaluation per state, what Radau's Newton iteration needs) or ``central`` ones
-    (for eigenvalue analyses)."""
+    """Finite-difference Jacobian of the closed-loop right-hand side, for analyses from Python:
+    forward differences (:func:`fd_jacobian`, what the implicit method uses) or ``central``
+    ones (for eigenvalue analyses)."""
     ny = y.shape[0]
+    n = (ny - NAUX) // 2
     J = np.zeros((ny, ny))
+    w = k.workspace((n - 5) // 2)
+    lw = law_workspace(n)
+    tau = np.zeros(n)
+    qdd = np.empty(n)
     dp = np.empty(ny)
     dm = np.empty(ny)
     u = np.zeros(5)
     yy = y.copy()
     if not central:
-        rhs(t, y, pp, cp, pn, active, hold, u_hold, dm, u)
+        rhs_ws(t, y, pp, cp, pn, active, hold, u_hold, dm, u, w, lw, tau, qdd)
+        fd_jacobian(t, y, dm, pp, cp, pn, active, hold, u_hold, J, yy, dp, u, w, lw, tau, qdd)
+        return J
     for j in range(ny - NAUX):
-        h = (1e-7 if central else 1.5e-8) * max(1.0, abs(y[j]))
+        h = 1e-7 * max(1.0, abs(y[j]))
         yy[j] = y[j] + h
-        rhs(t, yy, pp, cp, pn, active, hold, u_hold, dp, u)
-        if central:
-            yy[j] = y[j] - h
-            rhs(t, yy, pp, cp, pn, active, hold, u_hold, dm, u)
+        rhs_ws(t, yy, pp, cp, pn, active, hold, u_hold, dp, u, w, lw, tau, qdd)
+        yy[j] = y[j] - h
+        rhs_ws(t, yy, pp, cp, pn, active, hold, u_hold, dm, u, w, lw, tau, qdd)
         yy[j] = y[j]
         for i in range(ny):
-            J[i, j] = (dp[i] - dm[i]) / (2.0 * h if central else h)
+            J[i, j] = (dp[i] - dm[i]) / (2.0 * h)
     return J

@@ -19,7 +19,6 @@ from numba import njit
 from . import integrator as ig
 from .controllers import Controller, Design
 from .controllers import layout as L
-from .controllers.laws import control_law
 from .controllers.layout import size as controller_size
 from .controllers.nmpc_lqr import NmpcLqr
 from .errors import SrfmError
@@ -28,6 +27,7 @@ from .model import kernel as k
 from .model.impact import object_momentum, post_impact_robot, velocity_jump
 from .model.robot import INPUT_NAMES, TASK_NAMES, Model, coordinate_names, initial_state, inverse_kinematics
 from .params import ImpactParams, RobotParams, ScenarioParams
+from .radau import radau_segment
 from .trajectory import pack_quintic, quintic
 
 
@@ -92,55 +92,6 @@ def _status_of(code: int) -> str:
     if code == ig.ST_BUDGET:
         return "failed"
     return "diverged"
-
-
-def _radau_segment(pp, cp, pn, active, period, y0, t0, t1, rec_t, Y, U, ri, sc: ScenarioParams, counters):
-    """Implicit Radau IIA (scipy) on the compiled right-hand side, piecewise between samples."""
-    from scipy.integrate import solve_ivp  # imported here: it costs ~0.5 s per process start
-    hold = period > 0.0
-    n = (len(y0) - ig.NAUX) // 2
-    u_hold = np.zeros(5)
-    if hold:
-        edges = list(np.arange(t0, t1, period)) + [t1]
-    else:
-        edges = [t0, t1]
-    atol = np.r_[np.full(2 * n, sc.atol), np.full(ig.NAUX, 1e-6)]
-    y = y0.copy()
-
-    def fun(t, yy):
-        # Newton iterates may visit wild states: a failed evaluation there is scipy's to
-        # handle (it shrinks the step); only the accepted end state is checked below
-        dy, _, st = ig.rhs_vector(t, yy, pp, cp, pn, active, hold, u_hold)
-        counters[0] += 1
-        return dy if st == ig.ST_OK else np.full_like(yy, np.nan)
-
-    def jac(t, yy):
-        counters[0] += len(yy) - ig.NAUX + 1
-        return ig.rhs_jacobian(t, yy, pp, cp, pn, active, hold, u_hold)
-
-    for a, b in zip(edges[:-1], edges[1:], strict=True):
-        if b - a <= 1e-12:
-            continue
-        if hold and active:
-            u = np.zeros(5)
-            if not control_law(cp, pn, a, y[:n], y[n : 2 * n], u):
-                return ig.ST_LAW_SINGULAR, a, y, ri
-            u_hold[:] = u
-        idx = [i for i in range(ri, len(rec_t)) if a - 1e-12 <= rec_t[i] < b - 1e-12]
-        sol = solve_ivp(fun, (a, b), y, method="Radau", jac=jac, rtol=sc.rtol, atol=atol,
-                        max_step=sc.dt, dense_output=bool(idx))
-        if not sol.success:
-            _, _, st = ig.rhs_vector(sol.t[-1], sol.y[:, -1], pp, cp, pn, active, hold, u_hold)
-            return (st if st != ig.ST_OK else ig.ST_DIVERGED), float(sol.t[-1]), sol.y[:, -1].copy(), ri
-        for i in idx:  # scipy's t_eval uses the same dense output
-            Y[i] = sol.sol(rec_t[i])
-            _, U[i], _ = ig.rhs_vector(rec_t[i], Y[i], pp, cp, pn, active, hold, u_hold)
-        ri = idx[-1] + 1 if idx else ri
-        y = sol.y[:, -1].copy()
-        counters[1] += len(sol.t) - 1  # accepted steps
-        if ig._bad(y, sc.divergence_bound):
-            return ig.ST_DIVERGED, b, y, ri
-    return ig.ST_OK, t1, y, ri
 
 
 @njit(cache=True)
@@ -298,8 +249,9 @@ def _simulate(config: RunConfig, wall0: float) -> RunResult:
             cp = np.zeros(controller_size(2 * nominal_pre.modes))
             pn = nominal_pre.p
         if sc.method == "radau":
-            code, t_reached, y, ri = _radau_segment(
-                seg.plant.p, cp, pn, active, ctrl.control_period, y, seg.t0, seg.t1, rec_t, Y, U, ri, sc, counters
+            code, t_reached, y, ri = radau_segment(
+                seg.plant.p, cp, pn, active, ctrl.control_period, y, seg.t0, seg.t1, rec_t, Y, U, ri,
+                sc.rtol, sc.atol, sc.dt, sc.max_steps, sc.divergence_bound, counters,
             )
         else:
             code, t_reached, y, ri = ig.rk_segment(

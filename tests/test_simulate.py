@@ -119,6 +119,44 @@ def test_radau_matches_explicit_method_on_a_non_stiff_loop():
         assert np.max(np.abs(x - y)) < 1e-4 * max(np.max(np.abs(x)), 1e-9), col
 
 
+def test_compiled_radau_matches_scipy_radau_on_a_stiff_loop():
+    # the rigid SMC-LQR loop is stiff (poles near -1e5 1/s): the compiled Radau IIA against
+    # scipy's implementation of the same method on the same compiled right-hand side
+    from scipy.integrate import solve_ivp
+
+    from srfm_cli import integrator as ig
+    from srfm_cli.controllers import Design
+
+    sc = ScenarioParams(t_end=0.5, method="radau", move=(0.0, 1.0))
+    r = run("smc_lqr", scenario=sc, impact=ImpactParams(enabled=False), slow_model="rigid")
+    assert r.status == "ok", r.reason
+    model = Model(RobotParams())
+    ts = r.timeseries
+    names = coordinate_names(model.modes)
+    q0 = ts.loc[0, names].to_numpy()
+    qd0 = ts.loc[0, [f"{c}_dot" for c in names]].to_numpy()
+    cp = make_controller("smc_lqr", slow_model="rigid").pack(
+        Design(model, q0, pack_quintic(sc.start_task(), sc.goal_task(), *sc.move)))
+    args = (model.p, cp, model.p, True, False, np.zeros(5))
+    sol = solve_ivp(lambda t, y: ig.rhs_vector(t, y, *args)[0], (0.0, 0.5), np.r_[q0, qd0, np.zeros(ig.NAUX)],
+                    method="Radau", jac=lambda t, y: ig.rhs_jacobian(t, y, *args), rtol=1e-10,
+                    atol=np.r_[np.full(2 * model.n, 1e-12), np.full(ig.NAUX, 1e-6)])
+    assert sol.success
+    for col in ("theta1", "theta2", "d1_1", "d2_1"):
+        ref = names.index(col)
+        x = ts[col].to_numpy()[-1]
+        assert abs(x - sol.y[ref, -1]) < 1e-6 * max(np.max(np.abs(ts[col])), 1e-9), col
+
+
+def test_zero_order_hold_under_radau():
+    sc = ScenarioParams(t_end=1.0, record_dt=0.001, method="radau")
+    r = run("smc_lqr", scenario=sc, lqr=False, control_period=0.002)
+    assert r.status == "ok", r.reason
+    u = r.timeseries["tau_1"].to_numpy()[:-1]
+    np.testing.assert_array_equal(u[0::2], u[1::2])
+    assert np.any(np.diff(u[0::2]) != 0)
+
+
 def test_zero_order_hold_holds_inputs_between_samples():
     sc = ScenarioParams(t_end=2.0, record_dt=0.001)
     r = run("smc_lqr", scenario=sc, lqr=False, control_period=0.002)

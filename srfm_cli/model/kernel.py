@@ -60,6 +60,7 @@ def offsets(N):
 def geometry(p, q, qd, G1, h1, R1, G2, h2, R2, JH, hH, rH, JE, hE, rE, gH, gE):
     """Fill the basis coefficients R_k, their Jacobians G_k and accelerations h_k of both beams,
     and the point Jacobians of hub (JH, hH, rH) and payload (JE, hE, rE), rotation Jacobians gH, gE.
+    G1 and G2 must come zeroed (:func:`alloc`): only their structural non-zeros are written.
     """
     N = int(p[P_N])
     nb = N + 2
@@ -81,8 +82,6 @@ def geometry(p, q, qd, G1, h1, R1, G2, h2, R2, JH, hH, rH, JE, hE, rE, gH, gE):
     e1x, e1y, n1x, n1y = c1, sn1, -sn1, c1
     e2x, e2y, n2x, n2y = c2, sn2, -sn2, c2
 
-    G1[:] = 0.0
-    G2[:] = 0.0
     JH[:] = 0.0
     JE[:] = 0.0
     gH[:] = 0.0
@@ -260,12 +259,13 @@ def _add_rotation(H, g, inertia, n):
 
 @njit(cache=True)
 def alloc(N):
-    """Work arrays for :func:`geometry`, as a tuple."""
+    """Work arrays for :func:`geometry`, as a tuple (G1 and G2 zeroed: geometry writes only
+    their structural non-zeros, the same ones at every call)."""
     nb = N + 2
     n = 5 + 2 * N
     return (
-        np.empty((nb, 2, n)), np.empty((nb, 2)), np.empty((nb, 2)),
-        np.empty((nb, 2, n)), np.empty((nb, 2)), np.empty((nb, 2)),
+        np.zeros((nb, 2, n)), np.empty((nb, 2)), np.empty((nb, 2)),
+        np.zeros((nb, 2, n)), np.empty((nb, 2)), np.empty((nb, 2)),
         np.empty((2, n)), np.empty(2), np.empty(2),
         np.empty((2, n)), np.empty(2), np.empty(2),
         np.empty(n), np.empty(n),

@@ -9,40 +9,51 @@ from .jit import njit_noref
 
 
 @njit_noref
-def lu_solve_inplace(A, B):
-    """Solve A X = B by Gaussian elimination with partial pivoting; A and B are overwritten,
-    X is returned in B (B is 2-D, one column per right-hand side). Returns False if singular."""
+def lu_factor(A, piv):
+    """A = P L U in place by Gaussian elimination with partial pivoting (real or complex A;
+    row swaps in ``piv``). Returns False if A is singular."""
     n = A.shape[0]
-    m = B.shape[1]
     for col in range(n):
-        piv = col
+        p = col
         big = abs(A[col, col])
         for r in range(col + 1, n):
             if abs(A[r, col]) > big:
                 big = abs(A[r, col])
-                piv = r
-        if not big > 1e-300:
+                p = r
+        piv[col] = p
+        if not big > 0.0:
             return False
-        if piv != col:
+        if p != col:
             for j in range(n):
-                A[col, j], A[piv, j] = A[piv, j], A[col, j]
-            for j in range(m):
-                B[col, j], B[piv, j] = B[piv, j], B[col, j]
-        d = A[col, col]
+                A[col, j], A[p, j] = A[p, j], A[col, j]
+        inv = 1.0 / A[col, col]
         for r in range(col + 1, n):
-            f = A[r, col] / d
+            f = A[r, col] * inv
+            A[r, col] = f
             if f != 0.0:
-                for j in range(col, n):
+                for j in range(col + 1, n):
                     A[r, j] -= f * A[col, j]
-                for j in range(m):
-                    B[r, j] -= f * B[col, j]
-    for col in range(n - 1, -1, -1):
-        for j in range(m):
-            t = B[col, j]
-            for k in range(col + 1, n):
-                t -= A[col, k] * B[k, j]
-            B[col, j] = t / A[col, col]
     return True
+
+
+@njit_noref
+def lu_solve(A, piv, b):
+    """Solve A x = b in place (b becomes x) with the factor of :func:`lu_factor`."""
+    n = A.shape[0]
+    for i in range(n):
+        p = piv[i]
+        if p != i:
+            b[i], b[p] = b[p], b[i]
+    for i in range(n):
+        t = b[i]
+        for k in range(i):
+            t -= A[i, k] * b[k]
+        b[i] = t
+    for i in range(n - 1, -1, -1):
+        t = b[i]
+        for k in range(i + 1, n):
+            t -= A[i, k] * b[k]
+        b[i] = t / A[i, i]
 
 
 @njit_noref
