@@ -14,8 +14,12 @@ def njit_noref(fn=None, **options):
     of every array it receives, atomically, on every call: with the ~60 work arrays the laws
     and the dynamics pass down, that was ~0.5 us per call level, more than the arithmetic.
     Such functions may still be called from ordinary compiled code and from Python.
+
+    Floating-point: reassociation and fused multiply-adds are allowed (vectorised sums, results
+    change at round-off level), but not the assumption of finite values, so the NaN and
+    infinity checks of the hot path keep working.
     """
-    options = {"cache": True, "_nrt": False, **options}
+    options = {"cache": True, "_nrt": False, "fastmath": {"reassoc", "contract"}, **options}
     if fn is None:
         return lambda f: njit(**options)(f)
     return njit(**options)(fn)

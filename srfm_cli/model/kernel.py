@@ -197,7 +197,7 @@ def geometry(p, q, qd, G1, h1, R1, G2, h2, R2, JH, hH, rH, JE, hE, rE, gH, gE):
         gE[5 + N + j] = p[s2o + j]
 
 
-@njit_noref(fastmath=True)
+@njit_noref
 def _beam_rows(At, b, r0, G, h, p, co, nb, n):
     # the beam's nb virtual points: rows r0 .. r0 + 2 nb of A, Jm = sum_k L_km G_k, am = sum_k L_km h_k
     for m in range(nb):
@@ -218,7 +218,7 @@ def _beam_rows(At, b, r0, G, h, p, co, nb, n):
         b[r + 1] = a1
 
 
-@njit_noref(fastmath=True)
+@njit_noref
 def _gram(H, c, At, b, R, n):
     # H = A^T A (upper triangle, then mirrored), c = A^T b over the first R rows of A: dot
     # products over contiguous rows of A^T, which the compiler vectorises
@@ -237,7 +237,7 @@ def _gram(H, c, At, b, R, n):
             H[i, j] = H[j, i]
 
 
-@njit_noref(fastmath=True)
+@njit_noref
 def _add_point(H, c, J, hv, m, n):
     for i in range(n):
         ji0 = J[0, i]
@@ -249,7 +249,7 @@ def _add_point(H, c, J, hv, m, n):
             H[i, j] += m * (ji0 * J[0, j] + ji1 * J[1, j])
 
 
-@njit_noref(fastmath=True)
+@njit_noref
 def _add_rotation(H, g, inertia, n):
     for i in range(n):
         if g[i] != 0.0:
