@@ -170,7 +170,7 @@ class ScenarioParams:
     """
 
     t_end: float = 20.0
-    dt: float = 0.01
+    dt: float = 0.02
     rtol: float = 1e-8
     atol: float = 1e-10
     record_dt: float = 0.01
