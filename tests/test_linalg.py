@@ -4,7 +4,13 @@ solves rest on these, so they must agree to round-off, and fail cleanly on bad i
 import numpy as np
 import pytest
 
-from srfm_cli.model.linalg import cholesky_factor, cholesky_solve, cholesky_solve_factored, symmetric_eig_extremes
+from srfm_cli.model.linalg import (
+    cholesky_factor,
+    cholesky_solve,
+    cholesky_solve_factored,
+    spd_min_eigenvalue_ws,
+    symmetric_eig_extremes,
+)
 
 
 @pytest.mark.parametrize("n", [1, 2, 3, 5, 9])
@@ -21,6 +27,23 @@ def test_eigenvalue_extremes_match_lapack(n):
         scale = np.abs(ev).max()
         worst = max(worst, abs(lo - ev[0]) / scale, abs(hi - ev[-1]) / scale)
     assert worst < 1e-13
+
+
+@pytest.mark.parametrize("n", [1, 2, 5, 7])
+def test_smallest_eigenvalue_of_spd_matches_lapack(n):
+    # the SMC gain's ||M_O^-1||^2 = 1 / lambda_min(M^T M): Newton on the characteristic
+    # polynomial, to round-off of the largest eigenvalue (what LAPACK itself guarantees)
+    rng = np.random.default_rng(10 + n)
+    for _ in range(200):
+        X = rng.normal(size=(n, n)) * 10.0 ** rng.uniform(-2, 2, size=n)
+        S = X.T @ X
+        lam = spd_min_eigenvalue_ws(S, np.empty((n, n)), np.empty(n), np.empty(n))
+        ev = np.linalg.eigvalsh(S)
+        assert abs(lam - ev[0]) <= 1e-14 * ev[-1]
+    # a double smallest eigenvalue (Newton converges linearly there, but converges)
+    Q, _ = np.linalg.qr(rng.normal(size=(5, 5)))
+    S = Q @ np.diag([1e-3, 1e-3, 2.0, 3.0, 4.0]) @ Q.T
+    assert abs(spd_min_eigenvalue_ws(S, np.empty((5, 5)), np.empty(5), np.empty(5)) - 1e-3) < 1e-14 * 4.0
 
 
 def test_eigenvalues_of_diagonal_and_repeated_spectra():

@@ -13,7 +13,7 @@ from numba import njit
 
 from ..model import kernel as k
 from ..model.jit import njit_noref
-from ..model.linalg import cholesky_factor, cholesky_solve_factored, symmetric_eig_extremes_ws
+from ..model.linalg import cholesky_factor, cholesky_solve_factored, spd_min_eigenvalue_ws
 from ..model.taskspace import (
     quasi_steady_from_rigid,
     rigid_block,
@@ -105,7 +105,7 @@ def smc_switching_gain(cp, M, Minv, Cp, kgain, a, MtM, eA, ed, ee):
                 s += M[kk, i] * M[kk, j]
             MtM[i, j] = s
             MtM[j, i] = s
-    lam_min, _ = symmetric_eig_extremes_ws(MtM, eA, ed, ee)
+    lam_min = spd_min_eigenvalue_ws(MtM, eA, ed, ee)
     nMinv = 1.0 / np.sqrt(lam_min)
     _matvec(Minv, Cp, a)
     na = 0.0

@@ -121,10 +121,9 @@ def cholesky_solve(A, b, x):
 
 
 @njit_noref
-def symmetric_eig_extremes_ws(S, A, d, e):
-    """(smallest, largest) eigenvalue of a small symmetric matrix S: Householder reduction to
-    tridiagonal form, then implicit QL iterations with Wilkinson-type shifts (the eigenvalue
-    part of EISPACK's tred1/tql1), converged to round-off. A [n x n], d, e [n] are scratch."""
+def _tridiagonalise(S, A, d, e):
+    """Householder reduction of symmetric S to tridiagonal form: diagonal d, off-diagonal
+    e[i] (coupling i and i + 1, e[n-1] = 0); A [n x n] scratch."""
     n = S.shape[0]
     for i in range(n):
         for j in range(n):
@@ -163,6 +162,46 @@ def symmetric_eig_extremes_ws(S, A, d, e):
         e[n - 2] = A[n - 1, n - 2]
     d[n - 1] = A[n - 1, n - 1]
     e[n - 1] = 0.0
+
+
+@njit_noref
+def spd_min_eigenvalue_ws(S, A, d, e):
+    """Smallest eigenvalue of a small symmetric positive semi-definite matrix S: Householder
+    reduction to tridiagonal form, then Newton's method on its characteristic polynomial
+    (three-term recurrences for the value and the derivative) from 0. A real-rooted
+    polynomial's Newton iterates from left of its smallest root increase monotonically to it,
+    so the iteration needs no safeguard; it stops when the update is below round-off.
+    A [n x n], d, e [n] scratch. About a third of the cost of :func:`symmetric_eig_extremes_ws`."""
+    n = S.shape[0]
+    _tridiagonalise(S, A, d, e)
+    lam = 0.0  # left of every eigenvalue of a positive semi-definite S
+    for _iteration in range(200):
+        p0, p1 = 1.0, d[0] - lam
+        q0, q1 = 0.0, -1.0
+        for i in range(1, n):
+            e2 = e[i - 1] * e[i - 1]
+            p2 = (d[i] - lam) * p1 - e2 * p0
+            q2 = (d[i] - lam) * q1 - p1 - e2 * q0
+            p0, p1 = p1, p2
+            q0, q1 = q1, q2
+        if q1 == 0.0:
+            break
+        step = p1 / q1
+        if not step < 0.0:  # Newton moves right (p/p' < 0) until round-off stops it
+            break
+        lam -= step
+        if -step <= 4e-16 * max(abs(lam), 1e-300):
+            break
+    return lam
+
+
+@njit_noref
+def symmetric_eig_extremes_ws(S, A, d, e):
+    """(smallest, largest) eigenvalue of a small symmetric matrix S: Householder reduction to
+    tridiagonal form, then implicit QL iterations with Wilkinson-type shifts (the eigenvalue
+    part of EISPACK's tred1/tql1), converged to round-off. A [n x n], d, e [n] are scratch."""
+    n = S.shape[0]
+    _tridiagonalise(S, A, d, e)
     # implicit QL on the tridiagonal (d diagonal, e[i] couples i and i + 1)
     for l in range(n):
         for _iteration in range(60):
