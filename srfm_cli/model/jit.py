@@ -15,11 +15,12 @@ def njit_noref(fn=None, **options):
     and the dynamics pass down, that was ~0.5 us per call level, more than the arithmetic.
     Such functions may still be called from ordinary compiled code and from Python.
 
-    Floating-point: reassociation and fused multiply-adds are allowed (vectorised sums, results
-    change at round-off level), but not the assumption of finite values, so the NaN and
-    infinity checks of the hot path keep working.
+    Floating-point semantics stay strict (no fastmath): reassociation made results depend on
+    how the compiler inlined a function, so a run differed in its last bits (and its step
+    count) between a process that compiled the code and one that loaded it from the cache;
+    it bought at most 5% here.
     """
-    options = {"cache": True, "_nrt": False, "fastmath": {"reassoc", "contract"}, **options}
+    options = {"cache": True, "_nrt": False, **options}
     if fn is None:
         return lambda f: njit(**options)(f)
     return njit(**options)(fn)
