@@ -21,6 +21,7 @@ CASES = [
     ("nmpc_lqr", {"lqr": False}, "dop853"),
     ("smc_lqr", {"lqr": False}, "dop853"),
     ("smc_lqr", {"slow_model": "rigid"}, "radau"),
+    ("nmpc_lqr", {"slow_model": "rigid"}, "radau"),
 ]
 
 
