@@ -180,12 +180,19 @@ def list_(results: ResultsOpt = None):
     typer.echo(f"{'study':<24} {'runs':>6}  statuses")
     for folder in folders:
         try:
-            df = StudyStore(folder).runs(["run_id", "status"])
+            store = StudyStore(folder)
+            df = store.runs(["run_id", "status", *(["in_study"] if "in_study" in store.runs_columns() else [])])
         except SrfmError as exc:
             typer.echo(f"{folder.name:<24} {'?':>6}  {exc}")
             continue
+        stale = 0
+        if "in_study" in df.columns:
+            stale = int((~df["in_study"].astype(bool)).sum())
+            df = df[df["in_study"].astype(bool)]
         counts = df["status"].value_counts().to_dict() if len(df) else {}
         text = ", ".join(f"{n} {s}" for s, n in sorted(counts.items()))
+        if stale:
+            text += f" (and {stale} of an earlier version of the study, kept but not reported)"
         typer.echo(f"{folder.name:<24} {len(df):>6}  {text}")
 
 

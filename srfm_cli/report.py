@@ -71,9 +71,11 @@ class ReportResult:
 def _load_runs(store: StudyStore) -> tuple[pd.DataFrame, list[str]]:
     names = store.runs_columns()
     sweep_keys = [c for c in names if "." in c and c.split(".")[0] in ("robot", "scenario", "impact", "controllers")]
-    runs = store.runs([*RUN_COLUMNS, *sweep_keys])
+    runs = store.runs([*RUN_COLUMNS, *sweep_keys, *(["in_study"] if "in_study" in names else [])])
+    if "in_study" in runs.columns:  # leave out runs of earlier versions of the study file
+        runs = runs[runs["in_study"].astype(bool)].drop(columns="in_study").reset_index(drop=True)
     if runs.empty:
-        raise StoreError(f"{store.folder}: the run index is empty")
+        raise StoreError(f"{store.folder}: the run index holds no run of the current study")
     for col in RUN_COLUMNS:
         if col not in runs.columns:
             runs[col] = np.nan

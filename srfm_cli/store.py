@@ -131,7 +131,8 @@ class StudyStore:
             self.timeseries_path(rid).unlink(missing_ok=True)
 
     def rebuild_index(self) -> pd.DataFrame:
-        """Rebuild runs.parquet from the run summaries on disk, in the study's run order."""
+        """Rebuild runs.parquet from the run summaries on disk, in the study's run order; the
+        column ``in_study`` tells the current study's runs from those of earlier versions."""
         rows = []
         order = {}
         resolved = self.folder / "resolved.json"
@@ -144,6 +145,9 @@ class StudyStore:
                 continue
         df = pd.DataFrame(rows)
         if len(df):
+            # runs of an earlier version of the study file (or of earlier defaults) stay on disk
+            # and in the index, flagged: reports show the current study's runs only
+            df["in_study"] = df["run_id"].isin(order) if order else True
             df["_order"] = df["run_id"].map(order).fillna(len(order)).astype(int)
             df = df.sort_values(["_order", "run_id"]).drop(columns="_order").reset_index(drop=True)
         _atomic_write_table(self.runs_path, pa.Table.from_pandas(df, preserve_index=False))

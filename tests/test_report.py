@@ -117,3 +117,23 @@ def test_missing_or_corrupt_store_exits_2(tmp_path):
     (bad / "runs.parquet").write_bytes(b"not parquet at all")
     result = cli.invoke(app, ["report", str(bad)])
     assert result.exit_code == 2 and "unreadable run index" in result.stderr
+
+
+def test_runs_of_an_earlier_study_version_are_kept_but_not_reported(tmp_path):
+    # editing the study file (or a changed default) gives new run ids; the old runs stay on
+    # disk, flagged, and the report and `srfm list` count the current study's runs only
+    root = tmp_path / "r"
+    first = tiny_study(tmp_path)
+    run_study(load_study(first), root, jobs=1, progress=False)
+    second = tmp_path / "tiny2.toml"
+    second.write_text(first.read_text().replace("delta = [-0.1, 0.0, 0.1]", "delta = [0.0, 0.05]"))
+    run_study(load_study(second), root, jobs=1, progress=False)
+    runs = pd.read_parquet(root / "tiny" / "runs.parquet")
+    assert len(runs) == 6 + 2 * 2 - 2  # delta = 0.0 is the same run in both versions
+    assert runs["in_study"].sum() == 4
+    result = CliRunner().invoke(app, ["report", str(root / "tiny"), "-q"])
+    assert result.exit_code == 0, result.output
+    summary = pd.read_csv(root / "tiny" / "report" / "tables" / "summary.csv")
+    assert sorted(set(np.round(summary.delta, 6))) == [0.0, 0.05]
+    listing = CliRunner().invoke(app, ["list", "--results", str(root)])
+    assert "4 ok" in listing.output and "4 of an earlier version" in listing.output
