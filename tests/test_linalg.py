@@ -9,24 +9,7 @@ from srfm_cli.model.linalg import (
     cholesky_solve,
     cholesky_solve_factored,
     spd_min_eigenvalue_ws,
-    symmetric_eig_extremes,
 )
-
-
-@pytest.mark.parametrize("n", [1, 2, 3, 5, 9])
-def test_eigenvalue_extremes_match_lapack(n):
-    # symmetric, definite and indefinite, entries spread over six decades (cond(M_O) ~ 35 in
-    # the SMC gain; far worse here): extremes to 1e-13 of the largest magnitude
-    rng = np.random.default_rng(n)
-    worst = 0.0
-    for i in range(200):
-        X = rng.normal(size=(n, n)) * 10.0 ** rng.uniform(-3, 3, size=n)
-        S = X @ X.T if i % 2 else X + X.T
-        lo, hi = symmetric_eig_extremes(S)
-        ev = np.linalg.eigvalsh(S)
-        scale = np.abs(ev).max()
-        worst = max(worst, abs(lo - ev[0]) / scale, abs(hi - ev[-1]) / scale)
-    assert worst < 1e-13
 
 
 @pytest.mark.parametrize("n", [1, 2, 5, 7])
@@ -46,12 +29,12 @@ def test_smallest_eigenvalue_of_spd_matches_lapack(n):
     assert abs(spd_min_eigenvalue_ws(S, np.empty((5, 5)), np.empty(5), np.empty(5)) - 1e-3) < 1e-14 * 4.0
 
 
-def test_eigenvalues_of_diagonal_and_repeated_spectra():
-    # already tridiagonal, and a multiple eigenvalue (no reflection, no QL sweep needed)
-    assert symmetric_eig_extremes(np.diag([3.0, -1.0, 2.0])) == (-1.0, 3.0)
-    Q, _ = np.linalg.qr(np.random.default_rng(0).normal(size=(5, 5)))
-    lo, hi = symmetric_eig_extremes(Q @ np.diag([2.0, 2.0, 2.0, 7.0, 7.0]) @ Q.T)
-    assert abs(lo - 2.0) < 1e-13 and abs(hi - 7.0) < 1e-13
+def test_smallest_eigenvalue_of_an_already_tridiagonal_matrix():
+    # no reflection needed: diagonal (e = 0) and a 2 x 2 block
+    w = np.empty((3, 3)), np.empty(3), np.empty(3)
+    assert spd_min_eigenvalue_ws(np.diag([3.0, 1.0, 2.0]), *w) == pytest.approx(1.0, rel=1e-15)
+    S = np.array([[2.0, 1.0, 0.0], [1.0, 2.0, 0.0], [0.0, 0.0, 5.0]])
+    assert spd_min_eigenvalue_ws(S, *w) == pytest.approx(1.0, rel=1e-14)
 
 
 def test_cholesky_solves_match_and_reject_indefinite():
