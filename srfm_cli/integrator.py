@@ -120,6 +120,23 @@ def input_at(t, y, cp, pn, active, hold, u_hold, u, w, lw):
     return ST_OK
 
 
+@njit_noref
+def segment_start(t, y, pp, cp, pn, active, hold, u_hold, f, u, w, lw, tau, qdd, rec_t, Y, U, ri, counters):
+    """The first evaluation of an integration segment (f, and the input u at t) and the record at
+    t if one falls there. Returns (status, next record index)."""
+    st = rhs_ws(t, y, pp, cp, pn, active, hold, u_hold, f, u, w, lw, tau, qdd)
+    counters[0] += 1
+    if st != ST_OK:
+        return st, ri
+    if ri < rec_t.shape[0] and abs(rec_t[ri] - t) <= 1e-12 * max(1.0, abs(t)):
+        for c in range(y.shape[0]):
+            Y[ri, c] = y[c]
+        for c in range(5):
+            U[ri, c] = u[c]
+        ri += 1
+    return ST_OK, ri
+
+
 def _tableaus():
     """Explicit embedded pairs (A, B, C, E5, E3, step-size exponent and its stabilising beta,
     stiffness threshold, dense output, extended A, C and the interpolant's D): Dormand-Prince
@@ -212,16 +229,11 @@ def rk_segment(pp, cp, pn, active, control_period, y0, t0, t1, rec_t, Y, U, rec_
     ylast = np.empty(ny)
     ynew = np.empty(ny)
     fk = np.empty(ny)
-    st = rhs_ws(t, y, pp, cp, pn, active, hold, u_hold, fk, u, w, lw, tau_ws, qdd_ws)
-    counters[0] += 1
+    st, ri = segment_start(t, y, pp, cp, pn, active, hold, u_hold, fk, u, w, lw, tau_ws, qdd_ws,
+                           rec_t, Y, U, rec_i0, counters)
     if st != ST_OK:
         return st, t, y, rec_i0
-    ri = rec_i0
     nrec = rec_t.shape[0]
-    if ri < nrec and abs(rec_t[ri] - t) <= 1e-12 * max(1.0, abs(t)):
-        Y[ri, :] = y
-        U[ri, :] = u
-        ri += 1
     h = min(hmax, 1e-4, t1 - t0)
     iasti = 0
     nonsti = 0

@@ -31,6 +31,7 @@ from .integrator import (
     fd_jacobian,
     input_at,
     rhs_ws,
+    segment_start,
 )
 from .model import kernel as k
 from .model.jit import njit_noref
@@ -174,16 +175,11 @@ def radau_segment(pp, cp, pn, active, control_period, y0, t0, t1, rec_t, Y, U, r
         if not control_law_ws(cp, pn, t, y[:n], y[n : 2 * n], u_hold, w, lw):
             return ST_LAW_SINGULAR, t, y, rec_i0
     f = np.empty(ny)
-    st = rhs_ws(t, y, pp, cp, pn, active, hold, u_hold, f, u_end, w, lw, tau, qdd)
-    counters[0] += 1
+    st, ri = segment_start(t, y, pp, cp, pn, active, hold, u_hold, f, u_end, w, lw, tau, qdd,
+                           rec_t, Y, U, rec_i0, counters)
     if st != ST_OK:
         return st, t, y, rec_i0
-    ri = rec_i0
     nrec = rec_t.shape[0]
-    if ri < nrec and abs(rec_t[ri] - t) <= 1e-12 * max(1.0, abs(t)):
-        Y[ri, :] = y
-        U[ri, :] = u_end
-        ri += 1
     J = np.empty((ny, ny))
     LR = np.empty((ny, ny))
     LC = np.empty((ny, ny), dtype=np.complex128)
