@@ -196,10 +196,10 @@ def rk_segment(pp, cp, pn, active, control_period, y0, t0, t1, rec_t, Y, U, rec_
     instants are exact breakpoints, and so are record instants unless ``dense``: DOP853's
     7th-order interpolant then gives the recorded states (at 3 extra evaluations per step
     that holds record instants and one per record for its input), except that a step whose
-    second half, or the next 10% beyond it, holds a record instant ends there instead (the
+    last 20%, or the next 10% beyond it, holds a record instant ends there instead (the
     state and input at the step's end are recorded as they are). Step sizes: Hairer's
-    stabilised control with ``beta``. Stiffness detection after Hairer: when
-    h |lambda| estimated from the last two stages at c = 1 exceeds ``stiff_limit`` 15 times
+    stabilised control with ``beta``, no increase right after a rejected step. Stiffness
+    detection after Hairer: when h |lambda| estimated from the last two stages at c = 1 exceeds ``stiff_limit`` 15 times
     without 6 calm steps between, the run stops as stiff.
     counters: [rhs evaluations, accepted steps, rejected steps] (accumulated).
     Returns (status, t reached, y, next record index).
@@ -238,17 +238,20 @@ def rk_segment(pp, cp, pn, active, control_period, y0, t0, t1, rec_t, Y, U, rec_
     iasti = 0
     nonsti = 0
     facold = 1e-4
+    rejected = False  # the last step attempt was rejected
     steps = 0
     tiny = 1e-12 * max(1.0, abs(t1))
     while t1 - t > tiny:
         target = t1
         if ri < nrec and rec_t[ri] < target:
             d = rec_t[ri] - t
-            if not dense or (0.5 * h <= d <= min(1.1 * h, hmax) + tiny):
-                # land on the record instant: always when there is no interpolant; with one,
-                # when the instant lies in the second half of the step or at most 10% beyond
-                # it (the shortened or stretched step costs no more than the interpolant's
-                # extra stages, and its end state is recorded as it is)
+            # land on the record instant: always when there is no interpolant; with one,
+            # when the instant lies in the last 20% of the step or at most 10% beyond it.
+            # Break-even: a step shortened to d costs 12 evaluations per d, a full step h with
+            # the interpolant 15 per h. (Landing from half the step on, as before, halved the
+            # dt-capped steps of the controlled runs: 14-16% more evaluations there, 12% fewer
+            # in `none`, whose steps at their accuracy limit are rejected more often.)
+            if not dense or (0.8 * h <= d <= min(1.1 * h, hmax) + tiny):
                 target = rec_t[ri]
                 if dense and h < d:
                     h = d
@@ -289,6 +292,7 @@ def rk_segment(pp, cp, pn, active, control_period, y0, t0, t1, rec_t, Y, U, rec_
             if h > 1e-10:
                 h *= 0.25
                 counters[2] += 1
+                rejected = True
                 continue
             return ST_DIVERGED if _bad(ynew, bound) else ST_INERTIA, t, y, ri
         e5 = 0.0
@@ -366,6 +370,9 @@ def rk_segment(pp, cp, pn, active, control_period, y0, t0, t1, rec_t, Y, U, rec_
             fac = 0.9 * err ** (-expo) * facold ** beta if err > 0.0 else 5.0
             facold = max(err, 1e-4)
             hn = h * min(5.0, max(0.2, fac))
+            if rejected:  # no increase right after a rejection (Hairer's DOP853)
+                hn = min(hn, h)
+            rejected = False
             at_record = ri < nrec and abs(rec_t[ri] - t) <= tiny and t1 - t > tiny
             if land or at_record:
                 resample = False
@@ -392,6 +399,7 @@ def rk_segment(pp, cp, pn, active, control_period, y0, t0, t1, rec_t, Y, U, rec_
             h = min(hn, hmax)
         else:
             counters[2] += 1
+            rejected = True
             h = h * max(0.2, 0.9 * err ** (-expo))
     return ST_OK, t1, y, ri
 

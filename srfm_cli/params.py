@@ -171,8 +171,8 @@ class ScenarioParams:
 
     t_end: float = 20.0
     dt: float = 0.02
-    rtol: float = 1e-8
-    atol: float = 1e-10
+    rtol: float = 1e-6
+    atol: float = 1e-8
     record_dt: float = 0.01
     base: tuple[float, float] = (0.2, -0.2)
     theta0_deg: float = 10.0

@@ -100,32 +100,35 @@ def _derive(pp_pre, pp_post, t_switch, traj, t, Y):
     ns = Y.shape[0]
     n = (Y.shape[1] - ig.NAUX) // 2
     N = (n - 5) // 2
-    out = np.empty((ns, 5 + 2 + 5 + 2 + 4))
-    J = np.empty((5, n))
-    kap = np.empty(5)
+    out = np.zeros((ns, 5 + 2 + 5 + 2 + 4))
+    w = k.workspace(N)
+    rE = w[11]
+    q = np.empty(n)
+    qd = np.empty(n)
+    qr = np.zeros(n)
     pd = np.empty(5)
     pd1 = np.empty(5)
     pd2 = np.empty(5)
     o = k.offsets(N)
     for i in range(ns):
         pp = pp_pre if t[i] < t_switch else pp_post
-        q = Y[i, :n].copy()
-        qd = Y[i, n : 2 * n].copy()
-        xe, ye = k.task_jacobian(pp, q, qd, J, kap)
-        qr = q.copy()
-        qr[5:] = 0.0
-        xr, yr = k.task_jacobian(pp, qr, qd, J, kap)
+        for j in range(n):
+            q[j] = Y[i, j]
+            qd[j] = Y[i, n + j]
+        T, V, px, py, lz = k.energy_momentum_ws(pp, q, qd, w)
+        out[i, 0] = rE[0]  # the geometry of (q, q') is left in w
+        out[i, 1] = rE[1]
+        for j in range(5):
+            qr[j] = q[j]
+        k.geometry(pp, qr, qd, w[0], w[1], w[2], w[3], w[4], w[5], w[6], w[7], w[8], w[9], w[10], rE, w[12], w[13])
+        out[i, 2] = rE[0]
+        out[i, 3] = rE[1]
         quintic(traj, t[i], pd, pd1, pd2)
         u1 = 0.0
         u2 = 0.0
         for j in range(N):
             u1 += pp[o[3] + 2 + j] * q[5 + j]
             u2 += pp[o[8] + 2 + j] * q[5 + N + j]
-        T, V, px, py, lz = k.energy_momentum(pp, q, qd)
-        out[i, 0] = xe
-        out[i, 1] = ye
-        out[i, 2] = xr
-        out[i, 3] = yr
         for c in range(5):
             out[i, 4 + c] = pd[c]
         out[i, 9] = u1
@@ -134,13 +137,11 @@ def _derive(pp_pre, pp_post, t_switch, traj, t, Y):
         out[i, 12] = px
         out[i, 13] = py
         out[i, 14] = lz
-        out[i, 15] = 0.0
-        out[i, 16] = 0.0
-        out[i, 17] = 0.0
     return out
 
 
-def _timeseries(t, Y, U, derived, modes) -> pd.DataFrame:
+def _columns(t, Y, U, derived, modes) -> dict[str, np.ndarray]:
+    """The recorded time series, one array per stored column (DESIGN 9)."""
     names = coordinate_names(modes)
     n = len(names)
     cols: dict[str, np.ndarray] = {"t": t}
@@ -165,7 +166,7 @@ def _timeseries(t, Y, U, derived, modes) -> pd.DataFrame:
     cols["dissipated"] = Y[:, 2 * n + 1]
     cols["px"], cols["py"], cols["lz"] = derived[:, 12], derived[:, 13], derived[:, 14]
     cols["impulse_x"], cols["impulse_y"], cols["angular_impulse"] = Y[:, 2 * n + 2], Y[:, 2 * n + 3], Y[:, 2 * n + 4]
-    return pd.DataFrame(cols)
+    return cols
 
 
 def simulate(config: RunConfig) -> RunResult:
@@ -271,9 +272,11 @@ def _simulate(config: RunConfig, wall0: float) -> RunResult:
     t = rec_t[filled]
     Yf, Uf = Y[filled], U[filled]
     derived = _derive(plant_pre.p, plant_post.p, imp.t if captured else np.inf, traj, t, Yf)
-    ts = _timeseries(t, Yf, Uf, derived, config.robot.modes)
-    metrics = channel_metrics(t, {c: ts[c].to_numpy() for c in ts.columns}, t_resume, sc.tail) if len(t) else {}
-    metrics.update(_audit(ts, starts, segments, n))
+    cols = _columns(t, Yf, Uf, derived, config.robot.modes)
+    # one float block: a frame of 50 separate columns costs milliseconds to consolidate
+    ts = pd.DataFrame(np.column_stack(list(cols.values())), columns=list(cols))
+    metrics = channel_metrics(t, cols, t_resume, sc.tail) if len(t) else {}
+    metrics.update(_audit(cols, starts, segments, n))
     metrics.update(jump)
     stats = {
         "wall_s": time.perf_counter() - wall0,
@@ -285,16 +288,16 @@ def _simulate(config: RunConfig, wall0: float) -> RunResult:
     return RunResult(_status_of(status), reason, ts, metrics, stats)
 
 
-def _audit(ts: pd.DataFrame, starts, segments, n) -> dict:
+def _audit(cols: dict[str, np.ndarray], starts, segments, n) -> dict:
     """Largest relative energy-balance and momentum-balance residual over the run's segments."""
-    if ts.empty:
+    t = cols["t"]
+    if len(t) == 0:
         return {}
     e_worst = 0.0
     m_worst = 0.0
-    t = ts["t"].to_numpy()
-    energy, work, diss = ts["energy"].to_numpy(), ts["work"].to_numpy(), ts["dissipated"].to_numpy()
-    mom = ts[["px", "py", "lz"]].to_numpy()
-    imp = ts[["impulse_x", "impulse_y", "angular_impulse"]].to_numpy()
+    energy, work, diss = cols["energy"], cols["work"], cols["dissipated"]
+    mom = np.column_stack([cols["px"], cols["py"], cols["lz"]])
+    imp = np.column_stack([cols["impulse_x"], cols["impulse_y"], cols["angular_impulse"]])
     last = len(starts) - 1
     for i, ((t0, y0, plant), seg) in enumerate(zip(starts, segments, strict=False)):
         # samples of this segment: [t0, t1), the last segment closed at t_end

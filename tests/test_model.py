@@ -92,6 +92,36 @@ def test_bias_is_the_lagrangian_velocity_term(rng, modes):
     np.testing.assert_allclose(c, Hdot @ qd - dTdq, atol=1e-7 * max(1.0, np.abs(c).max()))
 
 
+
+@pytest.mark.parametrize("modes", [1, 2, 3])
+def test_mass_matrix_is_the_kinetic_energy_of_the_bodies(rng, modes):
+    # T = q'^T H q' / 2 against the kinetic energy summed body by body from point velocities:
+    # beam points by central differences of body_points along q', integrated by Simpson's
+    # rule (no virtual points, no Gram matrix, no structure of A used), hub and payload as
+    # points with their rotary inertias (rotation rates from the tip slopes), base rigid
+    from scipy.integrate import simpson
+
+    from srfm_cli.model.modes import mode_shapes as shapes
+
+    robot = RobotParams(modes=modes)
+    model = Model(robot)
+    for _ in range(3):
+        q, qd = random_state(rng, modes, deflection=0.2, rate=0.8)
+        h = 1e-6
+        samples = 401
+        plus, minus = model.body_points(q + h * qd, samples), model.body_points(q - h * qd, samples)
+        v = {key: (plus[key] - minus[key]) / (2 * h) for key in ("link1", "link2", "hub", "end_effector")}
+        T = 0.5 * robot.mb * (qd[0] ** 2 + qd[1] ** 2) + 0.5 * robot.Ib * qd[2] ** 2
+        for key, m, L in (("link1", robot.mL1, robot.L1), ("link2", robot.mL2, robot.L2)):
+            x = np.linspace(0.0, L, samples)
+            T += 0.5 * (m / L) * simpson(np.sum(v[key] ** 2, axis=1), x=x)
+        slope1, slope2 = (shapes(np.array([1.0]), modes, derivative=1)[:, 0] / L for L in (robot.L1, robot.L2))
+        w_hub = qd[2] + qd[3] + slope1 @ qd[5 : 5 + modes]
+        w_payload = w_hub + qd[4] + slope2 @ qd[5 + modes :]
+        T += 0.5 * robot.mH * np.sum(v["hub"] ** 2) + 0.5 * robot.IH * w_hub**2
+        T += 0.5 * robot.mE * np.sum(v["end_effector"] ** 2) + 0.5 * robot.IE * w_payload**2
+        H = model.mass_matrix(q)
+        np.testing.assert_allclose(0.5 * qd @ H @ qd, T, rtol=1e-8)
 def test_task_jacobian_and_its_rate_match_finite_differences(rng):
     model = Model(RobotParams(modes=3))
     q, qd = random_state(rng, 3)

@@ -198,18 +198,19 @@ def geometry(p, q, qd, G1, h1, R1, G2, h2, R2, JH, hH, rH, JE, hE, rE, gH, gE):
 
 
 @njit_noref
-def _beam_rows(At, b, r0, G, h, p, co, nb, n):
-    # the beam's nb virtual points: rows r0 .. r0 + 2 nb of A, Jm = sum_k L_km G_k, am = sum_k L_km h_k
+def _beam_rows(At, b, r0, G, h, p, co, nb, ncols):
+    """The beam's nb virtual points as rows r0 .. r0 + 2 nb of A and b: J_m = sum_k L_km G_k,
+    a_m = sum_k L_km h_k, over the first ``ncols`` columns (the rest stay as they are: zero)."""
     for m in range(nb):
         r = r0 + 2 * m
-        for col in range(n):
+        for col in range(ncols):
             At[col, r] = 0.0
             At[col, r + 1] = 0.0
         a0 = 0.0
         a1 = 0.0
         for kk in range(m, nb):
             lkm = p[co + kk * nb + m]
-            for col in range(n):
+            for col in range(ncols):
                 At[col, r] += lkm * G[kk, 0, col]
                 At[col, r + 1] += lkm * G[kk, 1, col]
             a0 += lkm * h[kk, 0]
@@ -219,19 +220,57 @@ def _beam_rows(At, b, r0, G, h, p, co, nb, n):
 
 
 @njit_noref
-def _gram(H, c, At, b, R, n):
-    # H = A^T A (upper triangle, then mirrored), c = A^T b over the first R rows of A: dot
-    # products over contiguous rows of A^T, which the compiler vectorises
-    for i in range(n):
-        s = 0.0
-        for r in range(R):
-            s += At[i, r] * b[r]
-        c[i] = s
-        for j in range(i, n):
-            s = 0.0
-            for r in range(R):
-                s += At[i, r] * At[j, r]
-            H[i, j] = s
+def _gram(H, c, At, b, R, R1, nb, N):
+    """H = A^T A (upper triangle, then mirrored) and c = A^T b over the R rows of A, with A's
+    structural zeros (layout of :func:`_rows`): the link-1 rows [0, R1) are zero in the
+    link-2 mode columns 5 + N .., and the base translation columns 0, 1 are non-zero only in the
+    x (y) rows of the first virtual point of each beam, of the hub and of the payload.
+
+    Strict IEEE arithmetic keeps every dot product a serial chain of dependent additions (the
+    compiler may not reassociate it into vector lanes), so four entries of a row are summed
+    side by side, sharing the loads of A^T's row i: each entry keeps its own summation order."""
+    n = 5 + 2 * N
+    n1 = 5 + N
+    for a in range(2):
+        x0, x1, x2, x3 = a, 2 * nb + a, R1 + a, R1 + 2 * nb + a
+        for j in range(a, n):
+            H[a, j] = At[a, x0] * At[j, x0] + At[a, x1] * At[j, x1] + At[a, x2] * At[j, x2] + At[a, x3] * At[j, x3]
+        c[a] = At[a, x0] * b[x0] + At[a, x1] * b[x1] + At[a, x2] * b[x2] + At[a, x3] * b[x3]
+    for i in range(2, n):
+        si = 0 if i < n1 else R1
+        s0 = 0.0
+        s1 = 0.0
+        for r in range(si, R):
+            v = At[i, r]
+            s0 += v * b[r]
+            s1 += v * v
+        c[i] = s0
+        H[i, i] = s1
+        j = i + 1
+        while j < n:
+            sj = si if j < n1 else R1  # rows [si, R1) of a later column j' >= n1 are zero
+            if j + 3 < n:
+                s0 = 0.0
+                s1 = 0.0
+                s2 = 0.0
+                s3 = 0.0
+                for r in range(sj, R):
+                    v = At[i, r]
+                    s0 += v * At[j, r]
+                    s1 += v * At[j + 1, r]
+                    s2 += v * At[j + 2, r]
+                    s3 += v * At[j + 3, r]
+                H[i, j] = s0
+                H[i, j + 1] = s1
+                H[i, j + 2] = s2
+                H[i, j + 3] = s3
+                j += 4
+            else:
+                s0 = 0.0
+                for r in range(sj, R):
+                    s0 += At[i, r] * At[j, r]
+                H[i, j] = s0
+                j += 1
     for i in range(n):
         for j in range(i):
             H[i, j] = H[j, i]
@@ -274,52 +313,72 @@ def alloc(N):
 
 @njit(cache=True)
 def workspace(N):
-    """Work arrays of the dynamics, allocated once per integration segment (allocation, not
-    arithmetic, dominates at this size: ~3 us per evaluation with fresh arrays, ~1.5 us
-    without): the geometry arrays of :func:`geometry`, then A^T [n x R], H, c, f, rhs, Ho, co,
-    f2 and b [R] (R = 4 nb + 6 rows of A, see :func:`_mass_bias`)."""
+    """Work arrays of the dynamics, allocated once per integration segment (at this size
+    allocating them costs more than half the arithmetic, see benchmarks/bench_dynamics.py): the
+    geometry arrays of :func:`geometry`, then A^T [n x R] (zeroed: its structural zeros are
+    never written), H, c, f, rhs, Ho, co, f2 and b [R] (R = 4 nb + 6 rows of A, see
+    :func:`_mass_bias`)."""
     n = 5 + 2 * N
     R = 4 * (N + 2) + 6
     G1, h1, R1, G2, h2, R2, JH, hH, rH, JE, hE, rE, gH, gE = alloc(N)
-    return (G1, h1, R1, G2, h2, R2, JH, hH, rH, JE, hE, rE, gH, gE, np.empty((n, R)),
+    return (G1, h1, R1, G2, h2, R2, JH, hH, rH, JE, hE, rE, gH, gE, np.zeros((n, R)),
             np.empty((n, n)), np.empty(n), np.empty(n), np.empty(n), np.empty((n, n)), np.empty(n), np.empty(n),
             np.empty(R))
 
 
 @njit_noref
-def _mass_bias(p, q, qd, H, c, with_object, Ho, co, w):
-    """H = A^T A + diag(mB, mB, IB, 0..), c = A^T b: every mass element is a row pair of A
+def _rows(p, q, qd, w):
+    """The rows of A and b (in w[14] = A^T and w[22]) and the geometry (in w[:14]) at (q, q'),
+    of H = A^T A + diag(mB, mB, IB, 0..), c = A^T b: every mass element is a row pair of A
     (sqrt(m) J) and of b (sqrt(m) (dJ/dt) q'): the nb virtual points of each beam (their
     masses are in the Cholesky factor of the Gram matrix), hub and payload; the rotary
-    inertias of hub and payload are one row each (sqrt(I) g, no bias: g is constant)."""
+    inertias of hub and payload are one row each (sqrt(I) g, no bias: g is constant).
+    Rows: link 1 (its 2 nb points, hub, hub rotation), then link 2 (its points, payload,
+    payload rotation); the link-1 rows stay zero in the link-2 mode columns (A^T comes zeroed
+    from :func:`workspace` and those entries are never written)."""
     N = int(p[P_N])
     nb = N + 2
     n = 5 + 2 * N
-    G1, h1, R1, G2, h2, R2, JH, hH, rH, JE, hE, rE, gH, gE, At, b = (
+    G1, h1, R1_, G2, h2, R2_, JH, hH, rH, JE, hE, rE, gH, gE, At, b = (
         w[0], w[1], w[2], w[3], w[4], w[5], w[6], w[7], w[8], w[9], w[10], w[11], w[12], w[13], w[14], w[22])
-    geometry(p, q, qd, G1, h1, R1, G2, h2, R2, JH, hH, rH, JE, hE, rE, gH, gE)
+    geometry(p, q, qd, G1, h1, R1_, G2, h2, R2_, JH, hH, rH, JE, hE, rE, gH, gE)
     o = offsets(N)
-    _beam_rows(At, b, 0, G1, h1, p, o[1], nb, n)
-    _beam_rows(At, b, 2 * nb, G2, h2, p, o[6], nb, n)
-    r = 4 * nb
+    n1 = 5 + N  # the columns a link-1 row can touch
+    r1 = 2 * nb  # hub rows
+    R1 = r1 + 3
+    r2 = R1 + 2 * nb  # payload rows
+    _beam_rows(At, b, 0, G1, h1, p, o[1], nb, n1)
+    _beam_rows(At, b, R1, G2, h2, p, o[6], nb, n)
     sH = np.sqrt(p[P_MH])
     sE = np.sqrt(p[P_ME])
     iH = np.sqrt(p[P_IH])
     iE = np.sqrt(p[P_IE])
+    for col in range(n1):
+        At[col, r1] = sH * JH[0, col]
+        At[col, r1 + 1] = sH * JH[1, col]
+        At[col, r1 + 2] = iH * gH[col]
     for col in range(n):
-        At[col, r] = sH * JH[0, col]
-        At[col, r + 1] = sH * JH[1, col]
-        At[col, r + 2] = sE * JE[0, col]
-        At[col, r + 3] = sE * JE[1, col]
-        At[col, r + 4] = iH * gH[col]
-        At[col, r + 5] = iE * gE[col]
-    b[r] = sH * hH[0]
-    b[r + 1] = sH * hH[1]
-    b[r + 2] = sE * hE[0]
-    b[r + 3] = sE * hE[1]
-    b[r + 4] = 0.0
-    b[r + 5] = 0.0
-    _gram(H, c, At, b, r + 6, n)
+        At[col, r2] = sE * JE[0, col]
+        At[col, r2 + 1] = sE * JE[1, col]
+        At[col, r2 + 2] = iE * gE[col]
+    b[r1] = sH * hH[0]
+    b[r1 + 1] = sH * hH[1]
+    b[r1 + 2] = 0.0
+    b[r2] = sE * hE[0]
+    b[r2 + 1] = sE * hE[1]
+    b[r2 + 2] = 0.0
+    return r2 + 3, R1
+
+
+@njit_noref
+def _mass_bias(p, q, qd, H, c, with_object, Ho, co, w):
+    """H and c from the rows of A and b (:func:`_rows`), and with ``with_object`` the captured
+    object's share Ho, co."""
+    N = int(p[P_N])
+    n = 5 + 2 * N
+    R, R1 = _rows(p, q, qd, w)
+    JE, hE, gE = w[9], w[10], w[13]
+    _gram(H, c, w[14], w[22], R, R1, N + 2, N)
     H[0, 0] += p[P_MB]
     H[1, 1] += p[P_MB]
     H[2, 2] += p[P_IB]
@@ -382,22 +441,33 @@ def accel(p, q, qd, tau, qdd):
     return accel_ws(p, q, qd, tau, qdd, workspace(int(p[P_N])))
 
 
-@njit(cache=True)
-def task_jacobian(p, q, qd, J, kappa):
-    """J = dp_s/dq [5 x n] and kappa = (dJ/dt) q' [5] for p_s = [xb, yb, theta0, xe, ye]."""
-    N = int(p[P_N])
-    G1, h1, R1, G2, h2, R2, JH, hH, rH, JE, hE, rE, gH, gE = alloc(N)
-    geometry(p, q, qd, G1, h1, R1, G2, h2, R2, JH, hH, rH, JE, hE, rE, gH, gE)
-    J[:] = 0.0
+@njit_noref
+def task_jacobian_ws(p, q, qd, J, kappa, w):
+    """J = dp_s/dq [5 x n] and kappa = (dJ/dt) q' [5] for p_s = [xb, yb, theta0, xe, ye], with
+    the work arrays ``w`` of :func:`workspace` (their geometry is left at (q, q')); returns
+    the end-effector position (xe, ye)."""
+    JE, hE, rE = w[9], w[10], w[11]
+    geometry(p, q, qd, w[0], w[1], w[2], w[3], w[4], w[5], w[6], w[7], w[8], JE, hE, rE, w[12], w[13])
+    for col in range(J.shape[1]):
+        for r in range(3):
+            J[r, col] = 0.0
+        J[3, col] = JE[0, col]
+        J[4, col] = JE[1, col]
     J[0, 0] = 1.0
     J[1, 1] = 1.0
     J[2, 2] = 1.0
-    J[3, :] = JE[0, :]
-    J[4, :] = JE[1, :]
-    kappa[:3] = 0.0
+    kappa[0] = 0.0
+    kappa[1] = 0.0
+    kappa[2] = 0.0
     kappa[3] = hE[0]
     kappa[4] = hE[1]
     return rE[0], rE[1]
+
+
+@njit(cache=True)
+def task_jacobian(p, q, qd, J, kappa):
+    """:func:`task_jacobian_ws` with freshly allocated work arrays."""
+    return task_jacobian_ws(p, q, qd, J, kappa, workspace(int(p[P_N])))
 
 
 @njit(cache=True)
@@ -413,44 +483,64 @@ def payload_jacobian(p, q, JE3):
     JE3[2, :] = gE
 
 
-@njit(cache=True)
-def energy_momentum(p, q, qd):
-    """(kinetic [J], potential [J], Px, Py [kg m/s], Lz about the inertial origin [kg m^2/s])."""
+@njit_noref
+def energy_momentum_ws(p, q, qd, w):
+    """(kinetic [J], potential [J], Px, Py [kg m/s], Lz about the inertial origin [kg m^2/s]),
+    with the work arrays ``w`` of :func:`workspace` (their geometry is left at (q, q'), so the
+    end-effector position is w[11])."""
     N = int(p[P_N])
     nb = N + 2
     n = 5 + 2 * N
     o = offsets(N)
-    H = np.empty((n, n))
-    c = np.empty(n)
-    mass_bias(p, q, qd, H, c)
-    T = 0.5 * (qd @ (H @ qd))
+    R, _ = _rows(p, q, qd, w)
+    At = w[14]
+    T = p[P_MB] * (qd[0] * qd[0] + qd[1] * qd[1]) + p[P_IB] * qd[2] * qd[2]
+    for r in range(R):  # T = |A q'|^2 / 2 + the base's share: no H needed
+        v = 0.0
+        for col in range(n):
+            v += At[col, r] * qd[col]
+        T += v * v
+    T *= 0.5
     V = 0.0
     for j in range(2 * N):
         V += 0.5 * p[o[10] + j] * q[5 + j] ** 2
-    G1, h1, R1, G2, h2, R2, JH, hH, rH, JE, hE, rE, gH, gE = alloc(N)
-    geometry(p, q, qd, G1, h1, R1, G2, h2, R2, JH, hH, rH, JE, hE, rE, gH, gE)
     mb = p[P_MB]
     Px = mb * qd[0]
     Py = mb * qd[1]
     Lz = mb * (q[0] * qd[1] - q[1] * qd[0]) + p[P_IB] * qd[2]
-    for G, R, go, mo in ((G1, R1, o[0], o[2]), (G2, R2, o[5], o[7])):
-        V_ = np.zeros((nb, 2))
-        for k in range(nb):
+    for beam in range(2):
+        G, R = (w[0], w[2]) if beam == 0 else (w[3], w[5])
+        go, mo = (o[0], o[2]) if beam == 0 else (o[5], o[7])
+        for l in range(nb):
+            vx = 0.0
+            vy = 0.0
             for col in range(n):
-                V_[k, 0] += G[k, 0, col] * qd[col]
-                V_[k, 1] += G[k, 1, col] * qd[col]
-        for k in range(nb):
-            Px += p[mo + k] * V_[k, 0]
-            Py += p[mo + k] * V_[k, 1]
-            for l in range(nb):
-                Lz += p[go + k * nb + l] * (R[k, 0] * V_[l, 1] - R[k, 1] * V_[l, 0])
-    for J, r, m, g, inertia in ((JH, rH, p[P_MH], gH, p[P_IH]), (JE, rE, p[P_ME], gE, p[P_IE])):
-        vx = J[0] @ qd
-        vy = J[1] @ qd
+                vx += G[l, 0, col] * qd[col]
+                vy += G[l, 1, col] * qd[col]
+            Px += p[mo + l] * vx
+            Py += p[mo + l] * vy
+            for kk in range(nb):
+                Lz += p[go + kk * nb + l] * (R[kk, 0] * vy - R[kk, 1] * vx)
+    for point in range(2):
+        J, r, g = (w[6], w[8], w[12]) if point == 0 else (w[9], w[11], w[13])
+        m, inertia = (p[P_MH], p[P_IH]) if point == 0 else (p[P_ME], p[P_IE])
+        vx = 0.0
+        vy = 0.0
+        wz = 0.0
+        for col in range(n):
+            vx += J[0, col] * qd[col]
+            vy += J[1, col] * qd[col]
+            wz += g[col] * qd[col]
         Px += m * vx
         Py += m * vy
-        Lz += m * (r[0] * vy - r[1] * vx) + inertia * (g @ qd)
+        Lz += m * (r[0] * vy - r[1] * vx) + inertia * wz
     return T, V, Px, Py, Lz
+
+
+@njit(cache=True)
+def energy_momentum(p, q, qd):
+    """:func:`energy_momentum_ws` with freshly allocated work arrays."""
+    return energy_momentum_ws(p, q, qd, workspace(int(p[P_N])))
 
 
 @njit(cache=True)
