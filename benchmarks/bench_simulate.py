@@ -4,7 +4,9 @@
     python benchmarks/bench_simulate.py --quick    # N = 2 only
 
 Each figure is the best of three runs after a warm-up run (compiled code loaded). Prints wall
-time per run, right-hand-side evaluations per run and simulated seconds per wall second.
+time per run, right-hand-side evaluations per run and simulated seconds per wall second, and
+before and after them the time of a plain Python loop of 10^7 additions: the shared machines
+this was measured on change speed by up to 2x within minutes, and that loop tells the phase.
 """
 
 from __future__ import annotations
@@ -25,8 +27,18 @@ CASES = [
 ]
 
 
+def python_loop_seconds() -> float:
+    """Wall time of a pure-Python loop of 10^7 additions (machine-speed reference)."""
+    t = time.perf_counter()
+    s = 0
+    for i in range(10**7):
+        s += i
+    return time.perf_counter() - t
+
+
 def main() -> None:
     quick = "--quick" in sys.argv
+    print(f"reference: Python loop of 10^7 additions {python_loop_seconds():.2f} s")
     modes = (2,) if quick else (1, 2, 3)
     print(f"{'N':>2} {'controller':<34} {'method':<7} {'status':<8} {'wall [ms]':>10} {'rhs evals':>10} {'sim s / wall s':>15}")
     for N in modes:
@@ -49,6 +61,7 @@ def main() -> None:
             label = kind + ("" if not params else " " + ",".join(f"{k}={v}" for k, v in params.items()))
             print(f"{N:>2} {label:<34} {method:<7} {r.status:<8} {best * 1e3:>10.1f} "
                   f"{r.stats['rhs_evaluations']:>10d} {r.stats['t_reached'] / best:>15.1f}")
+    print(f"reference: Python loop of 10^7 additions {python_loop_seconds():.2f} s")
 
 
 if __name__ == "__main__":

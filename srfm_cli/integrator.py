@@ -1,8 +1,8 @@
-"""Closed-loop integration of the flexible plant: compiled explicit embedded Runge-Kutta pairs
-(Dormand-Prince 8(5,3), the default, and 5(4)) with error control, exact breakpoints and
-Hairer's stiffness detection, and an implicit Radau
-method (scipy) driven by the compiled right-hand side and a compiled finite-difference
-Jacobian for loops that are stiff.
+"""Closed-loop integration of the flexible plant: the compiled right-hand side (plant and
+control law together), compiled explicit embedded Runge-Kutta pairs (Dormand-Prince 8(5,3),
+the default, and 5(4)) with error control, exact breakpoints and Hairer's stiffness detection,
+and the finite-difference Jacobian that the compiled Radau IIA of :mod:`srfm_cli.radau` uses
+for loops that are stiff.
 
 State y = [q (n), q' (n), aux (5)] with the audit quadratures
 aux = [work of the inputs, energy dissipated by modal damping, int Fx, int Fy,
@@ -406,7 +406,8 @@ def rk_segment(pp, cp, pn, active, control_period, y0, t0, t1, rec_t, Y, U, rec_
 
 @njit(cache=True)
 def rhs_vector(t, y, pp, cp, pn, active, hold, u_hold):
-    """dy/dt as a new array and the status, for scipy's implicit methods."""
+    """(dy/dt as a new array, the input, the status), for callers in Python (the record at the
+    final instant; scipy's integrators in the tests)."""
     dy = np.empty(y.shape[0])
     u = np.zeros(5)
     st = rhs(t, y, pp, cp, pn, active, hold, u_hold, dy, u)
