@@ -5,8 +5,10 @@
 
 Each figure is the best of three runs after a warm-up run (compiled code loaded). Prints wall
 time per run, right-hand-side evaluations per run and simulated seconds per wall second, and
-before and after them the time of a plain Python loop of 10^7 additions: the shared machines
-this was measured on change speed by up to 2x within minutes, and that loop tells the phase.
+before and after them the time of one evaluation of the N = 2 dynamics in a compiled loop:
+the shared machines this was measured on change speed by up to 2x within minutes, and that
+figure tells the phase (a plain Python loop does not: it ran at full speed while the compiled
+code ran at half).
 """
 
 from __future__ import annotations
@@ -14,7 +16,12 @@ from __future__ import annotations
 import sys
 import time
 
+import numpy as np
+from numba import njit
+
 from srfm_cli.controllers import make_controller
+from srfm_cli.model import kernel as k
+from srfm_cli.model.robot import Model
 from srfm_cli.params import RobotParams, ScenarioParams
 from srfm_cli.simulate import RunConfig, simulate
 
@@ -27,18 +34,38 @@ CASES = [
 ]
 
 
-def python_loop_seconds() -> float:
-    """Wall time of a pure-Python loop of 10^7 additions (machine-speed reference)."""
-    t = time.perf_counter()
-    s = 0
-    for i in range(10**7):
-        s += i
-    return time.perf_counter() - t
+@njit(cache=True)
+def _dynamics_loop(p, q, qd, reps):
+    n = q.shape[0]
+    tau = np.zeros(n)
+    out = np.empty(n)
+    w = k.workspace((n - 5) // 2)
+    acc = 0.0
+    for _ in range(reps):
+        qd[0] += 1e-15
+        k.accel_ws(p, q, qd, tau, out, w)
+        acc += out[0]
+    return acc
+
+
+def dynamics_us() -> float:
+    """Microseconds per evaluation of H, c and q'' (N = 2) in a compiled loop, best of 3:
+    the machine-speed reference."""
+    p = Model(RobotParams(modes=2)).p
+    rng = np.random.default_rng(0)
+    q, qd = rng.uniform(-0.3, 0.3, 9), rng.uniform(-0.3, 0.3, 9)
+    _dynamics_loop(p, q, qd, 10)
+    best = np.inf
+    for _ in range(3):
+        t = time.perf_counter()
+        _dynamics_loop(p, q, qd, 100_000)
+        best = min(best, (time.perf_counter() - t) / 100_000 * 1e6)
+    return best
 
 
 def main() -> None:
     quick = "--quick" in sys.argv
-    print(f"reference: Python loop of 10^7 additions {python_loop_seconds():.2f} s")
+    print(f"reference: N = 2 dynamics {dynamics_us():.2f} us per evaluation")
     modes = (2,) if quick else (1, 2, 3)
     print(f"{'N':>2} {'controller':<34} {'method':<7} {'status':<8} {'wall [ms]':>10} {'rhs evals':>10} {'sim s / wall s':>15}")
     for N in modes:
@@ -61,7 +88,7 @@ def main() -> None:
             label = kind + ("" if not params else " " + ",".join(f"{k}={v}" for k, v in params.items()))
             print(f"{N:>2} {label:<34} {method:<7} {r.status:<8} {best * 1e3:>10.1f} "
                   f"{r.stats['rhs_evaluations']:>10d} {r.stats['t_reached'] / best:>15.1f}")
-    print(f"reference: Python loop of 10^7 additions {python_loop_seconds():.2f} s")
+    print(f"reference: N = 2 dynamics {dynamics_us():.2f} us per evaluation")
 
 
 if __name__ == "__main__":
