@@ -8,7 +8,8 @@ time per run, right-hand-side evaluations per run and simulated seconds per wall
 before and after them the time of one evaluation of the N = 2 dynamics in a compiled loop:
 the shared machines this was measured on change speed by up to 2x within minutes, and that
 figure tells the phase (a plain Python loop does not: it ran at full speed while the compiled
-code ran at half).
+code ran at half). Last, the same free motion integrated by scipy's solve_ivp with one Python
+call per evaluation, against srfm's compiled loop.
 """
 
 from __future__ import annotations
@@ -63,6 +64,39 @@ def dynamics_us() -> float:
     return best
 
 
+def python_driven_baseline() -> tuple[float, float, int]:
+    """The 20 s N = 2 free motion without impact, once with scipy's solve_ivp (DOP853, the same
+    tolerances and records) calling the compiled dynamics from Python at every evaluation, once
+    with srfm's compiled loop: (scipy wall [s], srfm wall [s], scipy evaluations). A lower
+    bound on what a plain numpy right-hand side costs, measured in the same minutes."""
+    from scipy.integrate import solve_ivp
+
+    from srfm_cli.model.robot import initial_state
+    from srfm_cli.params import ImpactParams
+
+    robot = RobotParams(modes=2)
+    sc = ScenarioParams()
+    cfg = RunConfig(robot=robot, controller=make_controller("none"), scenario=sc, impact=ImpactParams(enabled=False))
+    simulate(cfg)
+    t = time.perf_counter()
+    simulate(cfg)
+    ours = time.perf_counter() - t
+    p = Model(robot).p
+    q0, qd0 = initial_state(robot, sc.start_task(), elbow=sc.elbow)
+    n = q0.shape[0]
+    tau = np.zeros(n)
+    qdd = np.empty(n)
+
+    def rhs(_t, y):
+        k.accel(p, y[:n], y[n:], tau, qdd)
+        return np.concatenate([y[n:], qdd])
+
+    t = time.perf_counter()
+    sol = solve_ivp(rhs, (0.0, sc.t_end), np.r_[q0, qd0], method="DOP853", rtol=sc.rtol, atol=sc.atol,
+                    max_step=sc.dt, t_eval=np.arange(0.0, sc.t_end + 1e-9, sc.record_dt))
+    return time.perf_counter() - t, ours, sol.nfev
+
+
 def main() -> None:
     quick = "--quick" in sys.argv
     print(f"reference: N = 2 dynamics {dynamics_us():.2f} us per evaluation")
@@ -89,6 +123,9 @@ def main() -> None:
             print(f"{N:>2} {label:<34} {method:<7} {r.status:<8} {best * 1e3:>10.1f} "
                   f"{r.stats['rhs_evaluations']:>10d} {r.stats['t_reached'] / best:>15.1f}")
     print(f"reference: N = 2 dynamics {dynamics_us():.2f} us per evaluation")
+    scipy_s, ours_s, nfev = python_driven_baseline()
+    print(f"free motion, N = 2, 20 s: scipy solve_ivp driving the compiled dynamics from Python {scipy_s * 1e3:.0f} ms "
+          f"({nfev} evaluations), srfm {ours_s * 1e3:.1f} ms: {scipy_s / ours_s:.0f}x")
 
 
 if __name__ == "__main__":

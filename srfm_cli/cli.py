@@ -66,12 +66,13 @@ def simulate(
     except SrfmError as exc:
         _fail(exc)
     result = run_one(cfg)
-    typer.echo(f"controller {controller} (slow model {slow_model}, LQR {'on' if lqr else 'off'}), delta = {delta:g}")
+    variant = "" if controller == "none" else f" (slow model {slow_model}, LQR {'on' if lqr else 'off'})"
+    typer.echo(f"controller {controller}{variant}, delta = {delta:g}")
     typer.echo(f"status: {result.status}" + (f" - {result.reason}" if result.reason else ""))
     st = result.stats
     typer.echo(
-        f"wall time {st['wall_s'] * 1e3:.0f} ms, {st.get('rhs_evaluations', 0)} right-hand-side evaluations, "
-        f"{st.get('steps', 0)} steps"
+        f"wall time {st['wall_s'] * 1e3:.0f} ms (the first run of a process includes loading the compiled code), "
+        f"{st.get('rhs_evaluations', 0)} right-hand-side evaluations, {st.get('steps', 0)} steps"
     )
     m = result.metrics
     if not m or "e_xb_max" not in m:
