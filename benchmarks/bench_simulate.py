@@ -18,7 +18,7 @@ import sys
 import time
 
 import numpy as np
-from numba import njit
+from bench_dynamics import _loop_ws  # the compiled dynamics loop (benchmarks/ is on sys.path)
 
 from srfm_cli.controllers import make_controller
 from srfm_cli.model import kernel as k
@@ -35,31 +35,17 @@ CASES = [
 ]
 
 
-@njit(cache=True)
-def _dynamics_loop(p, q, qd, reps):
-    n = q.shape[0]
-    tau = np.zeros(n)
-    out = np.empty(n)
-    w = k.workspace((n - 5) // 2)
-    acc = 0.0
-    for _ in range(reps):
-        qd[0] += 1e-15
-        k.accel_ws(p, q, qd, tau, out, w)
-        acc += out[0]
-    return acc
-
-
 def dynamics_us() -> float:
     """Microseconds per evaluation of H, c and q'' (N = 2) in a compiled loop, best of 3:
     the machine-speed reference."""
     p = Model(RobotParams(modes=2)).p
     rng = np.random.default_rng(0)
     q, qd = rng.uniform(-0.3, 0.3, 9), rng.uniform(-0.3, 0.3, 9)
-    _dynamics_loop(p, q, qd, 10)
+    _loop_ws(p, q, qd, 10)
     best = np.inf
     for _ in range(3):
         t = time.perf_counter()
-        _dynamics_loop(p, q, qd, 100_000)
+        _loop_ws(p, q, qd, 100_000)
         best = min(best, (time.perf_counter() - t) / 100_000 * 1e6)
     return best
 
