@@ -59,20 +59,34 @@ def rhs_ws(t, y, pp, cp, pn, active, hold, u_hold, dy, u, w, lw, tau, qdd):
     q = y[:n]
     qd = y[n : 2 * n]
     if active and not hold and cp[L.CP_SHARE] != 0.0:
-        # one evaluation of the dynamics serves law and plant (mass-linearity, see simulate)
+        # one evaluation of the dynamics serves law and plant (mass-linearity, see simulate):
+        # the plant's H, c are s H - (s - 1) Ho, s c - (s - 1) co with Ho, co the captured
+        # object's share, so H and c themselves when s = 1 (no uncertainty) and s H, s c
+        # before the capture (no object: q'' = H^-1 (tau - s c - f) / s)
         Hn, cn, fn, rhs_, Ho, co, fp = w[15], w[16], w[17], w[18], w[19], w[20], w[21]
-        k.mass_bias_object(pn, q, qd, Hn, cn, Ho, co, w)
+        sc = pp[k.P_MB] / pn[k.P_MB]
+        with_object = sc != 1.0 and (pn[k.P_MO] != 0.0 or pn[k.P_IO] != 0.0)
+        if with_object:
+            k.mass_bias_object(pn, q, qd, Hn, cn, Ho, co, w)
+        else:
+            k.mass_bias_ws(pn, q, qd, Hn, cn, w)
         k.elastic_forces(pn, q, qd, fn)
         if not control_law_hc(cp, pn, t, q, qd, u, Hn, cn, fn, True, w, lw):
             return ST_LAW_SINGULAR
-        sc = pp[k.P_MB] / pn[k.P_MB]
         k.elastic_forces(pp, q, qd, fp)
-        for i in range(n):
-            rhs_[i] = (u[i] if i < 5 else 0.0) - (sc * cn[i] - (sc - 1.0) * co[i]) - fp[i]
-            for j in range(n):
-                Hn[i, j] = sc * Hn[i, j] - (sc - 1.0) * Ho[i, j]
+        if with_object:
+            for i in range(n):
+                rhs_[i] = (u[i] if i < 5 else 0.0) - (sc * cn[i] - (sc - 1.0) * co[i]) - fp[i]
+                for j in range(n):
+                    Hn[i, j] = sc * Hn[i, j] - (sc - 1.0) * Ho[i, j]
+        else:
+            for i in range(n):
+                rhs_[i] = (u[i] if i < 5 else 0.0) - sc * cn[i] - fp[i]
         if not k.cholesky_solve(Hn, rhs_, qdd):
             return ST_INERTIA
+        if not with_object and sc != 1.0:
+            for i in range(n):
+                qdd[i] /= sc
     else:
         if active:
             if hold:

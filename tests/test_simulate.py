@@ -206,9 +206,11 @@ def test_lqr_rescheduling_changes_the_gain_only_after_the_first_update():
 
 
 @pytest.mark.parametrize("captured", [False, True])
-def test_shared_dynamics_evaluation_equals_the_direct_plant(rng, captured):
+@pytest.mark.parametrize("delta", [0.0, 0.17])
+def test_shared_dynamics_evaluation_equals_the_direct_plant(rng, captured, delta):
     # rhs evaluates the nominal dynamics once and derives the perturbed plant's by mass-linearity:
     # H_plant = s H_nom - (s - 1) H_object; it must equal the plant's own dynamics to round-off
+    # (the three branches: s = 1, s != 1 before the capture, s != 1 with the object)
     from srfm_cli import integrator as ig
     from srfm_cli.controllers import Design
     from srfm_cli.controllers import layout as L
@@ -219,7 +221,7 @@ def test_shared_dynamics_evaluation_equals_the_direct_plant(rng, captured):
 
     imp = ImpactParams()
     nominal = RobotParams()
-    plant = nominal.scaled(0.17)
+    plant = nominal.scaled(delta)
     if captured:
         nominal, plant = post_impact_robot(nominal, imp), post_impact_robot(plant, imp)
     pn = Model(nominal).p.copy()
