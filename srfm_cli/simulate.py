@@ -96,11 +96,12 @@ def _status_of(code: int) -> str:
 
 @njit(cache=True)
 def _derive(pp_pre, pp_post, t_switch, traj, t, Y):
-    """Per sample: actual and slow task states, desired state, tip deflections, energy, momentum."""
+    """Per sample, the columns: actual end-effector (xe, ye), slow (rigid) end-effector, desired
+    task state [5], tip deflections u1, u2, energy, momentum (Px, Py, Lz)."""
     ns = Y.shape[0]
     n = (Y.shape[1] - ig.NAUX) // 2
     N = (n - 5) // 2
-    out = np.zeros((ns, 5 + 2 + 5 + 2 + 4))
+    out = np.empty((ns, 2 + 2 + 5 + 2 + 1 + 3))
     w = k.workspace(N)
     rE = w[11]
     q = np.empty(n)
