@@ -60,38 +60,24 @@ def rhs_ws(t, y, pp, cp, pn, active, hold, u_hold, dy, u, w, lw, tau, qdd):
     qd = y[n : 2 * n]
     if active and not hold and cp[L.CP_SHARE] != 0.0:
         # one evaluation of the dynamics serves law and plant (mass-linearity, see simulate):
-        # the plant's H, c are s H - (s - 1) Ho, s c - (s - 1) co with Ho = mo JE^T JE +
-        # Io gE gE^T, co = mo JE^T hE the captured object's share: H and c themselves when
-        # s = 1 (no uncertainty), s H and s c before the capture (q'' = H^-1 (tau - s c - f) / s)
-        Hn, cn, fn, rhs_, E, co, fp = w[15], w[16], w[17], w[18], w[19], w[20], w[21]
+        # the plant's H, c are the nominal ones when s = 1 (no uncertainty), s H and s c before
+        # the capture (q'' = H^-1 (tau - s c - f) / s), and k.scale_plant's after it
+        Hn, cn, fn, rhs_, E, eh, fp = w[15], w[16], w[17], w[18], w[19], w[20], w[21]
         sc = pp[k.P_MB] / pn[k.P_MB]
-        mo, io = pn[k.P_MO], pn[k.P_IO]
-        with_object = sc != 1.0 and (mo != 0.0 or io != 0.0)
+        with_object = sc != 1.0 and (pn[k.P_MO] != 0.0 or pn[k.P_IO] != 0.0)
         k.mass_bias_ws(pn, q, qd, Hn, cn, w)
-        if with_object:  # keep the payload's JE, gE, hE: the law may evaluate other geometry in w
-            JE, hE, gE = w[9], w[10], w[13]
-            for j in range(n):
-                E[0, j] = JE[0, j]
-                E[1, j] = JE[1, j]
-                E[2, j] = gE[j]
-            co[0] = hE[0]
-            co[1] = hE[1]
+        if with_object:  # the law may evaluate other geometry in w
+            k.payload_rows(w, E, eh)
         k.elastic_forces(pn, q, qd, fn)
         if not control_law_hc(cp, pn, t, q, qd, u, Hn, cn, fn, True, w, lw):
             return ST_LAW_SINGULAR
         k.elastic_forces(pp, q, qd, fp)
+        scale = sc
         if with_object:
-            a = sc - 1.0
-            for i in range(n):  # the lower triangle, what the Cholesky factor reads
-                e0 = mo * E[0, i]
-                e1 = mo * E[1, i]
-                g = io * E[2, i]
-                rhs_[i] = (u[i] if i < 5 else 0.0) - (sc * cn[i] - a * (e0 * co[0] + e1 * co[1])) - fp[i]
-                for j in range(i + 1):
-                    Hn[i, j] = sc * Hn[i, j] - a * (e0 * E[0, j] + e1 * E[1, j] + g * E[2, j])
-        else:
-            for i in range(n):
-                rhs_[i] = (u[i] if i < 5 else 0.0) - sc * cn[i] - fp[i]
+            k.scale_plant(pn, sc, Hn, cn, E, eh)
+            scale = 1.0
+        for i in range(n):
+            rhs_[i] = (u[i] if i < 5 else 0.0) - scale * cn[i] - fp[i]
         if not k.cholesky_solve(Hn, rhs_, qdd):
             return ST_INERTIA
         if not with_object and sc != 1.0:

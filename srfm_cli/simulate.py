@@ -75,13 +75,14 @@ def _mass_linear(pp: np.ndarray, pn: np.ndarray, y: np.ndarray, n: int) -> bool:
     q, qd = y[:n].copy(), y[n : 2 * n].copy()
     Hp, cp_ = np.empty((n, n)), np.empty(n)
     k.mass_bias(pp, q, qd, Hp, cp_)
-    Hn, cn, Ho, co = np.empty((n, n)), np.empty(n), np.empty((n, n)), np.empty(n)
-    k.mass_bias_object(pn, q, qd, Hn, cn, Ho, co, k.workspace((n - 5) // 2))
-    s = pp[k.P_MB] / pn[k.P_MB]
-    H = s * Hn - (s - 1.0) * Ho
-    c = s * cn - (s - 1.0) * co
+    H, c, E, eh = np.empty((n, n)), np.empty(n), np.empty((3, n)), np.empty(2)
+    w = k.workspace((n - 5) // 2)
+    k.mass_bias_ws(pn, q, qd, H, c, w)
+    k.payload_rows(w, E, eh)
+    k.scale_plant(pn, pp[k.P_MB] / pn[k.P_MB], H, c, E, eh)  # what rhs does (lower triangle)
+    low = np.tril_indices(n)
     scale = np.max(np.abs(Hp))
-    return bool(np.max(np.abs(H - Hp)) <= 1e-12 * scale and np.max(np.abs(c - cp_)) <= 1e-12 * max(scale, 1.0))
+    return bool(np.max(np.abs(H[low] - Hp[low])) <= 1e-12 * scale and np.max(np.abs(c - cp_)) <= 1e-12 * max(scale, 1.0))
 
 
 def _status_of(code: int) -> str:

@@ -276,26 +276,6 @@ def _gram(H, c, At, b, R, R1, nb, N):
             H[i, j] = H[j, i]
 
 
-@njit_noref
-def _add_point(H, c, J, hv, m, n):
-    for i in range(n):
-        ji0 = J[0, i]
-        ji1 = J[1, i]
-        if ji0 == 0.0 and ji1 == 0.0:
-            continue
-        c[i] += m * (ji0 * hv[0] + ji1 * hv[1])
-        for j in range(i, n):
-            H[i, j] += m * (ji0 * J[0, j] + ji1 * J[1, j])
-
-
-@njit_noref
-def _add_rotation(H, g, inertia, n):
-    for i in range(n):
-        if g[i] != 0.0:
-            for j in range(i, n):
-                H[i, j] += inertia * g[i] * g[j]
-
-
 @njit(cache=True)
 def alloc(N):
     """Work arrays for :func:`geometry`, as a tuple (G1 and G2 zeroed: geometry writes only
@@ -316,8 +296,8 @@ def workspace(N):
     """Work arrays of the dynamics, allocated once per integration segment (at this size
     allocating them costs more than half the arithmetic, see benchmarks/bench_dynamics.py): the
     geometry arrays of :func:`geometry`, then A^T [n x R] (zeroed: its structural zeros are
-    never written), H, c, f, rhs, Ho, co, f2 and b [R] (R = 4 nb + 6 rows of A, see
-    :func:`_mass_bias`)."""
+    never written), H, c, f, rhs, E [n x n] and e [n] (scratch of :func:`payload_rows`), f2 and
+    b [R] (R = 4 nb + 6 rows of A, see :func:`_rows`)."""
     n = 5 + 2 * N
     R = 4 * (N + 2) + 6
     G1, h1, R1, G2, h2, R2, JH, hH, rH, JE, hE, rE, gH, gE = alloc(N)
@@ -371,45 +351,53 @@ def _rows(p, q, qd, w):
 
 
 @njit_noref
-def _mass_bias(p, q, qd, H, c, with_object, Ho, co, w):
-    """H and c from the rows of A and b (:func:`_rows`), and with ``with_object`` the captured
-    object's share Ho, co."""
+def mass_bias_ws(p, q, qd, H, c, w):
+    """:func:`mass_bias` with the work arrays ``w`` of :func:`workspace` (their geometry is left
+    at (q, q'))."""
     N = int(p[P_N])
-    n = 5 + 2 * N
     R, R1 = _rows(p, q, qd, w)
-    JE, hE, gE = w[9], w[10], w[13]
     _gram(H, c, w[14], w[22], R, R1, N + 2, N)
     H[0, 0] += p[P_MB]
     H[1, 1] += p[P_MB]
     H[2, 2] += p[P_IB]
-    if with_object:
-        Ho[:] = 0.0
-        co[:] = 0.0
-        _add_point(Ho, co, JE, hE, p[P_MO], n)
-        _add_rotation(Ho, gE, p[P_IO], n)
-        for i in range(n):
-            for j in range(i):
-                Ho[i, j] = Ho[j, i]
 
 
 @njit(cache=True)
 def mass_bias(p, q, qd, H, c):
     """Fill H(q) [n x n] and c(q, q') [n] (velocity-product forces), eq 19 without K q."""
-    _mass_bias(p, q, qd, H, c, False, H, c, workspace(int(p[P_N])))
+    mass_bias_ws(p, q, qd, H, c, workspace(int(p[P_N])))
 
 
 @njit_noref
-def mass_bias_ws(p, q, qd, H, c, w):
-    """:func:`mass_bias` with the work arrays ``w`` of :func:`workspace`."""
-    _mass_bias(p, q, qd, H, c, False, H, c, w)
+def payload_rows(w, E, eh):
+    """Keep the payload's Jacobians from the geometry in ``w``: E[0:2] = JE, E[2] = gE, eh[0:2] =
+    hE (the inputs of :func:`scale_plant`; the geometry in w may be overwritten meanwhile)."""
+    JE, hE, gE = w[9], w[10], w[13]
+    for j in range(JE.shape[1]):
+        E[0, j] = JE[0, j]
+        E[1, j] = JE[1, j]
+        E[2, j] = gE[j]
+    eh[0] = hE[0]
+    eh[1] = hE[1]
 
 
 @njit_noref
-def mass_bias_object(p, q, qd, H, c, Ho, co, w):
-    """H and c as :func:`mass_bias`, and the captured object's share of them, Ho and co
-    (zero before the impact). H and c are linear in the masses and inertias, so a plant whose
-    robot masses and inertias are (1 + delta) times these has s H - (s - 1) Ho, s = 1 + delta."""
-    _mass_bias(p, q, qd, H, c, True, Ho, co, w)
+def scale_plant(p, s, H, c, E, eh):
+    """H, c of ``p``'s robot with its masses and inertias s times those in ``p`` and the captured
+    object's (mo, Io in p) as they are, in place: s H - (s - 1) Ho, s c - (s - 1) co with the
+    object's share Ho = mo JE^T JE + Io gE gE^T, co = mo JE^T hE (E, eh from :func:`payload_rows`
+    at the state of H, c). H and c are linear in the masses and inertias. Only the lower
+    triangle of H is written, what the Cholesky factor reads."""
+    n = H.shape[0]
+    mo, io = p[P_MO], p[P_IO]
+    a = s - 1.0
+    for i in range(n):
+        e0 = mo * E[0, i]
+        e1 = mo * E[1, i]
+        g = io * E[2, i]
+        c[i] = s * c[i] - a * (e0 * eh[0] + e1 * eh[1])
+        for j in range(i + 1):
+            H[i, j] = s * H[i, j] - a * (e0 * E[0, j] + e1 * E[1, j] + g * E[2, j])
 
 
 @njit_noref
@@ -428,7 +416,7 @@ def accel_ws(p, q, qd, tau, qdd, w):
     ``w`` the work arrays of :func:`workspace`. Returns False when H is not positive definite."""
     n = q.shape[0]
     H, c, f, rhs = w[15], w[16], w[17], w[18]
-    _mass_bias(p, q, qd, H, c, False, H, c, w)
+    mass_bias_ws(p, q, qd, H, c, w)
     elastic_forces(p, q, qd, f)
     for i in range(n):
         rhs[i] = tau[i] - c[i] - f[i]
