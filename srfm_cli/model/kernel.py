@@ -64,7 +64,6 @@ def geometry(p, q, qd, G1, h1, R1, G2, h2, R2, JH, hH, rH, JE, hE, rE, gH, gE):
     """
     N = int(p[P_N])
     nb = N + 2
-    n = 5 + 2 * N
     g1o, c1o, m1o, t1o, s1o, g2o, c2o, m2o, t2o, s2o, ko, do, end = offsets(N)
     Lb = p[P_LB]
     alpha = p[P_ALPHA]
@@ -125,9 +124,13 @@ def geometry(p, q, qd, G1, h1, R1, G2, h2, R2, JH, hH, rH, JE, hE, rE, gH, gE):
         rH[1] += t * R1[k, 1]
         hH[0] += t * h1[k, 0]
         hH[1] += t * h1[k, 1]
-        for col in range(n):
+        lo, hi, mc = _span(k, 3, 4, 5)
+        for col in range(lo, hi):
             JH[0, col] += t * G1[k, 0, col]
             JH[1, col] += t * G1[k, 1, col]
+        if mc >= 0:
+            JH[0, mc] += t * G1[k, 0, mc]
+            JH[1, mc] += t * G1[k, 1, mc]
     # tip slope of link 1, s = u1'(L1)
     s = 0.0
     sd = 0.0
@@ -139,7 +142,7 @@ def geometry(p, q, qd, G1, h1, R1, G2, h2, R2, JH, hH, rH, JE, hE, rE, gH, gE):
     R2[0, 1] = rH[1]
     h2[0, 0] = hH[0]
     h2[0, 1] = hH[1]
-    for col in range(n):
+    for col in range(5 + N):  # JH is zero in the link-2 mode columns
         G2[0, 0, col] = JH[0, col]
         G2[0, 1, col] = JH[1, col]
     # R = e2 + s n2
@@ -182,9 +185,13 @@ def geometry(p, q, qd, G1, h1, R1, G2, h2, R2, JH, hH, rH, JE, hE, rE, gH, gE):
         rE[1] += t * R2[k, 1]
         hE[0] += t * h2[k, 0]
         hE[1] += t * h2[k, 1]
-        for col in range(n):
+        lo, hi, mc = _span(k, 5 + N, 5 + N, 5 + N)
+        for col in range(lo, hi):
             JE[0, col] += t * G2[k, 0, col]
             JE[1, col] += t * G2[k, 1, col]
+        if mc >= 0:
+            JE[0, mc] += t * G2[k, 0, mc]
+            JE[1, mc] += t * G2[k, 1, mc]
     # rotation rates of hub (eq 14) and payload (eq 16)
     gH[2] = 1.0
     gH[3] = 1.0
@@ -198,21 +205,43 @@ def geometry(p, q, qd, G1, h1, R1, G2, h2, R2, JH, hH, rH, JE, hE, rE, gH, gE):
 
 
 @njit_noref
-def _beam_rows(At, b, r0, G, h, p, co, nb, ncols):
+def _span(kk, c0, c1, mc):
+    """Where the basis Jacobian G_kk of a beam can be non-zero (the entries :func:`geometry`
+    writes): the columns [lo, hi) and one mode column (-1: none). The root G_0 spans [0, c0),
+    the direction G_1 [2, c1) and the mode G_k (k >= 2) [2, c1) and column mc + k - 2; link 1:
+    c0, c1, mc = 3, 4, 5; link 2: 5 + N, 5 + N, 5 + N (its root is the hub point)."""
+    if kk == 0:
+        return 0, c0, -1
+    return 2, c1, (mc + kk - 2 if kk >= 2 else -1)
+
+
+@njit_noref
+def _beam_rows(At, b, r0, G, h, p, co, nb, c0, c1, mc):
     """The beam's nb virtual points as rows r0 .. r0 + 2 nb of A and b: J_m = sum_k L_km G_k,
-    a_m = sum_k L_km h_k, over the first ``ncols`` columns (the rest stay as they are: zero)."""
+    a_m = sum_k L_km h_k, over the columns where the G_k can be non-zero (:func:`_span` with
+    c0, c1, mc; L is lower triangular, so row m sums k >= m); the rest of A^T stays as it
+    is: zero. Skipping exact zeros leaves every sum unchanged to the bit."""
     for m in range(nb):
         r = r0 + 2 * m
-        for col in range(ncols):
+        lo = 0 if m == 0 else 2
+        hi = max(c0, c1) if m == 0 else c1
+        for col in range(lo, hi):
             At[col, r] = 0.0
             At[col, r + 1] = 0.0
+        for kk in range(max(m, 2), nb):
+            At[mc + kk - 2, r] = 0.0
+            At[mc + kk - 2, r + 1] = 0.0
         a0 = 0.0
         a1 = 0.0
         for kk in range(m, nb):
             lkm = p[co + kk * nb + m]
-            for col in range(ncols):
+            lo, hi, mcol = _span(kk, c0, c1, mc)
+            for col in range(lo, hi):
                 At[col, r] += lkm * G[kk, 0, col]
                 At[col, r + 1] += lkm * G[kk, 1, col]
+            if mcol >= 0:
+                At[mcol, r] += lkm * G[kk, 0, mcol]
+                At[mcol, r + 1] += lkm * G[kk, 1, mcol]
             a0 += lkm * h[kk, 0]
             a1 += lkm * h[kk, 1]
         b[r] = a0
@@ -327,8 +356,8 @@ def _rows(p, q, qd, w):
     r1 = 2 * nb  # hub rows
     R1 = r1 + 3
     r2 = R1 + 2 * nb  # payload rows
-    _beam_rows(At, b, 0, G1, h1, p, o[1], nb, n1)
-    _beam_rows(At, b, R1, G2, h2, p, o[6], nb, n)
+    _beam_rows(At, b, 0, G1, h1, p, o[1], nb, 3, 4, 5)
+    _beam_rows(At, b, R1, G2, h2, p, o[6], nb, n1, n1, n1)
     sH = np.sqrt(p[P_MH])
     sE = np.sqrt(p[P_ME])
     iH = np.sqrt(p[P_IH])
