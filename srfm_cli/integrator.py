@@ -18,6 +18,7 @@ from .controllers import layout as L
 from .controllers.laws import control_law_hc, control_law_ws, law_workspace
 from .model import kernel as k
 from .model.jit import njit_noref
+from .model.taskspace import effective_solve
 
 NAUX = 5
 
@@ -61,7 +62,8 @@ def rhs_ws(t, y, pp, cp, pn, active, hold, u_hold, dy, u, w, lw, tau, qdd):
     if active and not hold and cp[L.CP_SHARE] != 0.0:
         # one evaluation of the dynamics serves law and plant (mass-linearity, see simulate):
         # the plant's H, c are the nominal ones when s = 1 (no uncertainty), s H and s c before
-        # the capture (q'' = H^-1 (tau - s c - f) / s), and k.scale_plant's after it
+        # the capture (q'' = H^-1 (tau - s c - f) / s), and k.scale_plant's after it. In the
+        # first two cases the coupled slow model has factored H already (effective_solve).
         Hn, cn, fn, rhs_, E, eh, fp = w[15], w[16], w[17], w[18], w[19], w[20], w[21]
         sc = pp[k.P_MB] / pn[k.P_MB]
         with_object = sc != 1.0 and (pn[k.P_MO] != 0.0 or pn[k.P_IO] != 0.0)
@@ -78,8 +80,11 @@ def rhs_ws(t, y, pp, cp, pn, active, hold, u_hold, dy, u, w, lw, tau, qdd):
             scale = 1.0
         for i in range(n):
             rhs_[i] = (u[i] if i < 5 else 0.0) - scale * cn[i] - fp[i]
-        if not k.cholesky_solve(Hn, rhs_, qdd):
-            return ST_INERTIA
+        if with_object:
+            if not k.cholesky_solve(Hn, rhs_, qdd):
+                return ST_INERTIA
+        else:
+            effective_solve(lw, rhs_, qdd)
         if not with_object and sc != 1.0:
             for i in range(n):
                 qdd[i] /= sc

@@ -205,12 +205,14 @@ def test_lqr_rescheduling_changes_the_gain_only_after_the_first_update():
     assert d_late > 100 * d_early
 
 
+@pytest.mark.parametrize("kind", ["smc_lqr", "nmpc_lqr"])
 @pytest.mark.parametrize("captured", [False, True])
 @pytest.mark.parametrize("delta", [0.0, 0.17])
-def test_shared_dynamics_evaluation_equals_the_direct_plant(rng, captured, delta):
+def test_shared_dynamics_evaluation_equals_the_direct_plant(rng, kind, captured, delta):
     # rhs evaluates the nominal dynamics once and derives the perturbed plant's by mass-linearity:
     # H_plant = s H_nom - (s - 1) H_object; it must equal the plant's own dynamics to round-off
-    # (the three branches: s = 1, s != 1 before the capture, s != 1 with the object)
+    # (the three branches: s = 1, s != 1 before the capture, s != 1 with the object; in the
+    # first two the plant solves with the factor of H that the law's coupled slow model left)
     from srfm_cli import integrator as ig
     from srfm_cli.controllers import Design
     from srfm_cli.controllers import layout as L
@@ -227,7 +229,7 @@ def test_shared_dynamics_evaluation_equals_the_direct_plant(rng, captured, delta
     pn = Model(nominal).p.copy()
     if captured:
         pn[k.P_MO], pn[k.P_IO] = imp.mass, imp.inertia
-    ctrl = make_controller("smc_lqr", lqr=False)
+    ctrl = make_controller(kind, lqr=False)
     sc = ScenarioParams()
     for _ in range(5):
         q, qd = random_state(rng, 2, deflection=0.05, rate=0.3)

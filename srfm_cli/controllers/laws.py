@@ -211,8 +211,9 @@ def control_law_hc(cp, p_nom, t, q, qd, u, H, c, f, have_full, w, lw):
         # eq 91 bounds the uncertainty of the rigid model M_ORR, C_ORR (eq 76): the gains come
         # from the rigid nominal model whatever model the law inverts (the coupled model's
         # effective inertia has a near-null direction, sigma_min ~ 4e-3 at the Table 2 pose).
+        # (MtM is scratch here, so that S keeps the coupled model's factor for the plant.)
         if coupled:
-            ok = task_space_form(Hr[:5, :5], cr[:5], JR, kap, Mr, Mrinv, Cpr, S)
+            ok = task_space_form(Hr[:5, :5], cr[:5], JR, kap, Mr, Mrinv, Cpr, MtM)
             smc_switching_gain(cp, Mr, Mrinv, Cpr, kgain, a5, MtM, eA, ed5, ee5)
         else:
             smc_switching_gain(cp, M, Minv, Cp, kgain, a5, MtM, eA, ed5, ee5)

@@ -129,8 +129,9 @@ def rigid_dynamics(p, q, qd, H, c):
 @njit_noref
 def task_space_form(Heff, ceff, JR, kap, M, Minv, Cp, S):
     """M = Heff J_R^-1, M^-1 = J_R Heff^-1, C p_s' = ceff - M kap for a symmetric positive
-    definite Heff [5 x 5]; ``S`` [5 x 5] scratch. J_R = [[I, 0], [A, B]] with B the 2 x 2 arm
-    block, so J_R^-1 = [[I, 0], [-B^-1 A, B^-1]] in closed form; Heff^-1 by Cholesky.
+    definite Heff [5 x 5]; ``S`` [5 x 5] receives Heff's Cholesky factor (the layout of
+    :func:`cholesky_factor`). J_R = [[I, 0], [A, B]] with B the 2 x 2 arm block, so
+    J_R^-1 = [[I, 0], [-B^-1 A, B^-1]] in closed form; Heff^-1 by Cholesky.
     Returns False if J_R is singular (straight arm) or Heff not positive definite."""
     det = JR[3, 3] * JR[4, 4] - JR[3, 4] * JR[4, 3]
     if not abs(det) > 1e-300:
@@ -154,54 +155,97 @@ def task_space_form(Heff, ceff, JR, kap, M, Minv, Cp, S):
     if not cholesky_factor(S):
         return False
     cholesky_solve_factored(S, Minv)  # Minv = Heff^-1 for now
-    for j in range(5):
+    for j in range(5):  # rows 3, 4 of J_R Heff^-1: column j reads only column j
         a3 = 0.0
         a4 = 0.0
         for m in range(5):
             a3 += JR[3, m] * Minv[m, j]
             a4 += JR[4, m] * Minv[m, j]
-        S[0, j] = a3  # rows 3, 4 of J_R Heff^-1, kept until the loop ends
-        S[1, j] = a4
-    for j in range(5):
-        Minv[3, j] = S[0, j]
-        Minv[4, j] = S[1, j]
+        Minv[3, j] = a3
+        Minv[4, j] = a4
     return True
 
 
 @njit_noref
 def effective_rigid(H, c, f, Heff, ceff, HFF, RF):
-    """Heff = H_RR - H_RF H_FF^-1 H_FR, ceff = c_R - H_RF H_FF^-1 (c_F + f_F) (H_FF by
-    Cholesky; ``HFF`` [nf x nf], ``RF`` [nf x 6] scratch). False if H_FF is not positive definite."""
+    """Heff = H_RR - H_RF H_FF^-1 H_FR, ceff = c_R - H_RF H_FF^-1 (c_F + f_F), as
+    Heff = H_RR - Z^T Z and ceff = c_R - Z^T z with [Z | z] = L_FF^-1 [H_FR | c_F + f_F] and
+    H_FF = L_FF L_FF^T. ``HFF`` [nf x nf] keeps L_FF (layout of :func:`cholesky_factor`),
+    ``RF`` [nf x 6] keeps [Z | z]: with Heff's factor from :func:`task_space_form` they are the
+    Cholesky factor of the whole H in the order (q_F, q_R), see :func:`effective_solve`.
+    False if H_FF is not positive definite."""
     n = H.shape[0]
     nf = n - 5
     for i in range(nf):
-        for j in range(nf):
+        for j in range(i + 1):  # the lower triangle: all the factorisation reads
             HFF[i, j] = H[5 + i, 5 + j]
         for j in range(5):
             RF[i, j] = H[5 + i, j]
         RF[i, 5] = c[5 + i] + f[5 + i]
     if not cholesky_factor(HFF):
         return False
-    cholesky_solve_factored(HFF, RF)
+    for i in range(nf):  # forward substitution, six right-hand sides
+        r = HFF[i, i]
+        for col in range(6):
+            t = RF[i, col]
+            for m in range(i):
+                t -= HFF[i, m] * RF[m, col]
+            RF[i, col] = t * r
     for i in range(5):
         for j in range(i, 5):
             s = H[i, j]
             for m in range(nf):
-                s -= H[i, 5 + m] * RF[m, j]
+                s -= RF[m, i] * RF[m, j]
             Heff[i, j] = s
             Heff[j, i] = s
         s = c[i]
         for m in range(nf):
-            s -= H[i, 5 + m] * RF[m, 5]
+            s -= RF[m, i] * RF[m, 5]
         ceff[i] = s
     return True
+
+
+@njit_noref
+def effective_solve(sw, b, x):
+    """Solve H x = b for the full H whose coupled slow model :func:`slow_task_model` has just
+    formed in ``sw``, with the factor it left there: in the order (q_F, q_R),
+    H = [[L_FF, 0], [Z^T, L_eff]] [[L_FF^T, Z], [0, L_eff^T]] (L_FF and Z from
+    :func:`effective_rigid`, L_eff from :func:`task_space_form`), so the plant's solve costs two
+    triangular passes and no factorisation of its own."""
+    LFF, RF, Le = sw[17], sw[18], sw[16]
+    n = b.shape[0]
+    nf = n - 5
+    for i in range(nf):  # y_F = L_FF^-1 b_F
+        t = b[5 + i]
+        for m in range(i):
+            t -= LFF[i, m] * x[5 + m]
+        x[5 + i] = t * LFF[i, i]
+    for i in range(5):  # y_R = L_eff^-1 (b_R - Z^T y_F)
+        t = b[i]
+        for m in range(nf):
+            t -= RF[m, i] * x[5 + m]
+        for m in range(i):
+            t -= Le[i, m] * x[m]
+        x[i] = t * Le[i, i]
+    for i in range(4, -1, -1):  # x_R = L_eff^-T y_R
+        t = x[i]
+        for m in range(i + 1, 5):
+            t -= Le[m, i] * x[m]
+        x[i] = t * Le[i, i]
+    for i in range(nf - 1, -1, -1):  # x_F = L_FF^-T (y_F - Z x_R)
+        t = x[5 + i]
+        for m in range(5):
+            t -= RF[i, m] * x[m]
+        for m in range(i + 1, nf):
+            t -= LFF[m, i] * x[5 + m]
+        x[5 + i] = t * LFF[i, i]
 
 
 @njit(cache=True)
 def slow_workspace(n):
     """Work arrays of :func:`slow_task_model`, one flat tuple: (Hr, cr, H, c, f, qr, qdr, Heff,
-    ceff, J_R, kappa, p_s, p_s', M, M^-1, C p_s', S, H_FF, R_F); allocated once per integration
-    segment (at this size allocation costs as much as the arithmetic)."""
+    ceff, J_R, kappa, p_s, p_s', M, M^-1, C p_s', L_eff, L_FF, [Z | z]); allocated once per
+    integration segment (at this size allocation costs as much as the arithmetic)."""
     nf = n - 5
     return (np.empty((n, n)), np.empty(n), np.empty((n, n)), np.empty(n), np.empty(n), np.empty(n), np.empty(n),
             np.empty((5, 5)), np.empty(5), np.empty((5, 5)), np.empty(5), np.empty(5), np.empty(5),
@@ -215,7 +259,8 @@ def slow_task_model(p, q, qd, coupled, H, c, f, have_full, w, sw):
     (dJ_R/dt) q_R', p_s_bar, p_s_bar'. The rigid model uses the rigid H_RR, c_R that the
     caller has put in sw's Hr, cr; the coupled model the full dynamics ``H, c`` and elastic
     forces ``f`` at (q, q'), evaluated here (with the kernel's work arrays ``w``) unless
-    ``have_full``. Returns False if singular."""
+    ``have_full``; it leaves the Cholesky factor of that H in sw for :func:`effective_solve`.
+    Returns False if singular."""
     Hr, cr, Heff, ceff, JR, kap, ps, psd = sw[0], sw[1], sw[7], sw[8], sw[9], sw[10], sw[11], sw[12]
     M, Minv, Cp, S, HFF, RF = sw[13], sw[14], sw[15], sw[16], sw[17], sw[18]
     ok = True
