@@ -26,6 +26,7 @@ from .metrics import channel_metrics, energy_residual
 from .model import kernel as k
 from .model.impact import object_momentum, post_impact_robot, velocity_jump
 from .model.robot import INPUT_NAMES, TASK_NAMES, Model, coordinate_names, initial_state, inverse_kinematics
+from .model.taskspace import rigid_kinematics
 from .params import ImpactParams, RobotParams, ScenarioParams
 from .radau import radau_segment
 from .trajectory import pack_quintic, quintic
@@ -107,7 +108,8 @@ def _derive(pp_pre, pp_post, t_switch, traj, t, Y):
     rE = w[11]
     q = np.empty(n)
     qd = np.empty(n)
-    qr = np.zeros(n)
+    JR = np.empty((5, 5))
+    kap, ps, psd = np.empty(5), np.empty(5), np.empty(5)
     pd = np.empty(5)
     pd1 = np.empty(5)
     pd2 = np.empty(5)
@@ -120,11 +122,9 @@ def _derive(pp_pre, pp_post, t_switch, traj, t, Y):
         T, V, px, py, lz = k.energy_momentum_ws(pp, q, qd, w)
         out[i, 0] = rE[0]  # the geometry of (q, q') is left in w
         out[i, 1] = rE[1]
-        for j in range(5):
-            qr[j] = q[j]
-        k.geometry(pp, qr, qd, w[0], w[1], w[2], w[3], w[4], w[5], w[6], w[7], w[8], w[9], w[10], rE, w[12], w[13])
-        out[i, 2] = rE[0]
-        out[i, 3] = rE[1]
+        rigid_kinematics(pp, q, qd, JR, kap, ps, psd)  # p_s_bar: the end-effector at q_F = 0
+        out[i, 2] = ps[3]
+        out[i, 3] = ps[4]
         quintic(traj, t[i], pd, pd1, pd2)
         u1 = 0.0
         u2 = 0.0
