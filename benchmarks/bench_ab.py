@@ -1,0 +1,123 @@
+"""Interleaved A/B timing of one run: a git revision against the working tree, in one process.
+
+    python benchmarks/bench_ab.py REV [--reps 21] [--kinds none,nmpc_lqr,smc_lqr]
+
+The machines this project is measured on change speed for compiled code by 1.4-2x within
+minutes, so timings from separate processes, even minutes apart, cannot resolve a change of
+5-10%. This script imports both versions of the package side by side (REV's ``srfm_cli``
+exported under another name; every import inside the package is relative), runs the 20 s
+N = 2 paper scenario with each in alternation (ABAB..., then BABA..) and prints per controller
+the best and median wall time of each and the median of the paired ratios new / old, the
+figure that the drift cancels out of. It also prints whether both versions made the same
+number of right-hand-side evaluations.
+
+The exported copies and their compiled code are kept under ``~/.cache/srfm/ab`` (or
+``$SRFM_NUMBA_CACHE/ab``), so only the first comparison against a revision compiles it (two to
+four minutes per version).
+"""
+
+from __future__ import annotations
+
+import argparse
+import hashlib
+import importlib
+import os
+import shutil
+import subprocess
+import sys
+import tarfile
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _cache_root() -> Path:
+    if "SRFM_NUMBA_CACHE" in os.environ:
+        return Path(os.environ["SRFM_NUMBA_CACHE"]) / "ab"
+    return Path(os.environ.get("XDG_CACHE_HOME", Path.home() / ".cache")) / "srfm" / "ab"
+
+
+def _digest(folder: Path) -> str:
+    h = hashlib.sha256()
+    for path in sorted(folder.rglob("*.py")):
+        h.update(str(path.relative_to(folder)).encode())
+        h.update(path.read_bytes())
+    return h.hexdigest()[:12]
+
+
+def _install(src: Path, root: Path, name: str) -> None:
+    """Copy the package folder ``src`` to root/name unless an identical copy is there (a copy's
+    compiled code stays valid only while its files keep their paths and times)."""
+    dest = root / name
+    if dest.exists() and _digest(dest) == _digest(src):
+        return
+    shutil.rmtree(dest, ignore_errors=True)
+    shutil.copytree(src, dest, ignore=shutil.ignore_patterns("__pycache__"))
+
+
+def _export(rev: str, root: Path) -> str:
+    """REV's srfm_cli under root as srfm_ab_<commit>; returns the module name."""
+    commit = subprocess.run(["git", "rev-parse", "--short=10", rev], cwd=ROOT, check=True,
+                            capture_output=True, text=True).stdout.strip()
+    name = f"srfm_ab_{commit}"
+    with tempfile.TemporaryDirectory() as tmp:
+        archive = Path(tmp) / "src.tar"
+        subprocess.run(["git", "archive", "-o", str(archive), commit, "srfm_cli"], cwd=ROOT, check=True)
+        with tarfile.open(archive) as tar:
+            if hasattr(tarfile, "data_filter"):  # Python >= 3.11.4
+                tar.extractall(tmp, filter="data")
+            else:
+                tar.extractall(tmp)  # noqa: S202 - our own git archive
+        _install(Path(tmp) / "srfm_cli", root, name)
+    return name
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("rev", help="the git revision to compare the working tree with (e.g. HEAD~1)")
+    ap.add_argument("--reps", type=int, default=21, help="timed runs per version and controller")
+    ap.add_argument("--kinds", default="none,nmpc_lqr,smc_lqr", help="controllers, comma-separated")
+    args = ap.parse_args()
+    root = _cache_root()
+    root.mkdir(parents=True, exist_ok=True)
+    old = _export(args.rev, root)
+    new = "srfm_ab_worktree"
+    _install(ROOT / "srfm_cli", root, new)
+    os.environ["NUMBA_CACHE_DIR"] = str(root / "numba")
+    sys.path.insert(0, str(root))
+    versions = {}
+    for name in (old, new):
+        t = time.perf_counter()
+        mods = [importlib.import_module(f"{name}.{m}") for m in ("controllers", "params", "simulate")]
+        versions[name] = mods
+        print(f"{name}: imported in {time.perf_counter() - t:.1f} s", flush=True)
+    print(f"{'controller':<10} {'old best':>9} {'old med':>8} {'new best':>9} {'new med':>8} "
+          f"{'new/old (median of pairs)':>26}  evaluations")
+    for kind in args.kinds.split(","):
+        cfgs, evals, times = {}, {}, {}
+        for name, (ctrl, params, sim) in versions.items():
+            c = ctrl.make_controller(kind) if kind == "none" else ctrl.make_controller(kind, lqr=False)
+            cfgs[name] = sim.RunConfig(robot=params.RobotParams(modes=2), controller=c, scenario=params.ScenarioParams())
+            t = time.perf_counter()
+            r = sim.simulate(cfgs[name])  # warm-up: loads (or compiles) the code
+            print(f"  {name} {kind}: warm-up {time.perf_counter() - t:.1f} s", flush=True)
+            evals[name] = r.stats["rhs_evaluations"]
+            times[name] = []
+        for rep in range(args.reps):
+            for name in (old, new) if rep % 2 == 0 else (new, old):
+                sim = versions[name][2]
+                t = time.perf_counter()
+                sim.simulate(cfgs[name])
+                times[name].append(time.perf_counter() - t)
+        a, b = np.array(times[old]) * 1e3, np.array(times[new]) * 1e3
+        same = "same" if evals[old] == evals[new] else f"{evals[old]} -> {evals[new]}"
+        print(f"{kind:<10} {a.min():>9.1f} {np.median(a):>8.1f} {b.min():>9.1f} {np.median(b):>8.1f} "
+              f"{np.median(b / a):>26.3f}  {same}", flush=True)
+
+
+if __name__ == "__main__":
+    main()
