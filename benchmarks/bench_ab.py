@@ -87,10 +87,12 @@ def main() -> None:
     old = _export(args.rev, root)
     new = "srfm_ab_worktree"
     _install(ROOT / "srfm_cli", root, new)
-    os.environ["NUMBA_CACHE_DIR"] = str(root / "numba")
     sys.path.insert(0, str(root))
     versions = {}
     for name in (old, new):
+        # compiled code per version and content, as the package keys its own cache: numba checks
+        # only a function's own file, and a cached function may hold inlined code of another
+        os.environ["NUMBA_CACHE_DIR"] = str(root / "numba" / f"{name}-{_digest(root / name)}")
         t = time.perf_counter()
         mods = [importlib.import_module(f"{name}.{m}") for m in ("controllers", "params", "simulate")]
         versions[name] = mods

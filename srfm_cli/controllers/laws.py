@@ -44,22 +44,21 @@ def law_workspace(n):
     M, M^-1, C p_s', the switching gains, the eigenvalue scratch (5 x 5, 5 x 5, 5, 5), q_F_bar, the
     fast state and the fast input."""
     nf = n - 5
-    Hr, cr, H, c, f, qr, qdr, Heff, ceff, JR, kap, ps, psd, M, Minv, Cp, S, HFF, RF = slow_workspace(n)
-    return (Hr, cr, H, c, f, qr, qdr, Heff, ceff, JR, kap, ps, psd, M, Minv, Cp, S, HFF, RF,
+    Hr, cr, H, c, f, qr, qdr, Heff, ceff, JR, kap, ps, psd, M, Minv, Cp, S, HFF, RF, MCp = slow_workspace(n)
+    return (Hr, cr, H, c, f, qr, qdr, Heff, ceff, JR, kap, ps, psd, M, Minv, Cp, S, HFF, RF, MCp,
             np.empty(5), np.empty(5), np.empty(5), np.empty(5), np.empty(5), np.empty(5), np.empty(5), np.empty(5),
             np.empty((5, 5)), np.empty((5, 1)), np.empty((5, 5)), np.empty((5, 5)), np.empty(5), np.empty(5),
             np.empty((5, 5)), np.empty((5, 5)), np.empty(5), np.empty(5), np.empty(nf), np.empty(2 * nf), np.empty(5))
 
 
 @njit_noref
-def nmpc_input(cp, Minv, Cp, e, ed, pdd, tau, a, w, A, b):
+def nmpc_input(cp, Minv, a, e, ed, pdd, tau, w, A, b):
     """One-step-ahead NMPC, closed form of eqs 65/77 (DESIGN 5):
     G = (Ts^2/2) M^-1, w = e + Ts e' - (Ts^2/2)(M^-1 C p_s' + p_d''),
-    tau = -(G^T Qp G + Rp)^-1 G^T Qp w (a symmetric positive definite system, by Cholesky).
-    ``a``, ``w`` [5], ``A`` [5 x 5], ``b`` [5 x 1] scratch. Returns False if singular."""
+    tau = -(G^T Qp G + Rp)^-1 G^T Qp w (a symmetric positive definite system, by Cholesky);
+    ``a`` = M^-1 C p_s'. ``w`` [5], ``A`` [5 x 5], ``b`` [5 x 1] scratch. Returns False if singular."""
     Ts = cp[L.CP_TS]
     h = 0.5 * Ts * Ts
-    _matvec(Minv, Cp, a)
     for i in range(5):
         w[i] = e[i] + Ts * ed[i] - h * (a[i] + pdd[i])
     for i in range(5):
@@ -83,7 +82,7 @@ def nmpc_input(cp, Minv, Cp, e, ed, pdd, tau, a, w, A, b):
 
 
 @njit_noref
-def smc_switching_gain(cp, M, Minv, Cp, kgain, a, MtM, eA, ed, ee):
+def smc_switching_gain(cp, M, a, kgain, MtM, eA, ed, ee):
     """k_i = f* + g* + alpha_i into ``kgain``, the bounds of eq 91 in relative (dimensionless) form:
 
     with tau = M_O tau*, the acceleration is p'' = tau* + f + g, f = -M^-1 C p_s' - p_d'',
@@ -96,7 +95,7 @@ def smc_switching_gain(cp, M, Minv, Cp, kgain, a, MtM, eA, ed, ee):
     (spectral norm). The paper's eq 91 multiplies absolute norms instead, which for this
     robot (cond(M_O) ~ 35 at the Table 2 pose) raises g* 35-fold to ~1500 and puts the
     boundary-layer pole near -6e3 1/s; the relative form gives g* ~ 44 at rest.
-    ``a`` [5], ``MtM``, ``eA`` [5 x 5], ``ed``, ``ee`` [5] scratch.
+    ``a`` = M_O^-1 C_O p_s'; ``MtM``, ``eA`` [5 x 5], ``ed``, ``ee`` [5] scratch.
     """
     for i in range(5):
         for j in range(i, 5):
@@ -107,7 +106,6 @@ def smc_switching_gain(cp, M, Minv, Cp, kgain, a, MtM, eA, ed, ee):
             MtM[j, i] = s
     lam_min = spd_min_eigenvalue_ws(MtM, eA, ed, ee)
     nMinv = 1.0 / np.sqrt(lam_min)
-    _matvec(Minv, Cp, a)
     na = 0.0
     for i in range(5):
         na += a[i] * a[i]
@@ -118,11 +116,10 @@ def smc_switching_gain(cp, M, Minv, Cp, kgain, a, MtM, eA, ed, ee):
 
 
 @njit_noref
-def smc_input(cp, M, Minv, Cp, e, ed, pdd, kgain, tau, a, ts):
+def smc_input(cp, M, a, e, ed, pdd, kgain, tau, ts):
     """Sliding mode with boundary layer (eqs 88-92, derived as in DESIGN 5):
     sigma = e' + Lambda e, tau* = p_d'' - Lambda e' + M^-1 C p_s' - k sat(sigma / eps_b),
-    tau = M tau*, with the switching gains k of :func:`smc_switching_gain`."""
-    _matvec(Minv, Cp, a)
+    tau = M tau*, with the switching gains k of :func:`smc_switching_gain`; ``a`` = M^-1 C p_s'."""
     for i in range(5):
         lam = cp[L.CP_LAMBDA + i]
         sigma = ed[i] + lam * e[i]
@@ -187,7 +184,7 @@ def control_law_hc(cp, p_nom, t, q, qd, u, H, c, f, have_full, w, lw):
     if kind == L.SLOW_NONE and not lqr:
         u[:] = 0.0
         return True
-    (Hr, cr, _H, _c, _f, qr, qdr, _Heff, _ceff, JR, kap, ps, psd, M, Minv, Cp, S, _HFF, _RF,
+    (Hr, cr, _H, _c, _f, qr, qdr, _Heff, _ceff, JR, kap, ps, psd, M, Minv, Cp, S, _HFF, _RF, MCp,
      pd, pd_dot, pd_ddot, e, ed, tau, a5, v5, A55, b51, Mr, Mrinv, Cpr, kgain,
      MtM, eA, ed5, ee5, qbar, fs, tf) = lw
     coupled = int(cp[L.CP_MODEL]) == L.MODEL_COUPLED
@@ -197,7 +194,7 @@ def control_law_hc(cp, p_nom, t, q, qd, u, H, c, f, have_full, w, lw):
             rigid_dynamics_ws(p_nom, q, qd, Hr, cr, w, qr, qdr)
         else:
             rigid_block(p_nom, q, qd, Hr, cr)
-    if not slow_task_model(p_nom, q, qd, coupled, H, c, f, have_full, w, lw):
+    if not slow_task_model(p_nom, q, qd, coupled, H, c, f, have_full, w, lw, kind == L.SLOW_NMPC):
         u[:] = 0.0
         return False
     quintic(cp[L.CP_TRAJ : L.CP_TRAJ + 12], t, pd, pd_dot, pd_ddot)
@@ -206,18 +203,18 @@ def control_law_hc(cp, p_nom, t, q, qd, u, H, c, f, have_full, w, lw):
         ed[i] = psd[i] - pd_dot[i]
     ok = True
     if kind == L.SLOW_NMPC:
-        ok = nmpc_input(cp, Minv, Cp, e, ed, pd_ddot, tau, a5, v5, A55, b51)
+        ok = nmpc_input(cp, Minv, MCp, e, ed, pd_ddot, tau, v5, A55, b51)
     elif kind == L.SLOW_SMC:
         # eq 91 bounds the uncertainty of the rigid model M_ORR, C_ORR (eq 76): the gains come
         # from the rigid nominal model whatever model the law inverts (the coupled model's
         # effective inertia has a near-null direction, sigma_min ~ 4e-3 at the Table 2 pose).
         # (MtM is scratch here, so that S keeps the coupled model's factor for the plant.)
         if coupled:
-            ok = task_space_form(Hr[:5, :5], cr[:5], JR, kap, Mr, Mrinv, Cpr, MtM)
-            smc_switching_gain(cp, Mr, Mrinv, Cpr, kgain, a5, MtM, eA, ed5, ee5)
+            ok = task_space_form(Hr[:5, :5], cr[:5], JR, kap, Mr, Mrinv, Cpr, MtM, a5, False)
+            smc_switching_gain(cp, Mr, a5, kgain, MtM, eA, ed5, ee5)
         else:
-            smc_switching_gain(cp, M, Minv, Cp, kgain, a5, MtM, eA, ed5, ee5)
-        smc_input(cp, M, Minv, Cp, e, ed, pd_ddot, kgain, tau, a5, v5)
+            smc_switching_gain(cp, M, MCp, kgain, MtM, eA, ed5, ee5)
+        smc_input(cp, M, MCp, e, ed, pd_ddot, kgain, tau, v5)
     elif kind == L.SLOW_PD:
         pd_input(cp, M, Cp, e, ed, pd_ddot, tau, v5)
     else:

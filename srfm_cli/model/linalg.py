@@ -100,22 +100,29 @@ def cholesky_solve_factored(L, B):
 
 
 @njit_noref
+def cholesky_solve_vector(L, b, x):
+    """Solve L L^T x = b for one right-hand side (b and x 1-D; they may be the same array), L
+    from :func:`cholesky_factor`."""
+    n = L.shape[0]
+    for i in range(n):
+        t = b[i]
+        for k in range(i):
+            t -= L[i, k] * x[k]
+        x[i] = t * L[i, i]
+    for i in range(n - 1, -1, -1):
+        t = x[i]
+        for k in range(i + 1, n):
+            t -= L[k, i] * x[k]
+        x[i] = t * L[i, i]
+
+
+@njit_noref
 def cholesky_solve(A, b, x):
     """Solve A x = b for symmetric positive definite A (A is overwritten by its factor, see
     :func:`cholesky_factor`). Returns False when A is not positive definite."""
     if not cholesky_factor(A):
         return False
-    n = A.shape[0]
-    for i in range(n):
-        t = b[i]
-        for k in range(i):
-            t -= A[i, k] * x[k]
-        x[i] = t * A[i, i]
-    for i in range(n - 1, -1, -1):
-        t = x[i]
-        for k in range(i + 1, n):
-            t -= A[k, i] * x[k]
-        x[i] = t * A[i, i]
+    cholesky_solve_vector(A, b, x)
     return True
 
 

@@ -19,7 +19,7 @@ from numba import njit
 
 from . import kernel as k
 from .jit import njit_noref
-from .linalg import cholesky_factor, cholesky_solve_factored
+from .linalg import cholesky_factor, cholesky_solve_factored, cholesky_solve_vector
 
 
 @njit_noref
@@ -127,10 +127,11 @@ def rigid_dynamics(p, q, qd, H, c):
 
 
 @njit_noref
-def task_space_form(Heff, ceff, JR, kap, M, Minv, Cp, S):
-    """M = Heff J_R^-1, M^-1 = J_R Heff^-1, C p_s' = ceff - M kap for a symmetric positive
-    definite Heff [5 x 5]; ``S`` [5 x 5] receives Heff's Cholesky factor (the layout of
-    :func:`cholesky_factor`). J_R = [[I, 0], [A, B]] with B the 2 x 2 arm block, so
+def task_space_form(Heff, ceff, JR, kap, M, Minv, Cp, S, a, inverse):
+    """M = Heff J_R^-1, C p_s' = ceff - M kap and a = M^-1 C p_s' for a symmetric positive
+    definite Heff [5 x 5], and M^-1 = J_R Heff^-1 itself only when ``inverse`` (what NMPC needs;
+    SMC and PD need only the vector a); ``S`` [5 x 5] receives Heff's Cholesky factor (the layout
+    of :func:`cholesky_factor`). J_R = [[I, 0], [A, B]] with B the 2 x 2 arm block, so
     J_R^-1 = [[I, 0], [-B^-1 A, B^-1]] in closed form; Heff^-1 by Cholesky.
     Returns False if J_R is singular (straight arm) or Heff not positive definite."""
     det = JR[3, 3] * JR[4, 4] - JR[3, 4] * JR[4, 3]
@@ -151,19 +152,37 @@ def task_space_form(Heff, ceff, JR, kap, M, Minv, Cp, S):
     for i in range(5):
         for j in range(5):
             S[i, j] = Heff[i, j]
-            Minv[i, j] = 1.0 if i == j else 0.0
     if not cholesky_factor(S):
         return False
-    cholesky_solve_factored(S, Minv)  # Minv = Heff^-1 for now
-    for j in range(5):  # rows 3, 4 of J_R Heff^-1: column j reads only column j
+    if inverse:
+        for i in range(5):
+            for j in range(5):
+                Minv[i, j] = 1.0 if i == j else 0.0
+        cholesky_solve_factored(S, Minv)  # Minv = Heff^-1 for now
+        _arm_rows(JR, Minv)
+        for i in range(5):
+            s = 0.0
+            for j in range(5):
+                s += Minv[i, j] * Cp[j]
+            a[i] = s
+    else:
+        cholesky_solve_vector(S, Cp, a)  # Heff^-1 C p_s', then J_R times it
+        _arm_rows(JR, a.reshape((5, 1)))
+    return True
+
+
+@njit_noref
+def _arm_rows(JR, X):
+    """X <- J_R X in place [5 x m]: rows 0-2 of J_R are the identity's, rows 3, 4 are dense (each
+    column of X reads only itself)."""
+    for j in range(X.shape[1]):
         a3 = 0.0
         a4 = 0.0
         for m in range(5):
-            a3 += JR[3, m] * Minv[m, j]
-            a4 += JR[4, m] * Minv[m, j]
-        Minv[3, j] = a3
-        Minv[4, j] = a4
-    return True
+            a3 += JR[3, m] * X[m, j]
+            a4 += JR[4, m] * X[m, j]
+        X[3, j] = a3
+        X[4, j] = a4
 
 
 @njit_noref
@@ -244,19 +263,20 @@ def effective_solve(sw, b, x):
 @njit(cache=True)
 def slow_workspace(n):
     """Work arrays of :func:`slow_task_model`, one flat tuple: (Hr, cr, H, c, f, qr, qdr, Heff,
-    ceff, J_R, kappa, p_s, p_s', M, M^-1, C p_s', L_eff, L_FF, [Z | z]); allocated once per
-    integration segment (at this size allocation costs as much as the arithmetic)."""
+    ceff, J_R, kappa, p_s, p_s', M, M^-1, C p_s', L_eff, L_FF, [Z | z], M^-1 C p_s'); allocated
+    once per integration segment (at this size allocation costs as much as the arithmetic)."""
     nf = n - 5
     return (np.empty((n, n)), np.empty(n), np.empty((n, n)), np.empty(n), np.empty(n), np.empty(n), np.empty(n),
             np.empty((5, 5)), np.empty(5), np.empty((5, 5)), np.empty(5), np.empty(5), np.empty(5),
-            np.empty((5, 5)), np.empty((5, 5)), np.empty(5), np.empty((5, 5)), np.empty((nf, nf)), np.empty((nf, 6)))
+            np.empty((5, 5)), np.empty((5, 5)), np.empty(5), np.empty((5, 5)), np.empty((nf, nf)), np.empty((nf, 6)),
+            np.empty(5))
 
 
 @njit_noref
-def slow_task_model(p, q, qd, coupled, H, c, f, have_full, w, sw):
+def slow_task_model(p, q, qd, coupled, H, c, f, have_full, w, sw, inverse):
     """The slow model in task space at (q, q'), written into the work arrays ``sw`` of
-    :func:`slow_workspace` (or a tuple that starts with them): M, M^-1, C p_s', J_R,
-    (dJ_R/dt) q_R', p_s_bar, p_s_bar'. The rigid model uses the rigid H_RR, c_R that the
+    :func:`slow_workspace` (or a tuple that starts with them): M, M^-1 (only when ``inverse``),
+    C p_s', M^-1 C p_s', J_R, (dJ_R/dt) q_R', p_s_bar, p_s_bar'. The rigid model uses the rigid H_RR, c_R that the
     caller has put in sw's Hr, cr; the coupled model the full dynamics ``H, c`` and elastic
     forces ``f`` at (q, q'), evaluated here (with the kernel's work arrays ``w``) unless
     ``have_full``; it leaves the Cholesky factor of that H in sw for :func:`effective_solve`.
@@ -275,7 +295,7 @@ def slow_task_model(p, q, qd, coupled, H, c, f, have_full, w, sw):
             for j in range(5):
                 Heff[i, j] = Hr[i, j]
     rigid_kinematics(p, q, qd, JR, kap, ps, psd)
-    return task_space_form(Heff, ceff, JR, kap, M, Minv, Cp, S) and ok
+    return task_space_form(Heff, ceff, JR, kap, M, Minv, Cp, S, sw[19], inverse) and ok
 
 
 @njit(cache=True)
@@ -286,7 +306,7 @@ def _slow_model(p, q, qd, coupled):
     Hr, cr, H, c, f = sw[0], sw[1], sw[2], sw[3], sw[4]
     if not coupled:
         rigid_dynamics_ws(p, q, qd, Hr, cr, w, sw[5], sw[6])
-    ok = slow_task_model(p, q, qd, coupled, H, c, f, False, w, sw)
+    ok = slow_task_model(p, q, qd, coupled, H, c, f, False, w, sw, True)
     return ok, sw[13].copy(), sw[14].copy(), sw[15].copy(), sw[11].copy(), sw[12].copy()
 
 
