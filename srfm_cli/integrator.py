@@ -84,7 +84,7 @@ def rhs_ws(t, y, pp, cp, pn, active, hold, u_hold, dy, u, w, lw, tau, qdd):
             if not k.cholesky_solve(Hn, rhs_, qdd):
                 return ST_INERTIA
         else:
-            effective_solve(lw, rhs_, qdd)
+            effective_solve(lw[4], lw[5], lw[2][4], rhs_, qdd)  # L_FF, [Z | z], L_eff (slow_views)
         if not with_object and sc != 1.0:
             for i in range(n):
                 qdd[i] /= sc

@@ -19,6 +19,7 @@ from ..model.taskspace import (
     rigid_block,
     rigid_dynamics_ws,
     slow_task_model,
+    slow_views,
     slow_workspace,
     task_space_form,
 )
@@ -38,17 +39,26 @@ def _matvec(A, x, out):
 
 @njit(cache=True)
 def law_workspace(n):
-    """Work arrays of the control laws (one flat tuple, allocated once per integration segment):
-    the slow model's (:func:`srfm_cli.model.taskspace.slow_workspace`) first, then
-    p_d, p_d', p_d'', e, e', tau, two 5-vectors, a 5 x 5 and a 5 x 1 system, the rigid
-    M, M^-1, C p_s', the switching gains, the eigenvalue scratch (5 x 5, 5 x 5, 5, 5), q_F_bar, the
-    fast state and the fast input."""
+    """Work arrays of the control laws, allocated once per integration segment and grouped by
+    shape (see :func:`srfm_cli.model.taskspace.slow_workspace`): the slow model's six first, then
+    13 5-vectors (p_d, p_d', p_d'', e, e', tau, two scratch, the rigid C p_s', the switching
+    gains, two eigenvalue scratch, the fast input), 5 5 x 5 matrices (a system, the rigid M,
+    M^-1, the eigenvalue scratch M^T M and its copy), a 5 x 1 right-hand side, q_F_bar and the
+    fast state. :func:`law_views` names them."""
     nf = n - 5
-    Hr, cr, H, c, f, qr, qdr, Heff, ceff, JR, kap, ps, psd, M, Minv, Cp, S, HFF, RF, MCp = slow_workspace(n)
-    return (Hr, cr, H, c, f, qr, qdr, Heff, ceff, JR, kap, ps, psd, M, Minv, Cp, S, HFF, RF, MCp,
-            np.empty(5), np.empty(5), np.empty(5), np.empty(5), np.empty(5), np.empty(5), np.empty(5), np.empty(5),
-            np.empty((5, 5)), np.empty((5, 1)), np.empty((5, 5)), np.empty((5, 5)), np.empty(5), np.empty(5),
-            np.empty((5, 5)), np.empty((5, 5)), np.empty(5), np.empty(5), np.empty(nf), np.empty(2 * nf), np.empty(5))
+    NN, NV, M5, V5, HFF, RF = slow_workspace(n)
+    return (NN, NV, M5, V5, HFF, RF, np.empty((13, 5)), np.empty((5, 5, 5)), np.empty((5, 1)), np.empty(nf),
+            np.empty(2 * nf))
+
+
+@njit_noref(inline="always")
+def law_views(lw):
+    """The named arrays of a :func:`law_workspace` ``lw`` after the slow model's (views): (p_d,
+    p_d', p_d'', e, e', tau, a5, v5, A55, b51, Mr, Mr^-1, C_r p_s', kgain, MtM, eA, ed5, ee5,
+    q_F_bar, fast state, fast input)."""
+    V, Q, b51 = lw[6], lw[7], lw[8]
+    return (V[0], V[1], V[2], V[3], V[4], V[5], V[6], V[7], Q[0], b51, Q[1], Q[2], V[8], V[9], Q[3], Q[4],
+            V[10], V[11], lw[9], lw[10], V[12])
 
 
 @njit_noref
@@ -172,7 +182,8 @@ def control_law(cp, p_nom, t, q, qd, u):
 @njit_noref
 def control_law_ws(cp, p_nom, t, q, qd, u, w, lw):
     """:func:`control_law` with the kernel's work arrays ``w`` and the laws' ``lw``."""
-    return control_law_hc(cp, p_nom, t, q, qd, u, lw[2], lw[3], lw[4], False, w, lw)
+    NN, NV = lw[0], lw[1]
+    return control_law_hc(cp, p_nom, t, q, qd, u, NN[1], NV[1], NV[2], False, w, lw)
 
 
 @njit_noref
@@ -184,9 +195,10 @@ def control_law_hc(cp, p_nom, t, q, qd, u, H, c, f, have_full, w, lw):
     if kind == L.SLOW_NONE and not lqr:
         u[:] = 0.0
         return True
-    (Hr, cr, _H, _c, _f, qr, qdr, _Heff, _ceff, JR, kap, ps, psd, M, Minv, Cp, S, _HFF, _RF, MCp,
-     pd, pd_dot, pd_ddot, e, ed, tau, a5, v5, A55, b51, Mr, Mrinv, Cpr, kgain,
-     MtM, eA, ed5, ee5, qbar, fs, tf) = lw
+    (Hr, cr, _H, _c, _f, qr, qdr, _Heff, _ceff, JR, kap, ps, psd, M, Minv, Cp, S, _HFF, _RF,
+     MCp) = slow_views(lw)
+    (pd, pd_dot, pd_ddot, e, ed, tau, a5, v5, A55, b51, Mr, Mrinv, Cpr, kgain, MtM, eA, ed5, ee5, qbar, fs,
+     tf) = law_views(lw)
     coupled = int(cp[L.CP_MODEL]) == L.MODEL_COUPLED
     need_rigid = (not coupled) or lqr or kind == L.SLOW_SMC
     if need_rigid:

@@ -225,13 +225,13 @@ def effective_rigid(H, c, f, Heff, ceff, HFF, RF):
 
 
 @njit_noref
-def effective_solve(sw, b, x):
+def effective_solve(LFF, RF, Le, b, x):
     """Solve H x = b for the full H whose coupled slow model :func:`slow_task_model` has just
-    formed in ``sw``, with the factor it left there: in the order (q_F, q_R),
+    formed, with the factor it left in its work arrays (``LFF``, ``RF``, ``Le``: L_FF, [Z | z] and
+    L_eff of :func:`slow_views`): in the order (q_F, q_R),
     H = [[L_FF, 0], [Z^T, L_eff]] [[L_FF^T, Z], [0, L_eff^T]] (L_FF and Z from
     :func:`effective_rigid`, L_eff from :func:`task_space_form`), so the plant's solve costs two
     triangular passes and no factorisation of its own."""
-    LFF, RF, Le = sw[17], sw[18], sw[16]
     n = b.shape[0]
     nf = n - 5
     for i in range(nf):  # y_F = L_FF^-1 b_F
@@ -262,14 +262,24 @@ def effective_solve(sw, b, x):
 
 @njit(cache=True)
 def slow_workspace(n):
-    """Work arrays of :func:`slow_task_model`, one flat tuple: (Hr, cr, H, c, f, qr, qdr, Heff,
-    ceff, J_R, kappa, p_s, p_s', M, M^-1, C p_s', L_eff, L_FF, [Z | z], M^-1 C p_s'); allocated
-    once per integration segment (at this size allocation costs as much as the arithmetic)."""
+    """Work arrays of :func:`slow_task_model`, allocated once per integration segment (at this
+    size allocation costs as much as the arithmetic), grouped by shape into six arrays: numba
+    passes each array of a tuple argument as its 7-11 words on the stack, and the 40 separate
+    work arrays the laws had cost about a sixth of a right-hand side evaluation in such copies.
+    :func:`slow_views` names the pieces."""
     nf = n - 5
-    return (np.empty((n, n)), np.empty(n), np.empty((n, n)), np.empty(n), np.empty(n), np.empty(n), np.empty(n),
-            np.empty((5, 5)), np.empty(5), np.empty((5, 5)), np.empty(5), np.empty(5), np.empty(5),
-            np.empty((5, 5)), np.empty((5, 5)), np.empty(5), np.empty((5, 5)), np.empty((nf, nf)), np.empty((nf, 6)),
-            np.empty(5))
+    return (np.empty((2, n, n)), np.empty((5, n)), np.empty((5, 5, 5)), np.empty((6, 5)), np.empty((nf, nf)),
+            np.empty((nf, 6)))
+
+
+@njit_noref(inline="always")
+def slow_views(sw):
+    """The named arrays of a :func:`slow_workspace` ``sw`` (or a tuple that starts with one), as
+    views: (Hr, cr, H, c, f, qr, qdr, Heff, ceff, J_R, kappa, p_s, p_s', M, M^-1, C p_s', L_eff,
+    L_FF, [Z | z], M^-1 C p_s')."""
+    NN, NV, M5, V5 = sw[0], sw[1], sw[2], sw[3]
+    return (NN[0], NV[0], NN[1], NV[1], NV[2], NV[3], NV[4], M5[0], V5[0], M5[1], V5[1], V5[2], V5[3],
+            M5[2], M5[3], V5[4], M5[4], sw[4], sw[5], V5[5])
 
 
 @njit_noref
@@ -281,8 +291,8 @@ def slow_task_model(p, q, qd, coupled, H, c, f, have_full, w, sw, inverse):
     forces ``f`` at (q, q'), evaluated here (with the kernel's work arrays ``w``) unless
     ``have_full``; it leaves the Cholesky factor of that H in sw for :func:`effective_solve`.
     Returns False if singular."""
-    Hr, cr, Heff, ceff, JR, kap, ps, psd = sw[0], sw[1], sw[7], sw[8], sw[9], sw[10], sw[11], sw[12]
-    M, Minv, Cp, S, HFF, RF = sw[13], sw[14], sw[15], sw[16], sw[17], sw[18]
+    (Hr, cr, _H, _c, _f, _qr, _qdr, Heff, ceff, JR, kap, ps, psd, M, Minv, Cp, S, HFF, RF,
+     MCp) = slow_views(sw)
     ok = True
     if coupled:
         if not have_full:
@@ -295,7 +305,7 @@ def slow_task_model(p, q, qd, coupled, H, c, f, have_full, w, sw, inverse):
             for j in range(5):
                 Heff[i, j] = Hr[i, j]
     rigid_kinematics(p, q, qd, JR, kap, ps, psd)
-    return task_space_form(Heff, ceff, JR, kap, M, Minv, Cp, S, sw[19], inverse) and ok
+    return task_space_form(Heff, ceff, JR, kap, M, Minv, Cp, S, MCp, inverse) and ok
 
 
 @njit(cache=True)
@@ -303,11 +313,11 @@ def _slow_model(p, q, qd, coupled):
     n = q.shape[0]
     w = k.workspace((n - 5) // 2)
     sw = slow_workspace(n)
-    Hr, cr, H, c, f = sw[0], sw[1], sw[2], sw[3], sw[4]
+    Hr, cr, H, c, f, qr, qdr, _Heff, _ceff, _JR, _kap, ps, psd, M, Minv, Cp, _S, _HFF, _RF, _MCp = slow_views(sw)
     if not coupled:
-        rigid_dynamics_ws(p, q, qd, Hr, cr, w, sw[5], sw[6])
+        rigid_dynamics_ws(p, q, qd, Hr, cr, w, qr, qdr)
     ok = slow_task_model(p, q, qd, coupled, H, c, f, False, w, sw, True)
-    return ok, sw[13].copy(), sw[14].copy(), sw[15].copy(), sw[11].copy(), sw[12].copy()
+    return ok, M.copy(), Minv.copy(), Cp.copy(), ps.copy(), psd.copy()
 
 
 @njit(cache=True)
