@@ -64,7 +64,7 @@ def rhs_ws(t, y, pp, cp, pn, active, hold, u_hold, dy, u, w, lw, tau, qdd):
         # the plant's H, c are the nominal ones when s = 1 (no uncertainty), s H and s c before
         # the capture (q'' = H^-1 (tau - s c - f) / s), and k.scale_plant's after it. In the
         # first two cases the coupled slow model has factored H already (effective_solve).
-        Hn, cn, fn, rhs_, E, eh, fp = w[15], w[16], w[17], w[18], w[19], w[20], w[21]
+        Hn, E, cn, fn, rhs_, eh, fp = w[6][0], w[6][1], w[7][0], w[7][1], w[7][2], w[7][3], w[7][4]  # kernel.workspace
         sc = pp[k.P_MB] / pn[k.P_MB]
         with_object = sc != 1.0 and (pn[k.P_MO] != 0.0 or pn[k.P_IO] != 0.0)
         k.mass_bias_ws(pn, q, qd, Hn, cn, w)

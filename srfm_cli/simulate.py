@@ -105,7 +105,7 @@ def _derive(pp_pre, pp_post, t_switch, traj, t, Y):
     N = (n - 5) // 2
     out = np.empty((ns, 2 + 2 + 5 + 2 + 1 + 3))
     w = k.workspace(N)
-    rE = w[11]
+    rE = w[3][3]  # the payload position (kernel.workspace)
     q = np.empty(n)
     qd = np.empty(n)
     JR = np.empty((5, 5))

@@ -57,11 +57,14 @@ def offsets(N):
 
 
 @njit_noref
-def geometry(p, q, qd, G1, h1, R1, G2, h2, R2, JH, hH, rH, JE, hE, rE, gH, gE):
-    """Fill the basis coefficients R_k, their Jacobians G_k and accelerations h_k of both beams,
-    and the point Jacobians of hub (JH, hH, rH) and payload (JE, hE, rE), rotation Jacobians gH, gE.
-    G1 and G2 must come zeroed (:func:`alloc`): only their structural non-zeros are written.
+def geometry(p, q, qd, w):
+    """Fill, in the work arrays ``w`` of :func:`workspace`, the basis
+    coefficients R_k, their Jacobians G_k and accelerations h_k of both beams, and the point
+    Jacobians of hub (JH, hH, rH) and payload (JE, hE, rE), rotation Jacobians gH, gE. G1 and G2
+    come zeroed from :func:`workspace`: only their structural non-zeros are written.
     """
+    G1, h1, R1, G2, h2, R2 = w[0][0], w[1][0], w[1][1], w[0][1], w[1][2], w[1][3]
+    JH, hH, rH, JE, hE, rE, gH, gE = w[2][0], w[3][0], w[3][1], w[2][1], w[3][2], w[3][3], w[4][0], w[4][1]
     N = int(p[P_N])
     nb = N + 2
     g1o, c1o, m1o, t1o, s1o, g2o, c2o, m2o, t2o, s2o, ko, do, end = offsets(N)
@@ -306,38 +309,34 @@ def _gram(H, c, At, b, R, R1, nb, N):
 
 
 @njit(cache=True)
-def alloc(N):
-    """Work arrays for :func:`geometry`, as a tuple (G1 and G2 zeroed: geometry writes only
-    their structural non-zeros, the same ones at every call)."""
-    nb = N + 2
-    n = 5 + 2 * N
-    return (
-        np.zeros((nb, 2, n)), np.empty((nb, 2)), np.empty((nb, 2)),
-        np.zeros((nb, 2, n)), np.empty((nb, 2)), np.empty((nb, 2)),
-        np.empty((2, n)), np.empty(2), np.empty(2),
-        np.empty((2, n)), np.empty(2), np.empty(2),
-        np.empty(n), np.empty(n),
-    )
-
-
-@njit(cache=True)
 def workspace(N):
     """Work arrays of the dynamics, allocated once per integration segment (at this size
-    allocating them costs more than half the arithmetic, see benchmarks/bench_dynamics.py): the
-    geometry arrays of :func:`geometry`, then A^T [n x R] (zeroed: its structural zeros are
-    never written), H, c, f, rhs, E [n x n] and e [n] (scratch of :func:`payload_rows`), f2 and
-    b [R] (R = 4 nb + 6 rows of A, see :func:`_rows`)."""
+    allocating them costs more than half the arithmetic, see benchmarks/bench_dynamics.py),
+    grouped by shape into nine arrays (numba passes each array of a tuple argument as its 7-11
+    words on the stack; 23 separate arrays were 1.6 kB per call): the basis Jacobians of both
+    beams [2, nb, 2, n] (zeroed: geometry writes only their structural non-zeros, the same ones
+    at every call), their accelerations and coefficients [4, nb, 2], the point Jacobians of hub
+    and payload [2, 2, n], their accelerations and positions [4, 2], their rotation Jacobians
+    [2, n], A^T [n x R] (zeroed: its structural zeros are never written), H and E [2, n, n], c,
+    f, rhs, e, f2 [5, n] (E, e: scratch of :func:`payload_rows`), b [R] (R = 4 nb + 6 rows of A,
+    see :func:`_rows`); the comment below names the pieces."""
+    nb = N + 2
     n = 5 + 2 * N
-    R = 4 * (N + 2) + 6
-    G1, h1, R1, G2, h2, R2, JH, hH, rH, JE, hE, rE, gH, gE = alloc(N)
-    return (G1, h1, R1, G2, h2, R2, JH, hH, rH, JE, hE, rE, gH, gE, np.zeros((n, R)),
-            np.empty((n, n)), np.empty(n), np.empty(n), np.empty(n), np.empty((n, n)), np.empty(n), np.empty(n),
-            np.empty(R))
+    R = 4 * nb + 6
+    return (np.zeros((2, nb, 2, n)), np.empty((4, nb, 2)), np.empty((2, 2, n)), np.empty((4, 2)), np.empty((2, n)),
+            np.zeros((n, R)), np.empty((2, n, n)), np.empty((5, n)), np.empty(R))
+
+
+# The pieces of a workspace w, as views (indexed where they are used):
+#   geometry: G1 = w[0][0], h1 = w[1][0], R1 = w[1][1], G2 = w[0][1], h2 = w[1][2], R2 = w[1][3],
+#             JH = w[2][0], hH = w[3][0], rH = w[3][1], JE = w[2][1], hE = w[3][2], rE = w[3][3],
+#             gH = w[4][0], gE = w[4][1];
+#   dynamics: A^T = w[5], b = w[8], H = w[6][0], E = w[6][1], c, f, rhs, e, f2 = w[7][0 .. 4].
 
 
 @njit_noref
 def _rows(p, q, qd, w):
-    """The rows of A and b (in w[14] = A^T and w[22]) and the geometry (in w[:14]) at (q, q'),
+    """The rows of A and b (A^T = w[5], b = w[8]) and the geometry at (q, q'),
     of H = A^T A + diag(mB, mB, IB, 0..), c = A^T b: every mass element is a row pair of A
     (sqrt(m) J) and of b (sqrt(m) (dJ/dt) q'): the nb virtual points of each beam (their
     masses are in the Cholesky factor of the Gram matrix), hub and payload; the rotary
@@ -348,9 +347,10 @@ def _rows(p, q, qd, w):
     N = int(p[P_N])
     nb = N + 2
     n = 5 + 2 * N
-    G1, h1, R1_, G2, h2, R2_, JH, hH, rH, JE, hE, rE, gH, gE, At, b = (
-        w[0], w[1], w[2], w[3], w[4], w[5], w[6], w[7], w[8], w[9], w[10], w[11], w[12], w[13], w[14], w[22])
-    geometry(p, q, qd, G1, h1, R1_, G2, h2, R2_, JH, hH, rH, JE, hE, rE, gH, gE)
+    G1, h1, G2, h2 = w[0][0], w[1][0], w[0][1], w[1][2]
+    JH, hH, JE, hE, gH, gE = w[2][0], w[3][0], w[2][1], w[3][2], w[4][0], w[4][1]
+    At, b = w[5], w[8]
+    geometry(p, q, qd, w)
     o = offsets(N)
     n1 = 5 + N  # the columns a link-1 row can touch
     r1 = 2 * nb  # hub rows
@@ -385,7 +385,7 @@ def mass_bias_ws(p, q, qd, H, c, w):
     at (q, q'))."""
     N = int(p[P_N])
     R, R1 = _rows(p, q, qd, w)
-    _gram(H, c, w[14], w[22], R, R1, N + 2, N)
+    _gram(H, c, w[5], w[8], R, R1, N + 2, N)
     H[0, 0] += p[P_MB]
     H[1, 1] += p[P_MB]
     H[2, 2] += p[P_IB]
@@ -401,7 +401,7 @@ def mass_bias(p, q, qd, H, c):
 def payload_rows(w, E, eh):
     """Keep the payload's Jacobians from the geometry in ``w``: E[0:2] = JE, E[2] = gE, eh[0:2] =
     hE (the inputs of :func:`scale_plant`; the geometry in w may be overwritten meanwhile)."""
-    JE, hE, gE = w[9], w[10], w[13]
+    JE, hE, gE = w[2][1], w[3][2], w[4][1]
     for j in range(JE.shape[1]):
         E[0, j] = JE[0, j]
         E[1, j] = JE[1, j]
@@ -444,7 +444,7 @@ def accel_ws(p, q, qd, tau, qdd, w):
     """q'' = H^-1 (tau - c - K q - D q'); tau has all n entries (zeros on flexible rows);
     ``w`` the work arrays of :func:`workspace`. Returns False when H is not positive definite."""
     n = q.shape[0]
-    H, c, f, rhs = w[15], w[16], w[17], w[18]
+    H, c, f, rhs = w[6][0], w[7][0], w[7][1], w[7][2]
     mass_bias_ws(p, q, qd, H, c, w)
     elastic_forces(p, q, qd, f)
     for i in range(n):
@@ -463,8 +463,8 @@ def task_jacobian_ws(p, q, qd, J, kappa, w):
     """J = dp_s/dq [5 x n] and kappa = (dJ/dt) q' [5] for p_s = [xb, yb, theta0, xe, ye], with
     the work arrays ``w`` of :func:`workspace` (their geometry is left at (q, q')); returns
     the end-effector position (xe, ye)."""
-    JE, hE, rE = w[9], w[10], w[11]
-    geometry(p, q, qd, w[0], w[1], w[2], w[3], w[4], w[5], w[6], w[7], w[8], JE, hE, rE, w[12], w[13])
+    geometry(p, q, qd, w)
+    JE, hE, rE = w[2][1], w[3][2], w[3][3]
     for col in range(J.shape[1]):
         for r in range(3):
             J[r, col] = 0.0
@@ -493,8 +493,9 @@ def payload_jacobian(p, q, JE3):
     N = int(p[P_N])
     n = 5 + 2 * N
     qd = np.zeros(n)
-    G1, h1, R1, G2, h2, R2, JH, hH, rH, JE, hE, rE, gH, gE = alloc(N)
-    geometry(p, q, qd, G1, h1, R1, G2, h2, R2, JH, hH, rH, JE, hE, rE, gH, gE)
+    w = workspace(N)
+    geometry(p, q, qd, w)
+    JE, gE = w[2][1], w[4][1]
     JE3[0, :] = JE[0, :]
     JE3[1, :] = JE[1, :]
     JE3[2, :] = gE
@@ -504,13 +505,15 @@ def payload_jacobian(p, q, JE3):
 def energy_momentum_ws(p, q, qd, w):
     """(kinetic [J], potential [J], Px, Py [kg m/s], Lz about the inertial origin [kg m^2/s]),
     with the work arrays ``w`` of :func:`workspace` (their geometry is left at (q, q'), so the
-    end-effector position is w[11])."""
+    end-effector position is rE = w[3][3])."""
     N = int(p[P_N])
     nb = N + 2
     n = 5 + 2 * N
     o = offsets(N)
     R, _ = _rows(p, q, qd, w)
-    At = w[14]
+    G1, R1, G2, R2 = w[0][0], w[1][1], w[0][1], w[1][3]
+    JH, rH, JE, rE, gH, gE = w[2][0], w[3][1], w[2][1], w[3][3], w[4][0], w[4][1]
+    At = w[5]
     T = p[P_MB] * (qd[0] * qd[0] + qd[1] * qd[1]) + p[P_IB] * qd[2] * qd[2]
     for r in range(R):  # T = |A q'|^2 / 2 + the base's share: no H needed
         v = 0.0
@@ -526,7 +529,7 @@ def energy_momentum_ws(p, q, qd, w):
     Py = mb * qd[1]
     Lz = mb * (q[0] * qd[1] - q[1] * qd[0]) + p[P_IB] * qd[2]
     for beam in range(2):
-        G, R = (w[0], w[2]) if beam == 0 else (w[3], w[5])
+        G, R = (G1, R1) if beam == 0 else (G2, R2)
         go, mo = (o[0], o[2]) if beam == 0 else (o[5], o[7])
         for l in range(nb):
             vx = 0.0
@@ -539,7 +542,7 @@ def energy_momentum_ws(p, q, qd, w):
             for kk in range(nb):
                 Lz += p[go + kk * nb + l] * (R[kk, 0] * vy - R[kk, 1] * vx)
     for point in range(2):
-        J, r, g = (w[6], w[8], w[12]) if point == 0 else (w[9], w[11], w[13])
+        J, r, g = (JH, rH, gH) if point == 0 else (JE, rE, gE)
         m, inertia = (p[P_MH], p[P_IH]) if point == 0 else (p[P_ME], p[P_IE])
         vx = 0.0
         vy = 0.0
@@ -566,5 +569,7 @@ def body_coefficients(p, q, R1, R2):
     N = int(p[P_N])
     n = 5 + 2 * N
     qd = np.zeros(n)
-    G1, h1, _R1, G2, h2, _R2, JH, hH, rH, JE, hE, rE, gH, gE = alloc(N)
-    geometry(p, q, qd, G1, h1, R1, G2, h2, R2, JH, hH, rH, JE, hE, rE, gH, gE)
+    w = workspace(N)
+    geometry(p, q, qd, w)
+    R1[:] = w[1][1]
+    R2[:] = w[1][3]
