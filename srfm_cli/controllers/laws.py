@@ -195,7 +195,7 @@ def control_law_hc(cp, p_nom, t, q, qd, u, H, c, f, have_full, w, lw):
     if kind == L.SLOW_NONE and not lqr:
         u[:] = 0.0
         return True
-    (Hr, cr, _H, _c, _f, qr, qdr, _Heff, _ceff, JR, kap, ps, psd, M, Minv, Cp, S, _HFF, _RF,
+    (Hr, cr, _H, _c, _f, qr, qdr, _Heff, _ceff, JR, kap, ps, psd, M, Minv, Cp, _S, _HFF, _RF,
      MCp) = slow_views(lw)
     (pd, pd_dot, pd_ddot, e, ed, tau, a5, v5, A55, b51, Mr, Mrinv, Cpr, kgain, MtM, eA, ed5, ee5, qbar, fs,
      tf) = law_views(lw)
