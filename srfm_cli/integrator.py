@@ -18,7 +18,7 @@ from .controllers import layout as L
 from .controllers.laws import control_law_hc, control_law_ws, law_workspace
 from .model import kernel as k
 from .model.jit import njit_noref
-from .model.taskspace import effective_solve
+from .model.taskspace import slow_factor_solve
 
 NAUX = 5
 
@@ -63,7 +63,7 @@ def rhs_ws(t, y, pp, cp, pn, active, hold, u_hold, dy, u, w, lw, tau, qdd):
         # one evaluation of the dynamics serves law and plant (mass-linearity, see simulate):
         # the plant's H, c are the nominal ones when s = 1 (no uncertainty), s H and s c before
         # the capture (q'' = H^-1 (tau - s c - f) / s), and k.scale_plant's after it. In the
-        # first two cases the coupled slow model has factored H already (effective_solve).
+        # first two cases the coupled slow model has factored H already (slow_factor_solve).
         Hn, E, cn, fn, rhs_, eh, fp = w[6][0], w[6][1], w[7][0], w[7][1], w[7][2], w[7][3], w[7][4]  # kernel.workspace
         sc = pp[k.P_MB] / pn[k.P_MB]
         with_object = sc != 1.0 and (pn[k.P_MO] != 0.0 or pn[k.P_IO] != 0.0)
@@ -84,10 +84,10 @@ def rhs_ws(t, y, pp, cp, pn, active, hold, u_hold, dy, u, w, lw, tau, qdd):
             if not k.cholesky_solve(Hn, rhs_, qdd):
                 return ST_INERTIA
         else:
-            effective_solve(lw[4], lw[5], lw[2][4], rhs_, qdd)  # L_FF, [Z | z], L_eff (slow_views)
-        if not with_object and sc != 1.0:
-            for i in range(n):
-                qdd[i] /= sc
+            slow_factor_solve(lw, rhs_, qdd)
+            if sc != 1.0:
+                for i in range(n):
+                    qdd[i] /= sc
     else:
         if active:
             if hold:

@@ -313,9 +313,9 @@ def workspace(N):
     """Work arrays of the dynamics, allocated once per integration segment (at this size
     allocating them costs more than half the arithmetic, see benchmarks/bench_dynamics.py),
     grouped by shape into nine arrays (numba passes each array of a tuple argument as its 7-11
-    words on the stack; 23 separate arrays were 1.6 kB per call): the basis Jacobians of both
-    beams [2, nb, 2, n] (zeroed: geometry writes only their structural non-zeros, the same ones
-    at every call), their accelerations and coefficients [4, nb, 2], the point Jacobians of hub
+    words on the stack; 23 separate arrays were 1.76 kB per call of mass_bias_ws): the basis
+    Jacobians of both beams [2, nb, 2, n] (zeroed: geometry writes only their structural
+    non-zeros, the same ones at every call), their accelerations and coefficients [4, nb, 2], the point Jacobians of hub
     and payload [2, 2, n], their accelerations and positions [4, 2], their rotation Jacobians
     [2, n], A^T [n x R] (zeroed: its structural zeros are never written), H and E [2, n, n], c,
     f, rhs, e, f2 [5, n] (E, e: scratch of :func:`payload_rows`), b [R] (R = 4 nb + 6 rows of A,
@@ -510,12 +510,12 @@ def energy_momentum_ws(p, q, qd, w):
     nb = N + 2
     n = 5 + 2 * N
     o = offsets(N)
-    R, _ = _rows(p, q, qd, w)
+    nrows, _ = _rows(p, q, qd, w)
     G1, R1, G2, R2 = w[0][0], w[1][1], w[0][1], w[1][3]
     JH, rH, JE, rE, gH, gE = w[2][0], w[3][1], w[2][1], w[3][3], w[4][0], w[4][1]
     At = w[5]
     T = p[P_MB] * (qd[0] * qd[0] + qd[1] * qd[1]) + p[P_IB] * qd[2] * qd[2]
-    for r in range(R):  # T = |A q'|^2 / 2 + the base's share: no H needed
+    for r in range(nrows):  # T = |A q'|^2 / 2 + the base's share: no H needed
         v = 0.0
         for col in range(n):
             v += At[col, r] * qd[col]

@@ -81,6 +81,22 @@ def cholesky_factor(A):
 def cholesky_solve_factored(L, B):
     """Solve L L^T X = B in place (B is 2-D, one column per right-hand side), L from
     :func:`cholesky_factor`."""
+    cholesky_forward(L, B)
+    n = L.shape[0]
+    m = B.shape[1]
+    for i in range(n - 1, -1, -1):
+        r = L[i, i]
+        for c in range(m):
+            t = B[i, c]
+            for k in range(i + 1, n):
+                t -= L[k, i] * B[k, c]
+            B[i, c] = t * r
+
+
+@njit_noref
+def cholesky_forward(L, B):
+    """B <- L^-1 B in place (forward substitution; B is 2-D, one column per right-hand side),
+    L from :func:`cholesky_factor`."""
     n = L.shape[0]
     m = B.shape[1]
     for i in range(n):
@@ -89,13 +105,6 @@ def cholesky_solve_factored(L, B):
             t = B[i, c]
             for k in range(i):
                 t -= L[i, k] * B[k, c]
-            B[i, c] = t * r
-    for i in range(n - 1, -1, -1):
-        r = L[i, i]
-        for c in range(m):
-            t = B[i, c]
-            for k in range(i + 1, n):
-                t -= L[k, i] * B[k, c]
             B[i, c] = t * r
 
 

@@ -19,7 +19,7 @@ from numba import njit
 
 from . import kernel as k
 from .jit import njit_noref
-from .linalg import cholesky_factor, cholesky_solve_factored, cholesky_solve_vector
+from .linalg import cholesky_factor, cholesky_forward, cholesky_solve_factored, cholesky_solve_vector
 
 
 @njit_noref
@@ -203,13 +203,7 @@ def effective_rigid(H, c, f, Heff, ceff, HFF, RF):
         RF[i, 5] = c[5 + i] + f[5 + i]
     if not cholesky_factor(HFF):
         return False
-    for i in range(nf):  # forward substitution, six right-hand sides
-        r = HFF[i, i]
-        for col in range(6):
-            t = RF[i, col]
-            for m in range(i):
-                t -= HFF[i, m] * RF[m, col]
-            RF[i, col] = t * r
+    cholesky_forward(HFF, RF)
     for i in range(5):
         for j in range(i, 5):
             s = H[i, j]
@@ -260,13 +254,20 @@ def effective_solve(LFF, RF, Le, b, x):
         x[5 + i] = t * LFF[i, i]
 
 
+@njit_noref(inline="always")
+def slow_factor_solve(sw, b, x):
+    """:func:`effective_solve` with the factor in the work arrays ``sw`` of a coupled slow model
+    (inlined, so that the call passes its three arrays and not the whole workspace)."""
+    effective_solve(sw[4], sw[5], sw[2][4], b, x)
+
+
 @njit(cache=True)
 def slow_workspace(n):
     """Work arrays of :func:`slow_task_model`, allocated once per integration segment (at this
     size allocation costs as much as the arithmetic), grouped by shape into six arrays: numba
-    passes each array of a tuple argument as its 7-11 words on the stack, and the 40 separate
-    work arrays the laws had cost about a sixth of a right-hand side evaluation in such copies.
-    :func:`slow_views` names the pieces."""
+    passes each array of a tuple argument as its 7-11 words on the stack, and with the laws' 41
+    separate work arrays a call of the right-hand side or of the law pushed ~4.5 kB (grouped:
+    NMPC runs took 0.88 of the time, see README "Speed"). :func:`slow_views` names the pieces."""
     nf = n - 5
     return (np.empty((2, n, n)), np.empty((5, n)), np.empty((5, 5, 5)), np.empty((6, 5)), np.empty((nf, nf)),
             np.empty((nf, 6)))
