@@ -40,9 +40,10 @@ def main(
 def simulate(
     controller: Annotated[str, typer.Argument(help="Controller kind: nmpc_lqr, smc_lqr, pd or none.")] = "nmpc_lqr",
     slow_model: Annotated[str, typer.Option(help="Slow model the law inverts: coupled or rigid.")] = "coupled",
-    lqr: Annotated[bool, typer.Option("--lqr/--no-lqr", help=(
-        "Fast LQR part on or off (off here: with the coupled slow model the composites are unstable, README)."
-    ))] = False,
+    lqr: Annotated[bool, typer.Option("--lqr/--no-lqr", help="Fast part on or off.")] = True,
+    fast: Annotated[str, typer.Option(help=(
+        "Fast part: reference (an LQR on the beams shifts the slow law's reference) or paper "
+        "(the paper's LQR torque on the fast subsystem)."))] = "reference",
     delta: Annotated[float, typer.Option(help="Mass/inertia uncertainty of the plant, m -> (1 + delta) m.")] = 0.0,
     t_end: Annotated[float, typer.Option(help="Simulated time, s.")] = 20.0,
     method: Annotated[str, typer.Option(help="Integrator: dop853, dopri5 or radau (stiff loops).")] = "dop853",
@@ -50,7 +51,7 @@ def simulate(
 ):
     """Run the paper's scenario once and print the summary.
 
-    Example: srfm simulate smc_lqr --no-lqr
+    Example: srfm simulate smc_lqr --fast paper --slow-model rigid --method radau
     """
     from .controllers import make_controller
     from .params import ScenarioParams
@@ -60,15 +61,18 @@ def simulate(
     try:
         params = {"control_period": control_period}
         if controller != "none":
-            params.update(slow_model=slow_model, lqr=lqr)
+            params.update(slow_model=slow_model, lqr=lqr, fast=fast)
         ctrl = make_controller(controller, **params)
         cfg = RunConfig(controller=ctrl, delta=delta, scenario=ScenarioParams(t_end=t_end, method=method))
     except SrfmError as exc:
         _fail(exc)
     result = run_one(cfg)
-    variant = "" if controller == "none" else f" (slow model {slow_model}, LQR {'on' if lqr else 'off'})"
+    variant = "" if controller == "none" else (
+        f" (slow model {slow_model}, fast part {fast if lqr else 'off'})")
     typer.echo(f"controller {controller}{variant}, delta = {delta:g}")
     typer.echo(f"status: {result.status}" + (f" - {result.reason}" if result.reason else ""))
+    if result.warning:
+        typer.echo(f"warning: {result.warning}")
     st = result.stats
     typer.echo(
         f"wall time {st['wall_s'] * 1e3:.0f} ms (the first run of a process includes loading the compiled code), "
@@ -92,6 +96,54 @@ def simulate(
     raise typer.Exit(0 if result.status == "ok" else 1)
 
 
+@app.command()
+def poles(
+    study_file: Annotated[Path, typer.Argument(help="The study's TOML file.", show_default=False)],
+    delta: Annotated[float | None, typer.Option(help=(
+        "Plant uncertainty to linearise at (default: the study's delta nearest 0)."), show_default=False)] = None,
+    every: Annotated[bool, typer.Option("--all", help="List every eigenvalue, not only the flexible pairs.")] = False,
+):
+    """Print the linearised closed-loop eigenvalues of each controller of a study.
+
+    For every controller (and sweep cell) of the study: the closed loop linearised at rest at
+    the design pose before the capture (the initial pose) and after it (the desired pose at the
+    impact instant, robot plus object), its largest real part, and the frequency and damping
+    ratio of each flexible pair (beam modes: below 1.5 times the highest locked-joint beam
+    frequency). Runs nothing. Example: srfm poles studies/uncertainty.toml
+    """
+    from .analysis import closed_loop_poles
+
+    study = _load(study_file)
+    deltas = sorted({r.delta for r in study.runs}, key=abs)
+    d = deltas[0] if delta is None else delta
+    cells = {}
+    for r in study.runs:
+        cells.setdefault((r.controller, tuple(sorted(r.sweep.items()))), r)
+    typer.echo(f"{study.path}: study {study.name!r}, linearised at delta = {d:g}")
+    for (name, sweep), r in cells.items():
+        from dataclasses import replace
+
+        c = r.config.controller
+        variant = ", ".join(f"{k} {getattr(c, k)}" for k in ("slow_model", "fast") if hasattr(c, k))
+        if hasattr(c, "lqr") and not c.lqr:
+            variant = variant.split(", fast")[0] + ", fast part off"
+        cell = "".join(f", {k} = {v}" for k, v in sweep)
+        typer.echo(f"{name} ({r.kind}{', ' + variant if variant else ''}{cell})")
+        try:
+            sets = closed_loop_poles(replace(r.config, delta=d))
+        except SrfmError as exc:
+            typer.echo(f"  cannot linearise: {exc}")
+            continue
+        for ps in sets:
+            slowest = max(ps.modes, key=lambda m: m.eigenvalue.real)
+            typer.echo(f"  {ps.point}: {ps.verdict}, largest real part {ps.max_real:.3g} 1/s ({slowest.dominant}; "
+                       f"|Re| < {ps.tolerance:.1g} is within the Jacobian's error)")
+            for note in ps.notes:
+                typer.echo(f"    note: {note}")
+            shown = ps.modes if every else ps.flexible_pairs()
+            label = "eigenvalues" if every else "flexible pairs"
+            typer.echo(f"    {label} (frequency rad/s / damping ratio): " + ", ".join(
+                f"{m.frequency:.4g}/{m.damping_ratio:.3f}" + (f" {m.dominant}" if every else "") for m in shown))
 
 
 ResultsOpt = Annotated[

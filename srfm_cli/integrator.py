@@ -4,9 +4,12 @@ the default, and 5(4)) with error control, exact breakpoints and Hairer's stiffn
 and the finite-difference Jacobian that the compiled Radau IIA of :mod:`srfm_cli.radau` uses
 for loops that are stiff.
 
-State y = [q (n), q' (n), aux (5)] with the audit quadratures
+State y = [q (n), q' (n), z (nz), aux (5)]: z the controller's own states (nz = 0, or 10 for the
+reference-shift fast part: z = [s, s']), aux the audit quadratures
 aux = [work of the inputs, energy dissipated by modal damping, int Fx, int Fy,
-int (tau_b + xb Fy - yb Fx)] [J, J, N s, N s, N m s].
+int (tau_b + xb Fy - yb Fx)] [J, J, N s, N s, N m s]. n = 5 + 2N comes from the packed
+parameters (``p[P_N]``), nz = len(y) - 2 n - 5. Error control, stiffness detection and the
+divergence check cover q, q' and z; the quadratures follow and feed nothing back.
 """
 
 from __future__ import annotations
@@ -15,7 +18,7 @@ import numpy as np
 from numba import njit
 
 from .controllers import layout as L
-from .controllers.laws import control_law_hc, control_law_ws, law_workspace
+from .controllers.laws import control_law_hc, control_law_ws, law_workspace, shift_rate
 from .model import kernel as k
 from .model.jit import njit_noref
 from .model.taskspace import slow_factor_solve
@@ -44,10 +47,16 @@ STATUS_TEXT = {
 }
 
 
+@njit_noref(inline="always")
+def coordinates(p):
+    """n = 5 + 2N, the number of generalized coordinates of the packed parameters ``p``."""
+    return 5 + 2 * int(p[k.P_N])
+
+
 @njit(cache=True)
 def rhs(t, y, pp, cp, pn, active, hold, u_hold, dy, u):
     """dy/dt of the closed loop with freshly allocated work arrays; returns a status code."""
-    n = (y.shape[0] - NAUX) // 2
+    n = coordinates(pp)
     return rhs_ws(t, y, pp, cp, pn, active, hold, u_hold, dy, u, k.workspace((n - 5) // 2), law_workspace(n),
                   np.zeros(n), np.empty(n))
 
@@ -56,9 +65,12 @@ def rhs(t, y, pp, cp, pn, active, hold, u_hold, dy, u):
 def rhs_ws(t, y, pp, cp, pn, active, hold, u_hold, dy, u, w, lw, tau, qdd):
     """dy/dt of the closed loop; ``w`` the kernel's and ``lw`` the laws' work arrays, ``tau``
     (zeros on the flexible rows) and ``qdd`` scratch vectors. Returns a status code (0 ok)."""
-    n = (y.shape[0] - NAUX) // 2
+    n = coordinates(pp)
+    a = y.shape[0] - NAUX  # the audit quadratures
     q = y[:n]
     qd = y[n : 2 * n]
+    z = y[2 * n : a]
+    dz = dy[2 * n : a]
     if active and not hold and cp[L.CP_SHARE] != 0.0:
         # one evaluation of the dynamics serves law and plant (mass-linearity, see simulate):
         # the plant's H, c are the nominal ones when s = 1 (no uncertainty), s H and s c before
@@ -71,7 +83,7 @@ def rhs_ws(t, y, pp, cp, pn, active, hold, u_hold, dy, u, w, lw, tau, qdd):
         if with_object:  # the law may evaluate other geometry in w
             k.payload_rows(w, E, eh)
         k.elastic_forces(pn, q, qd, fn)
-        if not control_law_hc(cp, pn, t, q, qd, u, Hn, cn, fn, True, w, lw):
+        if not control_law_hc(cp, pn, t, q, qd, z, u, dz, Hn, cn, fn, True, w, lw):
             return ST_LAW_SINGULAR
         k.elastic_forces(pp, q, qd, fp)
         scale = sc
@@ -90,13 +102,16 @@ def rhs_ws(t, y, pp, cp, pn, active, hold, u_hold, dy, u, w, lw, tau, qdd):
                     qdd[i] /= sc
     else:
         if active:
-            if hold:
+            if hold:  # the input is held; the reference shift (if any) evolves continuously
                 for i in range(5):
                     u[i] = u_hold[i]
-            elif not control_law_ws(cp, pn, t, q, qd, u, w, lw):
+                if a > 2 * n:
+                    shift_rate(cp, q, qd, z, dz)
+            elif not control_law_ws(cp, pn, t, q, qd, z, u, dz, w, lw):
                 return ST_LAW_SINGULAR
         else:
             u[:] = 0.0
+            dz[:] = 0.0  # no control: the controller's states are frozen
         for i in range(5):
             tau[i] = u[i]
         if not k.accel_ws(pp, q, qd, tau, qdd, w):
@@ -112,11 +127,11 @@ def rhs_ws(t, y, pp, cp, pn, active, hold, u_hold, dy, u, w, lw, tau, qdd):
     diss = 0.0
     for j in range(2 * N):
         diss += pp[od + j] * qd[5 + j] * qd[5 + j]
-    dy[2 * n] = power
-    dy[2 * n + 1] = diss
-    dy[2 * n + 2] = u[0]
-    dy[2 * n + 3] = u[1]
-    dy[2 * n + 4] = u[2] + q[0] * u[1] - q[1] * u[0]
+    dy[a] = power
+    dy[a + 1] = diss
+    dy[a + 2] = u[0]
+    dy[a + 3] = u[1]
+    dy[a + 4] = u[2] + q[0] * u[1] - q[1] * u[0]
     return ST_OK
 
 
@@ -124,15 +139,22 @@ def rhs_ws(t, y, pp, cp, pn, active, hold, u_hold, dy, u, w, lw, tau, qdd):
 def input_at(t, y, cp, pn, active, hold, u_hold, u, w, lw):
     """The input alone at (t, y), what a record between steps stores (no plant solve; no
     evaluation at all without an active law). Returns a status code."""
-    n = (y.shape[0] - NAUX) // 2
     if not active:
         u[:] = 0.0
     elif hold:
         for i in range(5):
             u[i] = u_hold[i]
-    elif not control_law_ws(cp, pn, t, y[:n], y[n : 2 * n], u, w, lw):
+    elif not sample_law(t, y, cp, pn, u, w, lw):
         return ST_LAW_SINGULAR
     return ST_OK
+
+
+@njit_noref
+def sample_law(t, y, cp, pn, u, w, lw):
+    """The law's input u at (t, y) alone (the controller-state rates go to scratch): a record's
+    input, or a zero-order-hold sample. False when the law is singular."""
+    n = coordinates(pn)
+    return control_law_ws(cp, pn, t, y[:n], y[n : 2 * n], y[2 * n : y.shape[0] - NAUX], u, lw[11], w, lw)
 
 
 @njit_noref
@@ -214,14 +236,20 @@ def rk_segment(pp, cp, pn, active, control_period, y0, t0, t1, rec_t, Y, U, rec_
     last 20%, or the next 10% beyond it, holds a record instant ends there instead (the
     state and input at the step's end are recorded as they are). Step sizes: Hairer's
     stabilised control with ``beta``, no increase right after a rejected step. Stiffness
-    detection after Hairer: when h |lambda| estimated from the last two stages at c = 1 exceeds ``stiff_limit`` 15 times
-    without 6 calm steps between, the run stops as stiff.
+    detection after Hairer: when h |lambda| estimated from the last two stages at c = 1 exceeds
+    ``stiff_limit`` 15 times without 6 calm steps between, the run stops as stiff. Only steps
+    shorter than ``hmax / 4`` that no breakpoint cut short take part: a stability limit above a
+    quarter of the largest step costs at most four times the steps the run takes anyway, less
+    than the implicit method would, and the test misfires there (its estimate is a Rayleigh
+    quotient of the Jacobian, which for the high-gain loops is far from normal: ||J|| ~ 9e4 1/s
+    against eigenvalues below 160 1/s for the reference-shift NMPC, whose steps near 0.02 s
+    then read as stiff).
     counters: [rhs evaluations, accepted steps, rejected steps] (accumulated).
     Returns (status, t reached, y, next record index).
     """
     ny = y0.shape[0]
-    n = (ny - NAUX) // 2
-    nerr = 2 * n
+    n = coordinates(pp)
+    nerr = ny - NAUX
     ns_ = B.shape[0]
     y = y0.copy()
     t = t0
@@ -233,7 +261,7 @@ def rk_segment(pp, cp, pn, active, control_period, y0, t0, t1, rec_t, Y, U, rec_
     w = k.workspace((n - 5) // 2)
     lw = law_workspace(n)
     if hold and active:
-        if not control_law_ws(cp, pn, t, y[:n], y[n : 2 * n], u_hold, w, lw):
+        if not sample_law(t, y, cp, pn, u_hold, w, lw):
             return ST_LAW_SINGULAR, t, y, rec_i0
     tau_ws = np.zeros(n)
     qdd_ws = np.empty(n)
@@ -333,7 +361,7 @@ def rk_segment(pp, cp, pn, active, control_period, y0, t0, t1, rec_t, Y, U, rec_
             for i in range(nerr):
                 num += (K[ns_, i] - K[ns_ - 1, i]) ** 2
                 den += (ynew[i] - ylast[i]) ** 2
-            if den > 0.0:
+            if den > 0.0 and not land and h < 0.25 * hmax:
                 if h * np.sqrt(num / den) > stiff_limit:
                     nonsti = 0
                     iasti += 1
@@ -393,7 +421,7 @@ def rk_segment(pp, cp, pn, active, control_period, y0, t0, t1, rec_t, Y, U, rec_
                 resample = False
                 if hold and abs(t - (t0 + nsample * control_period)) <= tiny:
                     nsample += 1
-                    if active and not control_law_ws(cp, pn, t, y[:n], y[n : 2 * n], u_hold, w, lw):
+                    if active and not sample_law(t, y, cp, pn, u_hold, w, lw):
                         return ST_LAW_SINGULAR, t, y, ri
                     resample = True
                 if at_record:
@@ -455,7 +483,7 @@ def rhs_jacobian(t, y, pp, cp, pn, active, hold, u_hold, central=False):
     forward differences (:func:`fd_jacobian`, what the implicit method uses) or ``central``
     ones (for eigenvalue analyses)."""
     ny = y.shape[0]
-    n = (ny - NAUX) // 2
+    n = coordinates(pp)
     J = np.zeros((ny, ny))
     w = k.workspace((n - 5) // 2)
     lw = law_workspace(n)

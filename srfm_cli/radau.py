@@ -19,7 +19,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from .controllers.laws import control_law_ws, law_workspace
+from .controllers.laws import law_workspace
 from .integrator import (
     NAUX,
     ST_BUDGET,
@@ -28,9 +28,11 @@ from .integrator import (
     ST_OK,
     ST_UNDERFLOW,
     _bad,
+    coordinates,
     fd_jacobian,
     input_at,
     rhs_ws,
+    sample_law,
     segment_start,
 )
 from .model import kernel as k
@@ -158,8 +160,8 @@ def radau_segment(pp, cp, pn, active, control_period, y0, t0, t1, rec_t, Y, U, r
     :func:`srfm_cli.integrator.rk_segment` (zero-order-hold sample instants are breakpoints,
     records come from the dense output). Returns (status, t reached, y, next record index)."""
     ny = y0.shape[0]
-    n = (ny - NAUX) // 2
-    nerr = 2 * n
+    n = coordinates(pp)
+    nerr = ny - NAUX
     hold = control_period > 0.0
     w = k.workspace((n - 5) // 2)
     lw = law_workspace(n)
@@ -172,7 +174,7 @@ def radau_segment(pp, cp, pn, active, control_period, y0, t0, t1, rec_t, Y, U, r
     t = t0
     nsample = 1
     if hold and active:
-        if not control_law_ws(cp, pn, t, y[:n], y[n : 2 * n], u_hold, w, lw):
+        if not sample_law(t, y, cp, pn, u_hold, w, lw):
             return ST_LAW_SINGULAR, t, y, rec_i0
     f = np.empty(ny)
     st, ri = segment_start(t, y, pp, cp, pn, active, hold, u_hold, f, u_end, w, lw, tau, qdd,
@@ -346,7 +348,7 @@ def radau_segment(pp, cp, pn, active, control_period, y0, t0, t1, rec_t, Y, U, r
         if hold and abs(t - (t0 + nsample * control_period)) <= tiny and t1 - t > tiny:
             # a new input sample: the right-hand side jumps, the old dense output no longer predicts
             nsample += 1
-            if active and not control_law_ws(cp, pn, t, y[:n], y[n : 2 * n], u_hold, w, lw):
+            if active and not sample_law(t, y, cp, pn, u_hold, w, lw):
                 return ST_LAW_SINGULAR, t, y, ri
             st = rhs_ws(t, y, pp, cp, pn, active, hold, u_hold, f, u_end, w, lw, tau, qdd)
             counters[0] += 1

@@ -54,6 +54,7 @@ class RunResult:
     timeseries: pd.DataFrame
     metrics: dict
     stats: dict
+    warning: str = ""  # what the controller's design found, e.g. an uncontrollable beam mode
 
     @property
     def ok(self) -> bool:
@@ -101,7 +102,7 @@ def _derive(pp_pre, pp_post, t_switch, traj, t, Y):
     """Per sample, the columns: actual end-effector (xe, ye), slow (rigid) end-effector, desired
     task state [5], tip deflections u1, u2, energy, momentum (Px, Py, Lz)."""
     ns = Y.shape[0]
-    n = (Y.shape[1] - ig.NAUX) // 2
+    n = ig.coordinates(pp_pre)
     N = (n - 5) // 2
     out = np.empty((ns, 2 + 2 + 5 + 2 + 1 + 3))
     w = k.workspace(N)
@@ -142,10 +143,15 @@ def _derive(pp_pre, pp_post, t_switch, traj, t, Y):
     return out
 
 
+SHIFT_NAMES = tuple(f"s_{name}" for name in TASK_NAMES)
+
+
 def _columns(t, Y, U, derived, modes) -> dict[str, np.ndarray]:
-    """The recorded time series, one array per stored column (DESIGN 9)."""
+    """The recorded time series, one array per stored column."""
     names = coordinate_names(modes)
     n = len(names)
+    aux = Y[:, Y.shape[1] - ig.NAUX :]
+    shifted = Y.shape[1] - ig.NAUX > 2 * n  # the controller has the reference-shift states
     cols: dict[str, np.ndarray] = {"t": t}
     for i, name in enumerate(names):
         cols[name] = Y[:, i]
@@ -160,14 +166,16 @@ def _columns(t, Y, U, derived, modes) -> dict[str, np.ndarray]:
         cols[f"e_{name}"] = slow[name] - derived[:, 4 + c]
     cols["e_xe_actual"] = derived[:, 0] - derived[:, 7]
     cols["e_ye_actual"] = derived[:, 1] - derived[:, 8]
+    for c, name in enumerate(SHIFT_NAMES):  # the reference shift s (zero without that fast part)
+        cols[name] = Y[:, 2 * n + c] if shifted else np.zeros(len(t))
     cols["u1_tip"], cols["u2_tip"] = derived[:, 9], derived[:, 10]
     for c, name in enumerate(INPUT_NAMES):
         cols[name] = U[:, c]
     cols["energy"] = derived[:, 11]
-    cols["work"] = Y[:, 2 * n]
-    cols["dissipated"] = Y[:, 2 * n + 1]
+    cols["work"] = aux[:, 0]
+    cols["dissipated"] = aux[:, 1]
     cols["px"], cols["py"], cols["lz"] = derived[:, 12], derived[:, 13], derived[:, 14]
-    cols["impulse_x"], cols["impulse_y"], cols["angular_impulse"] = Y[:, 2 * n + 2], Y[:, 2 * n + 3], Y[:, 2 * n + 4]
+    cols["impulse_x"], cols["impulse_y"], cols["angular_impulse"] = aux[:, 2], aux[:, 3], aux[:, 4]
     return cols
 
 
@@ -197,9 +205,10 @@ def _simulate(config: RunConfig, wall0: float) -> RunResult:
     q0, qd0 = initial_state(config.robot, sc.start_task(), elbow=sc.elbow)
     inverse_kinematics(config.robot, sc.goal_task(), elbow=sc.elbow)  # the goal must be reachable
     n = nominal_pre.n
+    nz = ctrl.state_size
     nrec = int(math.floor(sc.t_end / sc.record_dt + 1e-9)) + 1
     rec_t = np.arange(nrec) * sc.record_dt
-    Y = np.full((nrec, 2 * n + ig.NAUX), np.nan)
+    Y = np.full((nrec, 2 * n + nz + ig.NAUX), np.nan)
     U = np.full((nrec, 5), np.nan)
 
     if captured:
@@ -226,11 +235,12 @@ def _simulate(config: RunConfig, wall0: float) -> RunResult:
                       for a, b in zip(edges[:-1], edges[1:], strict=True)]
         segments = split
 
-    y = np.r_[q0, qd0, np.zeros(ig.NAUX)]
+    y = np.r_[q0, qd0, np.zeros(nz), np.zeros(ig.NAUX)]
     counters = np.zeros(3, dtype=np.int64)
     starts = []  # (t, y, plant) at the start of every segment, for the audit
     status, reason, ri = ig.ST_OK, "", 0
     jump = {}
+    notes: list[str] = []  # what the controller's designs found (e.g. an uncontrollable mode)
     t_reached = 0.0
     for seg in segments:
         if captured and seg.t0 == imp.t and seg.nominal is None:
@@ -242,7 +252,9 @@ def _simulate(config: RunConfig, wall0: float) -> RunResult:
         starts.append((seg.t0, y.copy(), seg.plant))
         active = seg.nominal is not None and (ctrl.slow_law != 0 or ctrl.lqr_enabled)
         if active:
-            cp = ctrl.pack(Design(seg.nominal, y[:n].copy(), traj))
+            seg_notes: list[str] = []
+            cp = ctrl.pack(Design(seg.nominal, y[:n].copy(), traj), seg_notes)
+            notes += [f"t = {seg.t0:g} s: {note}" for note in seg_notes]
             pn = seg.nominal.p
             if seg.object is not None:
                 pn = pn.copy()
@@ -287,7 +299,7 @@ def _simulate(config: RunConfig, wall0: float) -> RunResult:
         "rejected_steps": int(counters[2]),
         "t_reached": float(t_reached if status != ig.ST_OK else sc.t_end),
     }
-    return RunResult(_status_of(status), reason, ts, metrics, stats)
+    return RunResult(_status_of(status), reason, ts, metrics, stats, "; ".join(notes))
 
 
 def _audit(cols: dict[str, np.ndarray], starts, segments, n) -> dict:
@@ -309,7 +321,7 @@ def _audit(cols: dict[str, np.ndarray], starts, segments, n) -> dict:
         q0, qd0 = y0[:n], y0[n : 2 * n]
         E0 = sum(plant.energy(q0, qd0))
         M0 = plant.momentum(q0, qd0)
-        aux0 = y0[2 * n :]
+        aux0 = y0[len(y0) - ig.NAUX :]
         E = energy[m]
         res = energy_residual(E, E0, work[m], aux0[0], diss[m], aux0[1])
         scale = max(np.max(np.abs(E)), np.max(np.abs(work[m] - aux0[0])), 1e-12)

@@ -103,7 +103,7 @@ def test_tighter_tolerances_change_max_errors_below_one_percent(paper_runs):
 
 
 def test_stiff_loop_stops_quickly_with_advice():
-    r = run("nmpc_lqr", lqr=True)  # coupled NMPC-LQR: closed-loop poles near -2.6e4 1/s
+    r = run("nmpc_lqr", fast="paper")  # coupled NMPC + the paper's LQR: closed-loop poles near -2.6e4 1/s
     assert r.status == "stiff"
     assert 'scenario.method = "radau"' in r.reason
     assert r.stats["t_reached"] < 1.0 and r.stats["rhs_evaluations"] < 10_000
@@ -120,22 +120,22 @@ def test_radau_matches_explicit_method_on_a_non_stiff_loop():
 
 
 def test_compiled_radau_matches_scipy_radau_on_a_stiff_loop():
-    # the rigid SMC-LQR loop is stiff (poles near -1e5 1/s): the compiled Radau IIA against
-    # scipy's implementation of the same method on the same compiled right-hand side
+    # the rigid SMC with the paper's LQR is stiff (poles near -1e5 1/s): the compiled Radau IIA
+    # against scipy's implementation of the same method on the same compiled right-hand side
     from scipy.integrate import solve_ivp
 
     from srfm_cli import integrator as ig
     from srfm_cli.controllers import Design
 
     sc = ScenarioParams(t_end=0.5, method="radau", move=(0.0, 1.0))
-    r = run("smc_lqr", scenario=sc, impact=ImpactParams(enabled=False), slow_model="rigid")
+    r = run("smc_lqr", scenario=sc, impact=ImpactParams(enabled=False), slow_model="rigid", fast="paper")
     assert r.status == "ok", r.reason
     model = Model(RobotParams())
     ts = r.timeseries
     names = coordinate_names(model.modes)
     q0 = ts.loc[0, names].to_numpy()
     qd0 = ts.loc[0, [f"{c}_dot" for c in names]].to_numpy()
-    cp = make_controller("smc_lqr", slow_model="rigid").pack(
+    cp = make_controller("smc_lqr", slow_model="rigid", fast="paper").pack(
         Design(model, q0, pack_quintic(sc.start_task(), sc.goal_task(), *sc.move)))
     args = (model.p, cp, model.p, True, False, np.zeros(5))
     sol = solve_ivp(lambda t, y: ig.rhs_vector(t, y, *args)[0], (0.0, 0.5), np.r_[q0, qd0, np.zeros(ig.NAUX)],
@@ -192,8 +192,8 @@ def test_failures_are_statuses_not_exceptions():
 def test_lqr_rescheduling_changes_the_gain_only_after_the_first_update():
     sc = ScenarioParams(t_end=1.0, method="radau", move=(0.0, 1.0))
     imp = ImpactParams(enabled=False)
-    fixed = run("smc_lqr", scenario=sc, impact=imp, slow_model="rigid")
-    moving = run("smc_lqr", scenario=sc, impact=imp, slow_model="rigid", lqr_update=0.5)
+    fixed = run("smc_lqr", scenario=sc, impact=imp, slow_model="rigid", fast="paper")
+    moving = run("smc_lqr", scenario=sc, impact=imp, slow_model="rigid", fast="paper", lqr_update=0.5)
     assert fixed.status == moving.status == "ok"
     a, b = fixed.timeseries, moving.timeseries
     early, late = a.t < 0.5 - 1e-9, a.t > 0.5 + 1e-9
@@ -208,7 +208,8 @@ def test_lqr_rescheduling_changes_the_gain_only_after_the_first_update():
 @pytest.mark.parametrize("kind", ["smc_lqr", "nmpc_lqr"])
 @pytest.mark.parametrize("captured", [False, True])
 @pytest.mark.parametrize("delta", [0.0, 0.17])
-def test_shared_dynamics_evaluation_equals_the_direct_plant(rng, kind, captured, delta):
+@pytest.mark.parametrize("fast", ["off", "reference"])
+def test_shared_dynamics_evaluation_equals_the_direct_plant(rng, kind, captured, delta, fast):
     # rhs evaluates the nominal dynamics once and derives the perturbed plant's by mass-linearity:
     # H_plant = s H_nom - (s - 1) H_object; it must equal the plant's own dynamics to round-off
     # (the three branches: s = 1, s != 1 before the capture, s != 1 with the object; in the
@@ -229,12 +230,13 @@ def test_shared_dynamics_evaluation_equals_the_direct_plant(rng, kind, captured,
     pn = Model(nominal).p.copy()
     if captured:
         pn[k.P_MO], pn[k.P_IO] = imp.mass, imp.inertia
-    ctrl = make_controller(kind, lqr=False)
+    ctrl = make_controller(kind, lqr=fast != "off")
     sc = ScenarioParams()
     for _ in range(5):
         q, qd = random_state(rng, 2, deflection=0.05, rate=0.3)
         cp = ctrl.pack(Design(Model(nominal), q, pack_quintic(sc.start_task(), sc.goal_task(), *sc.move)))
-        y = np.r_[q, qd, np.zeros(ig.NAUX)]
+        z = rng.uniform(-0.01, 0.01, ctrl.state_size)  # the reference shift and its rate
+        y = np.r_[q, qd, z, np.zeros(ig.NAUX)]
         direct, u1, s1 = ig.rhs_vector(2.0, y, Model(plant).p, cp, pn, True, False, np.zeros(5))
         cp[L.CP_SHARE] = 1.0
         shared, u2, s2 = ig.rhs_vector(2.0, y, Model(plant).p, cp, pn, True, False, np.zeros(5))

@@ -65,12 +65,20 @@ class Controller:
 
     @property
     def lqr_enabled(self) -> bool:
+        """Whether the controller has a fast part (whose gain is designed per segment)."""
         return False
 
-    def _fill(self, cp: np.ndarray, design: Design) -> None:
-        """Subclasses write their parameters into ``cp``."""
+    @property
+    def state_size(self) -> int:
+        """Number of the controller's own states, integrated with the plant (0: a static law)."""
+        return 0
 
-    def pack(self, design: Design) -> np.ndarray:
+    def _fill(self, cp: np.ndarray, design: Design, notes: list[str]) -> None:
+        """Subclasses write their parameters into ``cp`` (and what their design found into ``notes``)."""
+
+    def pack(self, design: Design, notes: list[str] | None = None) -> np.ndarray:
+        """The packed parameter vector of the compiled law for ``design``; what the design of a
+        fast part found worth telling (an uncontrollable mode) is appended to ``notes``."""
         nf = 2 * design.model.modes
         cp = np.zeros(L.size(nf))
         cp[L.CP_SLOW] = self.slow_law
@@ -78,15 +86,19 @@ class Controller:
         cp[L.CP_EPS] = design.model.eps
         cp[L.CP_TRAJ : L.CP_TRAJ + 12] = design.trajectory
         cp[L.CP_SAT : L.CP_SAT + 5] = _limits(self.saturation)
-        self._fill(cp, design)
+        self._fill(cp, design, notes if notes is not None else [])
         return cp
 
-    def input(self, design: Design, t: float, q, qd) -> np.ndarray:
-        """The five inputs [Fx, Fy, tau_b, tau_1, tau_2] at (t, q, q') [N, N m]."""
+    def input(self, design: Design, t: float, q, qd, z=None) -> np.ndarray:
+        """The five inputs [Fx, Fy, tau_b, tau_1, tau_2] at (t, q, q') [N, N m], with the
+        controller's states ``z`` (zeros if not given; see :attr:`state_size`)."""
         u = np.zeros(5)
         cp = self.pack(design)
         q, qd = design.model._check(q, qd)
-        if not control_law(cp, design.model.p, float(t), q, qd, u):
+        z = np.zeros(self.state_size) if z is None else np.asarray(z, dtype=float)
+        if z.shape != (self.state_size,):
+            raise ParameterError(f"z: expected {self.state_size} controller states, got shape {z.shape}")
+        if not control_law(cp, design.model.p, float(t), q, qd, z, u):
             raise ParameterError("control law is singular at this state")
         return u
 

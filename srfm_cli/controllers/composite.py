@@ -1,18 +1,37 @@
-"""What NMPC-LQR and SMC-LQR share: the slow-model choice and the fast LQR part."""
+"""What NMPC-LQR, SMC-LQR and PD share: the slow-model choice and the fast part.
+
+Two fast parts, chosen by ``fast``:
+
+* ``"paper"`` (eqs 93-96): an LQR torque tau_FS = -K fs on the fast subsystem (A_FS, B_FS) of
+  eq 58, added to the slow input. It presumes beams faster than the rigid loop; with Table 1's
+  beams (locked-joint frequencies 1.4-31.6 rad/s) under a 141 rad/s rigid servo the servo
+  cancels that torque or turns it into negative damping.
+* ``"reference"``: the rigid servo stays the (fast) inner loop and an LQR on the beams commands
+  a shift s of its task reference, p_ref = p_d + s, p_ref'' = p_d'' + v, on the design model of
+  :func:`~srfm_cli.model.split.reference_design_model` (state [q_F, q_F', s, s'], input v = s'').
+  The beams can only be damped by moving the rigid coordinates: the shift is a deliberate
+  tracking error, traded against the decay of the deflection by the tolerances of
+  :func:`reference_weights` (Bryson's rule).
+"""
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 
 from ..errors import ParameterError
-from ..model.split import fast_subsystem
+from ..model.modes import mode_shapes
+from ..model.robot import Model
+from ..model.split import fast_subsystem, reference_design_model
 from ..params import require
 from . import layout as L
 from .base import Controller, Design
 
 SLOW_MODELS = {"rigid": L.MODEL_RIGID, "coupled": L.MODEL_COUPLED}
+FAST_PARTS = {"paper": L.FAST_PAPER, "reference": L.FAST_REFERENCE}
 
 
 def lqr_weights(nf: int, q_deflection: float, q_rate: float, r_base: float, r_joint: float):
@@ -23,35 +42,128 @@ def lqr_weights(nf: int, q_deflection: float, q_rate: float, r_base: float, r_jo
     return Q, R
 
 
-def lqr_gain(design: Design, Q: np.ndarray, R: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(K, P) of eqs 94-96 on the fast subsystem (A_FS, B_FS) at the design state, python-control."""
+def _lqr(A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     import control  # imported here: it costs ~0.9 s per process (and worker) start
 
-    A, B = fast_subsystem(design.model, design.q)
-    K, P, _ = control.lqr(A, B, Q, R)
+    try:
+        K, P, _ = control.lqr(A, B, Q, R)
+    except (ValueError, np.linalg.LinAlgError, control.ControlArgument) as exc:
+        raise ParameterError(f"fast part: the LQR design failed ({exc})") from None
     return np.asarray(K), np.asarray(P)
+
+
+def lqr_gain(design: Design, Q: np.ndarray, R: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(K, P) of eqs 94-96 on the fast subsystem (A_FS, B_FS) at the design state, python-control."""
+    A, B = fast_subsystem(design.model, design.q)
+    return _lqr(A, B, Q, R)
+
+
+def reference_weights(model, q, deflection: float, base: float, attitude: float, end_effector: float,
+                      accel: float) -> tuple[np.ndarray, np.ndarray]:
+    """Bryson's-rule weights (Q, R) of the reference-shift LQR, from physical tolerances.
+
+    deflection : float  Tip deflection [m] whose energy counts as one unit: the beams are weighed
+        by their modal energy, x^T Q x = (q_F^T K q_F + q_F'^T H_FF q_F') / (2 E_tol) with E_tol
+        the strain energy of link 1's first cantilever mode at that tip deflection, so that every
+        mode is weighed alike (a weight on the tip deflections alone left the 31 rad/s mode with
+        a damping ratio of 0.01-0.03)
+    base, attitude, end_effector : float  Shift tolerances [m, rad, m] of (xb, yb), theta0, (xe, ye)
+    accel : float  Tolerance of the shift acceleration v [m/s^2, rad/s^2]
+
+    The shift rates s' carry no weight.
+    """
+    nf = model.n - 5
+    N = model.modes
+    H = model.mass_matrix(np.r_[np.asarray(q, float)[:5], np.zeros(nf)])
+    Kff = model.K_FF
+    tip = mode_shapes(np.array([1.0]), N)[0, 0]  # first cantilever mode at the tip (2.0)
+    energy = 0.5 * Kff[0, 0] * (deflection / tip) ** 2
+    Q = np.zeros((2 * nf + 10, 2 * nf + 10))
+    Q[:nf, :nf] = Kff / (2.0 * energy)
+    Q[nf : 2 * nf, nf : 2 * nf] = H[5:, 5:] / (2.0 * energy)
+    tol = np.array([base, base, attitude, end_effector, end_effector])
+    Q[2 * nf : 2 * nf + 5, 2 * nf : 2 * nf + 5] = np.diag(1.0 / tol**2)
+    R = np.eye(5) / accel**2
+    return Q, R
+
+
+def uncontrollable_modes(A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: np.ndarray, rel: float = 1e-9) -> list[complex]:
+    """Beam modes that the shift cannot move, by the PBH test on states and inputs scaled by
+    their Bryson tolerances (sqrt of the inverse weights; the unweighted s' by the scale of s):
+    rank [A - lambda I, B] < n for an eigenvalue lambda of the beams' block (the shift's double
+    integrators are controllable by construction) when the smallest singular value falls below
+    ``rel`` times the largest. (A plain rank of [B, AB, ..., A^(n-1) B] is meaningless here: its
+    columns span ~20 orders of magnitude.)"""
+    n = A.shape[0]
+    nf = (n - 10) // 2
+    d = np.diag(Q).copy()
+    scale = np.ones(n)
+    scale[d > 0] = 1.0 / np.sqrt(d[d > 0])
+    scale[2 * nf + 5 :] = scale[2 * nf : 2 * nf + 5]
+    rs = 1.0 / np.sqrt(np.diag(R))
+    As = A * scale[None, :] / scale[:, None]
+    Bs = B * rs[None, :] / scale[:, None]
+    out = []
+    for lam in np.linalg.eigvals(As[: 2 * nf, : 2 * nf]):
+        if lam.imag < 0:
+            continue
+        sv = np.linalg.svd(np.hstack([As - lam * np.eye(n), Bs]), compute_uv=False)
+        if sv[-1] < rel * sv[0]:
+            out.append(complex(lam))
+    return out
+
+
+@lru_cache(maxsize=256)
+def _reference_design(robot, q: bytes, tolerances: tuple) -> tuple[np.ndarray, tuple[complex, ...]]:
+    """The reference-shift LQR of ``robot`` at the pose ``q`` (cached: every run of a study
+    starts from the same pose, and an LQR with its checks costs ~10 ms)."""
+    model = Model(robot)
+    qv = np.frombuffer(q, dtype=float)
+    A, B = reference_design_model(model, qv)
+    Q, R = reference_weights(model, qv, *tolerances)
+    lost = uncontrollable_modes(A, B, Q, R)
+    K, _ = _lqr(A, B, Q, R)
+    K.setflags(write=False)
+    return K, tuple(lost)
 
 
 @dataclass(frozen=True)
 class Composite(Controller):
-    """A slow law on the rigid subsystem plus LQR on the fast one (DESIGN 5).
+    """A slow law on the rigid subsystem plus a fast part on the beams.
 
     slow_model : "coupled" (default: the full model at the current deflection) or
         "rigid" (eq 50 as written)
-    lqr : bool  Fast LQR part on or off
-    lqr_q_deflection, lqr_q_rate : float  LQR state weights on fs1 and fs2 (Table 3: 1e4, 100)
-    lqr_r_base, lqr_r_joint : float  LQR input weights on [Fx, Fy, tau_b] and [tau_1, tau_2] (0.1, 1.0)
-    lqr_update : float  Period [s] at which the LQR gain is recomputed at the current
+    lqr : bool  Fast part on or off
+    fast : "reference" (default: an LQR on the beams shifts the slow law's reference) or
+        "paper" (an LQR torque on the fast subsystem of eqs 93-96, added to the slow input)
+    lqr_q_deflection, lqr_q_rate : float  ``"paper"``: LQR state weights on fs1 and fs2 (Table 3: 1e4, 100)
+    lqr_r_base, lqr_r_joint : float  ``"paper"``: LQR input weights on [Fx, Fy, tau_b] and [tau_1, tau_2] (0.1, 1.0)
+    ref_deflection : float  ``"reference"``: tip-deflection tolerance [m] (see :func:`reference_weights`)
+    ref_base, ref_attitude_deg, ref_end_effector : float  ``"reference"``: tolerances of the shift
+        of the base position [m], the attitude [deg] and the end-effector [m]
+    ref_accel : float  ``"reference"``: tolerance of the shift acceleration [m/s^2, rad/s^2]
+    lqr_update : float  Period [s] at which the fast part's gain is recomputed at the current
         configuration along the motion; 0 (default): only at the start and when control
-        resumes after the blackout (DESIGN 5). Zero-order-hold samples restart at each update.
+        resumes after the blackout. Zero-order-hold samples restart at each update.
     """
 
     slow_model: str = "coupled"
     lqr: bool = True
+    fast: str = "reference"
     lqr_q_deflection: float = 1.0e4
     lqr_q_rate: float = 100.0
     lqr_r_base: float = 0.1
     lqr_r_joint: float = 1.0
+    # Bryson tolerances of the reference shift. The decay of the deflection is set by the
+    # post-capture beam mode near 0.84 rad/s (locked joints), which the shift damps to about
+    # sigma = 0.25 1/s whatever the weights; the ratio of the deflection's last-5-s max to its
+    # post-blackout peak is smallest (0.09-0.10 over delta in [-0.2, 0.2]) where the
+    # end-effector tolerance is about twice the deflection's (studies/tradeoff.toml sweeps it).
+    ref_deflection: float = 6.0e-3
+    ref_base: float = 2.0e-3
+    ref_attitude_deg: float = 0.5
+    ref_end_effector: float = 1.1e-2
+    ref_accel: float = 0.2
     lqr_update: float = 0.0
 
     def _validate(self) -> None:
@@ -59,8 +171,12 @@ class Composite(Controller):
             raise ParameterError(f"slow_model: expected 'coupled' or 'rigid', got {self.slow_model!r}")
         if not isinstance(self.lqr, bool):
             raise ParameterError(f"lqr: expected true or false, got {self.lqr!r}")
+        if self.fast not in FAST_PARTS:
+            raise ParameterError(f"fast: expected 'reference' or 'paper', got {self.fast!r}")
         require(self, ("lqr_q_deflection", "lqr_q_rate", "lqr_r_base", "lqr_r_joint"), lambda v: v > 0,
                 "a positive weight")
+        require(self, ("ref_deflection", "ref_base", "ref_attitude_deg", "ref_end_effector", "ref_accel"),
+                lambda v: v > 0 and math.isfinite(v), "a positive tolerance")
         require(self, ("lqr_update",), lambda v: v >= 0, "a non-negative period [s]")
         self._validate_slow()
 
@@ -71,10 +187,35 @@ class Composite(Controller):
     def lqr_enabled(self) -> bool:
         return self.lqr
 
-    def _fill(self, cp: np.ndarray, design: Design) -> None:
+    @property
+    def shifts_reference(self) -> bool:
+        """Whether the fast part is the reference shift (with its 10 controller states)."""
+        return self.lqr and self.fast == "reference"
+
+    @property
+    def state_size(self) -> int:
+        return L.SHIFT_STATES if self.shifts_reference else 0
+
+    def reference_gain(self, design: Design) -> tuple[np.ndarray, list[complex]]:
+        """(K, uncontrollable eigenvalues) of the reference-shift LQR at the design pose:
+        v = -K [q_F, q_F', s, s'], K of shape 5 x (2 nf + 10)."""
+        q = np.ascontiguousarray(design.q, dtype=float)
+        tolerances = (self.ref_deflection, self.ref_base, math.radians(self.ref_attitude_deg), self.ref_end_effector,
+                      self.ref_accel)
+        K, lost = _reference_design(design.model.robot, q.tobytes(), tolerances)
+        return K, list(lost)
+
+    def _fill(self, cp: np.ndarray, design: Design, notes: list[str]) -> None:
         cp[L.CP_MODEL] = SLOW_MODELS[self.slow_model]
         cp[L.CP_LQR] = 1.0 if self.lqr else 0.0
-        if self.lqr:
+        cp[L.CP_FAST] = FAST_PARTS[self.fast]
+        if self.shifts_reference:
+            K, lost = self.reference_gain(design)
+            if lost:
+                notes.append("fast part: uncontrollable mode(s) at " + ", ".join(
+                    f"{abs(lam):.3g} rad/s" for lam in lost if lam.imag >= 0) + " (PBH test); they are not damped")
+            cp[L.CP_KGAIN : L.CP_KGAIN + K.size] = K.ravel()
+        elif self.lqr:
             nf = 2 * design.model.modes
             Q, R = lqr_weights(nf, self.lqr_q_deflection, self.lqr_q_rate, self.lqr_r_base, self.lqr_r_joint)
             K, _ = lqr_gain(design, Q, R)

@@ -13,7 +13,7 @@ from numba import njit
 
 from ..model import kernel as k
 from ..model.jit import njit_noref
-from ..model.linalg import cholesky_factor, cholesky_solve_factored, spd_min_eigenvalue_ws
+from ..model.linalg import cholesky_factor, cholesky_solve_factored, spd_min_eigenvalue_ws, sym_max_eigenvalue_ws
 from ..model.taskspace import (
     quasi_steady_from_rigid,
     rigid_block,
@@ -43,22 +43,22 @@ def law_workspace(n):
     shape (see :func:`srfm_cli.model.taskspace.slow_workspace`): the slow model's six first, then
     13 5-vectors (p_d, p_d', p_d'', e, e', tau, two scratch, the rigid C p_s', the switching
     gains, two eigenvalue scratch, the fast input), 5 5 x 5 matrices (a system, the rigid M,
-    M^-1, the eigenvalue scratch M^T M and its copy), a 5 x 1 right-hand side, q_F_bar and the
-    fast state. :func:`law_views` names them."""
+    M^-1, the eigenvalue scratch M^T M and its copy), a 5 x 1 right-hand side, q_F_bar, the
+    fast state and the controller-state rate scratch. :func:`law_views` names them."""
     nf = n - 5
     NN, NV, M5, V5, HFF, RF = slow_workspace(n)
     return (NN, NV, M5, V5, HFF, RF, np.empty((13, 5)), np.empty((5, 5, 5)), np.empty((5, 1)), np.empty(nf),
-            np.empty(2 * nf))
+            np.empty(2 * nf), np.empty(L.SHIFT_STATES))
 
 
 @njit_noref(inline="always")
 def law_views(lw):
     """The named arrays of a :func:`law_workspace` ``lw`` after the slow model's (views): (p_d,
     p_d', p_d'', e, e', tau, a5, v5, A55, b51, Mr, Mr^-1, C_r p_s', kgain, MtM, eA, ed5, ee5,
-    q_F_bar, fast state, fast input)."""
+    q_F_bar, fast state, fast input, controller-state rate scratch)."""
     V, Q, b51 = lw[6], lw[7], lw[8]
     return (V[0], V[1], V[2], V[3], V[4], V[5], V[6], V[7], Q[0], b51, Q[1], Q[2], V[8], V[9], Q[3], Q[4],
-            V[10], V[11], lw[9], lw[10], V[12])
+            V[10], V[11], lw[9], lw[10], V[12], lw[11])
 
 
 @njit_noref
@@ -92,20 +92,31 @@ def nmpc_input(cp, Minv, a, e, ed, pdd, tau, w, A, b):
 
 
 @njit_noref
-def smc_switching_gain(cp, M, a, kgain, MtM, eA, ed, ee):
-    """k_i = f* + g* + alpha_i into ``kgain``, the bounds of eq 91 in relative (dimensionless) form:
+def smc_switching_gain(cp, M, a, Cp, kgain, MtM, eA, ed, ee):
+    """k_i = f* + g* + alpha_i into ``kgain`` from the uncertainty bounds of eq 91, in one of two
+    forms (``cp[CP_BOUND]``).
 
-    with tau = M_O tau*, the acceleration is p'' = tau* + f + g, f = -M^-1 C p_s' - p_d'',
-    g = (M^-1 M_O - I) tau*. Stating the uncertainty as ||M_O^-1 dM|| <= pi,
-    ||M^-1 M_O|| <= r2 and ||C p_s'|| <= q2 ||C_O p_s'|| gives
+    With tau = M_O tau*, the acceleration is p'' = tau* + f + g, f = -M^-1 C p_s' - p_d'',
+    g = (M^-1 M_O - I) tau*.
 
-        f* = (q2 r2 + 1) ||M_O^-1 C_O p_s'||      (bound on |f - f_hat|)
-        g* = r2 pi ||M_O^-1|| tau_max             (||tau*|| <= ||M_O^-1|| tau_max)
+    * relative (the default): stating the uncertainty as ||M_O^-1 dM|| <= pi,
+      ||M^-1 M_O|| <= r2 and ||C p_s'|| <= q2 ||C_O p_s'|| gives
 
-    (spectral norm). The paper's eq 91 multiplies absolute norms instead, which for this
-    robot (cond(M_O) ~ 35 at the Table 2 pose) raises g* 35-fold to ~1500 and puts the
-    boundary-layer pole near -6e3 1/s; the relative form gives g* ~ 44 at rest.
-    ``a`` = M_O^-1 C_O p_s'; ``MtM``, ``eA`` [5 x 5], ``ed``, ``ee`` [5] scratch.
+          f* = (q2 r2 + 1) ||M_O^-1 C_O p_s'||      (bound on |f - f_hat|)
+          g* = r2 pi ||M_O^-1|| tau_max             (||tau*|| <= ||M_O^-1|| tau_max)
+
+    * printed: eq 91 multiplies absolute norms (||dM|| <= pi ||M_O||, ||M^-1|| <= r2 ||M_O^-1||,
+      ||C|| <= q2 ||C_O||; the vector C_O p_s' stands for ||C_O|| ||p_s'||, and the printed g*'s
+      q2 and triple M_O^-1 are read as the chain ||M^-1|| ||dM|| ||tau*||):
+
+          f* = (q2 r2 + 1) ||M_O^-1|| ||C_O p_s'||
+          g* = r2 pi ||M_O^-1|| ||M_O|| ||M_O^-1|| tau_max
+
+      For this robot (cond(M_O) ~ 35 at the Table 2 pose) that raises g* 35-fold to ~1500 and
+      puts the boundary-layer pole near -6e3 1/s; the relative form gives g* ~ 44 (pole -182).
+
+    Spectral norms. ``a`` = M_O^-1 C_O p_s', ``Cp`` = C_O p_s'; ``MtM``, ``eA`` [5 x 5], ``ed``,
+    ``ee`` [5] scratch.
     """
     for i in range(5):
         for j in range(i, 5):
@@ -116,11 +127,18 @@ def smc_switching_gain(cp, M, a, kgain, MtM, eA, ed, ee):
             MtM[j, i] = s
     lam_min = spd_min_eigenvalue_ws(MtM, eA, ed, ee)
     nMinv = 1.0 / np.sqrt(lam_min)
-    na = 0.0
-    for i in range(5):
-        na += a[i] * a[i]
-    fstar = (cp[L.CP_Q2] * cp[L.CP_R2] + 1.0) * np.sqrt(na)
     gstar = cp[L.CP_R2] * cp[L.CP_PI] * nMinv * cp[L.CP_TAUMAX]
+    na = 0.0
+    if int(cp[L.CP_BOUND]) == L.BOUND_PRINTED:
+        nM = np.sqrt(sym_max_eigenvalue_ws(MtM, eA, ed, ee))
+        gstar *= nM * nMinv
+        for i in range(5):
+            na += Cp[i] * Cp[i]
+        fstar = (cp[L.CP_Q2] * cp[L.CP_R2] + 1.0) * nMinv * np.sqrt(na)
+    else:
+        for i in range(5):
+            na += a[i] * a[i]
+        fstar = (cp[L.CP_Q2] * cp[L.CP_R2] + 1.0) * np.sqrt(na)
     for i in range(5):
         kgain[i] = fstar + gstar + cp[L.CP_ALPHA + i]
 
@@ -170,39 +188,66 @@ def fast_input(cp, p_nom, q, qd, Hr, cr, tau_R, out, qbar, fs, A, b):
     return True
 
 
+@njit_noref
+def shift_rate(cp, q, qd, z, dz):
+    """The reference-shift fast part's controller states z = [s, s'] (5 + 5) and their rates
+    dz = [s', v] with v = s'' = -K [q_F, q_F', s, s'] (K: 5 x (2 nf + 10), see
+    :meth:`srfm_cli.controllers.composite.Composite.reference_gain`)."""
+    nf = int(cp[L.CP_NF])
+    nx = 2 * nf + L.SHIFT_STATES
+    base = L.CP_KGAIN
+    for r in range(5):
+        acc = 0.0
+        for c in range(nf):
+            acc += cp[base + r * nx + c] * q[5 + c]
+            acc += cp[base + r * nx + nf + c] * qd[5 + c]
+        for c in range(L.SHIFT_STATES):
+            acc += cp[base + r * nx + 2 * nf + c] * z[c]
+        dz[5 + r] = -acc
+        dz[r] = z[5 + r]
+
+
 @njit(cache=True)
-def control_law(cp, p_nom, t, q, qd, u):
-    """Composite input u = tau_R_bar + tau_FS [5] on the nominal model ``p_nom``, saturated,
-    with freshly allocated work arrays. Returns False when the law is singular or its input is
-    not finite."""
+def control_law(cp, p_nom, t, q, qd, z, u):
+    """Composite input u [5] on the nominal model ``p_nom`` with controller states ``z`` (empty
+    without a reference-shift fast part), saturated, with freshly allocated work arrays.
+    Returns False when the law is singular or its input is not finite."""
     n = q.shape[0]
-    return control_law_ws(cp, p_nom, t, q, qd, u, k.workspace((n - 5) // 2), law_workspace(n))
+    lw = law_workspace(n)
+    return control_law_ws(cp, p_nom, t, q, qd, z, u, lw[11], k.workspace((n - 5) // 2), lw)
 
 
 @njit_noref
-def control_law_ws(cp, p_nom, t, q, qd, u, w, lw):
-    """:func:`control_law` with the kernel's work arrays ``w`` and the laws' ``lw``."""
+def control_law_ws(cp, p_nom, t, q, qd, z, u, dz, w, lw):
+    """:func:`control_law` with the kernel's work arrays ``w`` and the laws' ``lw``; the rates of
+    the controller states go to ``dz``."""
     NN, NV = lw[0], lw[1]
-    return control_law_hc(cp, p_nom, t, q, qd, u, NN[1], NV[1], NV[2], False, w, lw)
+    return control_law_hc(cp, p_nom, t, q, qd, z, u, dz, NN[1], NV[1], NV[2], False, w, lw)
 
 
 @njit_noref
-def control_law_hc(cp, p_nom, t, q, qd, u, H, c, f, have_full, w, lw):
+def control_law_hc(cp, p_nom, t, q, qd, z, u, dz, H, c, f, have_full, w, lw):
     """:func:`control_law_ws` given the nominal full dynamics H, c and elastic forces f at (q, q')
-    when ``have_full`` (the integrator evaluates them once for plant and law)."""
+    when ``have_full`` (the integrator evaluates them once for plant and law).
+
+    Fast parts (``cp[CP_LQR]`` on): the paper's (``FAST_PAPER``) adds tau_FS = -K fs to the slow
+    input; the reference shift (``FAST_REFERENCE``) makes the slow law track
+    p_ref = p_d + s, p_ref' = p_d' + s', p_ref'' = p_d'' + v instead of p_d (:func:`shift_rate`)."""
     kind = int(cp[L.CP_SLOW])
     lqr = cp[L.CP_LQR] != 0.0
     if kind == L.SLOW_NONE and not lqr:
         u[:] = 0.0
         return True
+    shift = lqr and int(cp[L.CP_FAST]) == L.FAST_REFERENCE
+    paper_fast = lqr and not shift
     (Hr, cr, _H, _c, _f, qr, qdr, _Heff, _ceff, JR, kap, ps, psd, M, Minv, Cp, _S, _HFF, _RF,
      MCp) = slow_views(lw)
     (pd, pd_dot, pd_ddot, e, ed, tau, a5, v5, A55, b51, Mr, Mrinv, Cpr, kgain, MtM, eA, ed5, ee5, qbar, fs,
-     tf) = law_views(lw)
+     tf, _dzs) = law_views(lw)
     coupled = int(cp[L.CP_MODEL]) == L.MODEL_COUPLED
-    need_rigid = (not coupled) or lqr or kind == L.SLOW_SMC
+    need_rigid = (not coupled) or paper_fast or kind == L.SLOW_SMC
     if need_rigid:
-        if lqr:  # the fast part needs the flexible block too
+        if paper_fast:  # the fast part needs the flexible block too
             rigid_dynamics_ws(p_nom, q, qd, Hr, cr, w, qr, qdr)
         else:
             rigid_block(p_nom, q, qd, Hr, cr)
@@ -210,6 +255,12 @@ def control_law_hc(cp, p_nom, t, q, qd, u, H, c, f, have_full, w, lw):
         u[:] = 0.0
         return False
     quintic(cp[L.CP_TRAJ : L.CP_TRAJ + 12], t, pd, pd_dot, pd_ddot)
+    if shift:  # the slow law tracks the shifted reference
+        shift_rate(cp, q, qd, z, dz)
+        for i in range(5):
+            pd[i] += z[i]
+            pd_dot[i] += z[5 + i]
+            pd_ddot[i] += dz[5 + i]
     for i in range(5):
         e[i] = ps[i] - pd[i]
         ed[i] = psd[i] - pd_dot[i]
@@ -223,9 +274,9 @@ def control_law_hc(cp, p_nom, t, q, qd, u, H, c, f, have_full, w, lw):
         # (MtM is scratch here, so that S keeps the coupled model's factor for the plant.)
         if coupled:
             ok = task_space_form(Hr[:5, :5], cr[:5], JR, kap, Mr, Mrinv, Cpr, MtM, a5, False)
-            smc_switching_gain(cp, Mr, a5, kgain, MtM, eA, ed5, ee5)
+            smc_switching_gain(cp, Mr, a5, Cpr, kgain, MtM, eA, ed5, ee5)
         else:
-            smc_switching_gain(cp, M, MCp, kgain, MtM, eA, ed5, ee5)
+            smc_switching_gain(cp, M, MCp, Cp, kgain, MtM, eA, ed5, ee5)
         smc_input(cp, M, MCp, e, ed, pd_ddot, kgain, tau, v5)
     elif kind == L.SLOW_PD:
         pd_input(cp, M, Cp, e, ed, pd_ddot, tau, v5)
@@ -236,7 +287,7 @@ def control_law_hc(cp, p_nom, t, q, qd, u, H, c, f, have_full, w, lw):
         return False
     for i in range(5):
         u[i] = tau[i]
-    if lqr:
+    if paper_fast:
         if not fast_input(cp, p_nom, q, qd, Hr, cr, tau, tf, qbar, fs, A55, b51):
             u[:] = 0.0
             return False

@@ -180,16 +180,14 @@ def _tridiagonalise(S, A, d, e):
 
 
 @njit_noref
-def spd_min_eigenvalue_ws(S, A, d, e):
-    """Smallest eigenvalue of a small symmetric positive semi-definite matrix S: Householder
-    reduction to tridiagonal form, then Newton's method on its characteristic polynomial
-    (three-term recurrences for the value and the derivative) from 0. A real-rooted
-    polynomial's Newton iterates from left of its smallest root increase monotonically to it,
-    so the iteration needs no safeguard; it stops when the update is below round-off.
-    A [n x n], d, e [n] scratch. 0.8 us for 5 x 5 (cyclic Jacobi: 3.1 us, tridiagonal QL: 1.2 us)."""
-    n = S.shape[0]
-    _tridiagonalise(S, A, d, e)
-    lam = 0.0  # left of every eigenvalue of a positive semi-definite S
+def _extreme_root(d, e, lam):
+    """Newton's method on the characteristic polynomial of the symmetric tridiagonal (d, e)
+    from ``lam``, left of every eigenvalue (it converges to the smallest) or right of every
+    eigenvalue (the largest): from outside, the Newton iterates of a real-rooted polynomial move
+    monotonically to its nearest root, so the iteration needs no safeguard; it stops when the
+    step changes direction or falls below round-off."""
+    n = d.shape[0]
+    direction = 0.0
     for _iteration in range(200):
         p0, p1 = 1.0, d[0] - lam
         q0, q1 = 0.0, -1.0
@@ -201,10 +199,36 @@ def spd_min_eigenvalue_ws(S, A, d, e):
             q0, q1 = q1, q2
         if q1 == 0.0:
             break
-        step = p1 / q1
-        if not step < 0.0:  # Newton moves right (p/p' < 0) until round-off stops it
+        step = -p1 / q1
+        if direction == 0.0:
+            direction = 1.0 if step > 0.0 else -1.0
+        if not step * direction > 0.0:  # round-off has stopped it
             break
-        lam -= step
-        if -step <= 4e-16 * max(abs(lam), 1e-300):
+        lam += step
+        if abs(step) <= 4e-16 * max(abs(lam), 1e-300):
             break
     return lam
+
+
+@njit_noref
+def spd_min_eigenvalue_ws(S, A, d, e):
+    """Smallest eigenvalue of a small symmetric positive semi-definite matrix S: Householder
+    reduction to tridiagonal form, then Newton's method on its characteristic polynomial
+    (three-term recurrences for the value and the derivative) from 0, see :func:`_extreme_root`.
+    A [n x n], d, e [n] scratch. 0.8 us for 5 x 5 (cyclic Jacobi: 3.1 us, tridiagonal QL: 1.2 us)."""
+    _tridiagonalise(S, A, d, e)
+    return _extreme_root(d, e, 0.0)  # 0 is left of every eigenvalue of a positive semi-definite S
+
+
+@njit_noref
+def sym_max_eigenvalue_ws(S, A, d, e):
+    """Largest eigenvalue of a small symmetric matrix S, as :func:`spd_min_eigenvalue_ws` from a
+    Gershgorin bound of the tridiagonal form (right of every eigenvalue)."""
+    n = S.shape[0]
+    _tridiagonalise(S, A, d, e)
+    bound = 0.0
+    for i in range(n):
+        r = d[i] + abs(e[i]) + (abs(e[i - 1]) if i > 0 else 0.0)
+        if i == 0 or r > bound:
+            bound = r
+    return _extreme_root(d, e, bound + 1e-12 * abs(bound) + 1e-300)

@@ -93,6 +93,12 @@ class Model:
         return np.diag(self.p[o[10] : o[10] + 2 * self.modes])
 
     @property
+    def D_FF(self) -> np.ndarray:
+        """Modal damping matrix [N s/m] (diagonal; zero unless ``damping_ratio`` > 0)."""
+        o = k.offsets(self.modes)
+        return np.diag(self.p[o[11] : o[11] + 2 * self.modes])
+
+    @property
     def eps(self) -> float:
         """Singular-perturbation parameter eps = 1 / sqrt(min K_FF) (Section 4)."""
         return 1.0 / np.sqrt(np.min(np.diag(self.K_FF)))

@@ -1,5 +1,6 @@
-"""The singular-perturbation split of Section 4 (DESIGN 4): slow task-space model,
-W blocks, quasi-steady deflection and the fast subsystem (A_FS, B_FS) of eq 58."""
+"""The singular-perturbation split of Section 4: slow task-space model, W blocks,
+quasi-steady deflection and the fast subsystem (A_FS, B_FS) of eq 58; and the design model of
+the reference-shift fast part (the beams driven by the slow task acceleration)."""
 
 from __future__ import annotations
 
@@ -63,4 +64,38 @@ def fast_subsystem(model: Model, q) -> tuple[np.ndarray, np.ndarray]:
     A[nf:, :nf] = -WFF @ Kt
     B = np.zeros((2 * nf, 5))
     B[nf:, :] = WFR
+    return A, B
+
+
+def reference_design_model(model: Model, q) -> tuple[np.ndarray, np.ndarray]:
+    """(A, B) of the beams driven by a prescribed slow task motion, linearised at rest at the
+    pose ``q`` (q_F = 0): the flexible rows of H q'' + c + K q + D q' = tau (tau_F = 0) with
+    q_R'' = J_R^-1 (p_s'' - J_R' q_R') give
+
+        q_F'' = -H_FF^-1 (K q_F + D q_F' + H_FR J_R^-1 (p_s'' - J_R' q_R'))
+
+    (the velocity terms c_F and J_R' q_R' vanish at rest). With the slow servo tracking
+    p_ref = p_d + s, p_s'' = p_d'' + v: state x = [q_F, q_F', s, s'] (2 nf + 10), input v = s'' (5),
+
+        A = [[0, I, 0, 0], [-H_FF^-1 K, -H_FF^-1 D, 0, 0], [0, 0, 0, I], [0, 0, 0, 0]],
+        B = [0; -H_FF^-1 H_FR J_R^-1; 0; I]
+
+    (the known p_d'' enters like v and is left to the servo). H at the locked joints of
+    ``model`` (robot, or robot plus object after the capture), J_R the slow task Jacobian."""
+    qr = rigid_configuration(model._check(q))
+    H = model.mass_matrix(qr)
+    JR = model.task_jacobian(qr)[0][:, :5]
+    nf = model.n - 5
+    HFF = H[5:, 5:]
+    try:
+        drive = -np.linalg.solve(HFF, np.column_stack([model.K_FF, model.D_FF, H[5:, :5] @ np.linalg.inv(JR)]))
+    except np.linalg.LinAlgError:
+        raise KinematicsError("reference design model: singular J_R (straight arm) or H_FF") from None
+    A = np.zeros((2 * nf + 10, 2 * nf + 10))
+    B = np.zeros((2 * nf + 10, 5))
+    A[:nf, nf : 2 * nf] = np.eye(nf)
+    A[nf : 2 * nf, : 2 * nf] = drive[:, : 2 * nf]
+    A[2 * nf : 2 * nf + 5, 2 * nf + 5 :] = np.eye(5)
+    B[nf : 2 * nf] = drive[:, 2 * nf :]
+    B[2 * nf + 5 :] = np.eye(5)
     return A, B

@@ -1,0 +1,202 @@
+"""The fast parts of the composites: the reference shift (design model, gain, closed loop, runs)
+and the SMC bound forms."""
+
+import math
+
+import numpy as np
+import pytest
+from scipy.linalg import solve_continuous_are
+
+from srfm_cli.analysis import closed_loop_poles
+from srfm_cli.controllers import Design, make_controller
+from srfm_cli.controllers import layout as L
+from srfm_cli.controllers.composite import reference_weights, uncontrollable_modes
+from srfm_cli.controllers.laws import smc_switching_gain
+from srfm_cli.model.robot import Model, inverse_kinematics
+from srfm_cli.model.split import reference_design_model, slow_model
+from srfm_cli.params import RobotParams, ScenarioParams
+from srfm_cli.simulate import SHIFT_NAMES, RunConfig, simulate
+from srfm_cli.trajectory import pack_quintic
+
+from .helpers import TABLE2_TASK
+
+
+def _flexible_rows(model, qR, qF, qFd, a):
+    """q_F'' of the compiled model with the slow task acceleration a prescribed and the rigid
+    coordinates at rest: H_FR q_R'' + H_FF q_F'' + c_F + K q_F + D q_F' = 0, q_R'' = J_R^-1 a."""
+    n = model.n
+    q = np.r_[qR, qF]
+    qd = np.r_[np.zeros(5), qFd]
+    H, c = model.mass_bias(q, qd)
+    f = model.elastic_forces(q, qd)
+    JR = model.task_jacobian(np.r_[qR, np.zeros(n - 5)])[0][:, :5]
+    qRdd = np.linalg.solve(JR, a)
+    return -np.linalg.solve(H[5:, 5:], H[5:, :5] @ qRdd + c[5:] + f[5:])
+
+
+@pytest.mark.parametrize("modes", [1, 2, 3])
+def test_reference_design_model_equals_the_linearised_flexible_rows(rng, modes):
+    # A, B of the design model against central differences of the compiled equations of motion
+    # at random poses (with structural damping, so that the D block is tested too)
+    model = Model(RobotParams(modes=modes, damping_ratio=0.02))
+    nf = 2 * modes
+    for _ in range(3):
+        qR = inverse_kinematics(model.robot, TABLE2_TASK) + rng.uniform(-0.4, 0.4, 5)
+        A, B = reference_design_model(model, np.r_[qR, np.zeros(nf)])
+        x0 = np.zeros(2 * nf + 5)
+        h = 1e-6
+        J = np.empty((nf, 2 * nf + 5))
+        for j in range(2 * nf + 5):
+            dx = np.zeros_like(x0)
+            dx[j] = h
+            fp = _flexible_rows(model, qR, *np.split(x0 + dx, [nf, 2 * nf]))
+            fm = _flexible_rows(model, qR, *np.split(x0 - dx, [nf, 2 * nf]))
+            J[:, j] = (fp - fm) / (2 * h)
+        expected = np.hstack([A[nf : 2 * nf, : 2 * nf], B[nf : 2 * nf]])
+        assert np.max(np.abs(J - expected)) <= 1e-6 * np.max(np.abs(expected)), np.max(np.abs(J - expected))
+        # the kinematic rows: q_F' and the shift's double integrators
+        np.testing.assert_array_equal(A[:nf, nf : 2 * nf], np.eye(nf))
+        np.testing.assert_array_equal(A[2 * nf : 2 * nf + 5, 2 * nf + 5 :], np.eye(5))
+        np.testing.assert_array_equal(B[2 * nf + 5 :], np.eye(5))
+        assert not np.any(B[: nf]) and not np.any(B[2 * nf : 2 * nf + 5])
+
+
+def _table2(model):
+    q = np.zeros(model.n)
+    q[:5] = inverse_kinematics(model.robot, TABLE2_TASK)
+    return q
+
+
+def test_reference_gain_solves_the_riccati_equation():
+    model = Model(RobotParams())
+    q = _table2(model)
+    ctrl = make_controller("nmpc_lqr")
+    K, lost = ctrl.reference_gain(Design(model, q, pack_quintic(np.zeros(5), np.zeros(5), 0, 1)))
+    assert lost == []
+    A, B = reference_design_model(model, q)
+    Q, R = reference_weights(model, q, ctrl.ref_deflection, ctrl.ref_base, math.radians(ctrl.ref_attitude_deg),
+                             ctrl.ref_end_effector, ctrl.ref_accel)
+    P = solve_continuous_are(A, B, Q, R)  # scipy, independently of the gain's own call path
+    np.testing.assert_allclose(K, np.linalg.solve(R, B.T @ P), rtol=1e-7, atol=1e-9 * np.max(np.abs(K)))
+    residual = A.T @ P + P @ A - P @ B @ np.linalg.solve(R, B.T @ P) + Q
+    assert np.max(np.abs(residual)) < 1e-7 * np.max(np.abs(Q))
+    # Bryson's rule: the shift of the end-effector weighs 1 / tol^2, the acceleration 1 / tol^2
+    assert Q[2 * 4 + 3, 2 * 4 + 3] == pytest.approx(1.0 / ctrl.ref_end_effector**2)
+    assert R[0, 0] == pytest.approx(1.0 / ctrl.ref_accel**2)
+
+
+def test_weights_count_every_beam_mode_by_its_energy():
+    # x^T Q x for a pure first mode of link 1 at tip deflection tol (amplitude tol / 2, the
+    # cantilever tip value being 2) is exactly one unit of strain energy
+    model = Model(RobotParams())
+    q = _table2(model)
+    Q, _ = reference_weights(model, q, 5e-3, 1e-3, 1e-2, 1e-2, 0.2)
+    x = np.zeros(18)  # [q_F (4), q_F' (4), s (5), s' (5)]
+    x[0] = 5e-3 / 2.0
+    assert x @ Q @ x == pytest.approx(1.0, rel=1e-12)
+
+
+def test_pbh_test_finds_a_mode_the_input_cannot_reach():
+    model = Model(RobotParams())
+    q = _table2(model)
+    A, B = reference_design_model(model, q)
+    Q, R = reference_weights(model, q, 5e-3, 2e-3, 1e-2, 1e-2, 0.2)
+    assert uncontrollable_modes(A, B, Q, R) == []
+    # decouple the modes from the input: every beam eigenvalue is then uncontrollable
+    B2 = B.copy()
+    B2[4:8] = 0.0
+    lost = uncontrollable_modes(A, B2, Q, R)
+    expected = np.sort(np.abs(np.linalg.eigvals(A[:8, :8])))[::2]
+    np.testing.assert_allclose(np.sort(np.abs(lost)), expected, rtol=1e-9)
+
+
+@pytest.mark.parametrize("kind", ["nmpc_lqr", "smc_lqr"])
+def test_reference_closed_loop_is_stable_and_damps_every_beam_mode(kind):
+    # the closed loop linearised at the Table 2 pose (before the capture) and at the capture
+    # pose (robot plus object), delta = 0, defaults. Measured: largest real part -0.44 1/s
+    # before and -0.24 1/s after (the slow shift/first-mode pair); flexible pairs 16.2 rad/s
+    # (zeta 0.24) and 31.0 rad/s (0.10) before, 15.3 (0.25) and 26.2 (0.12) after
+    sets = closed_loop_poles(RunConfig(controller=make_controller(kind)))
+    assert [s.point for s in sets] == ["before capture", "after capture"]
+    for s in sets:
+        assert s.verdict == "stable" and s.max_real < -0.2, (s.point, s.max_real)
+        pairs = s.flexible_pairs()
+        assert len(pairs) >= 2, s.point
+        for m in pairs:
+            assert m.damping_ratio >= 0.05, (s.point, m.frequency, m.damping_ratio)
+    # without the fast part the beams are undamped zero dynamics of the servo: marginal
+    bare = closed_loop_poles(RunConfig(controller=make_controller(kind, lqr=False)))
+    for s in bare:
+        assert s.verdict == "marginal"
+        assert max(abs(m.damping_ratio) for m in s.flexible_pairs()) < 1e-3
+
+
+def _decay(ts, t_resume=5.3):
+    """Last-5-s max of |u_i| over its max in the 2 s after the blackout, per link."""
+    t = ts.t.to_numpy()
+    out = []
+    for ch in ("u1_tip", "u2_tip"):
+        x = np.abs(ts[ch].to_numpy())
+        out.append(x[t >= t[-1] - 5.0].max() / x[(t >= t_resume) & (t <= t_resume + 2.0)].max())
+    return out
+
+
+@pytest.fixture(scope="module")
+def default_runs():
+    """Both composites with their defaults over delta in [-0.2, 0.2], the paper scenario."""
+    return {(kind, d): simulate(RunConfig(controller=make_controller(kind), delta=d))
+            for kind in ("nmpc_lqr", "smc_lqr") for d in (-0.2, -0.1, 0.0, 0.1, 0.2)}
+
+
+def test_default_composites_finish_and_damp_the_beams(default_runs):
+    # each tip deflection's max over the last 5 s is at most 10% of its max in the 2 s after the
+    # blackout (measured: 0.045-0.094 over these runs; without the fast part 0.76 and 0.86:
+    # the beams then ring undamped, their tail set by the beating of the modes)
+    for (kind, d), r in default_runs.items():
+        assert r.status == "ok", (kind, d, r.reason)
+        assert r.warning == ""
+        ratios = _decay(r.timeseries)
+        assert max(ratios) <= 0.10, (kind, d, ratios)
+    bare = simulate(RunConfig(controller=make_controller("nmpc_lqr", lqr=False)))
+    assert min(_decay(bare.timeseries)) > 0.5
+
+
+def test_the_servo_tracks_the_shifted_reference(default_runs):
+    # stored errors are the slow task state against p_d; the servo itself tracks p_d + s, so
+    # e - s is the servo's own error: NMPC on the coupled model holds it far below the shift
+    r = default_runs[("nmpc_lqr", 0.0)]
+    ts = r.timeseries
+    after = ts.t >= 5.5
+    for name in ("xb", "yb", "theta0", "xe", "ye"):
+        e, s = ts.loc[after, f"e_{name}"].to_numpy(), ts.loc[after, f"s_{name}"].to_numpy()
+        assert np.max(np.abs(e - s)) < 1e-3 * np.max(np.abs(s)), name
+    np.testing.assert_allclose(ts["e_xe"], ts["xe_rigid"] - ts["xe_d"], atol=1e-15)
+    assert r.metrics["s_xe_max"] == pytest.approx(np.max(np.abs(ts.loc[ts.t >= 5.3 - 1e-9, "s_xe"])))
+    assert set(SHIFT_NAMES) <= set(ts.columns)
+    bare = simulate(RunConfig(controller=make_controller("smc_lqr", lqr=False), scenario=ScenarioParams(t_end=2.0)))
+    for name in SHIFT_NAMES:
+        assert not np.any(bare.timeseries[name])
+
+
+def _gain(bound: str):
+    model = Model(RobotParams())
+    q = _table2(model)
+    s = slow_model(model, q, np.zeros(model.n), "rigid")
+    cp = make_controller("smc_lqr", lqr=False, gain_bound=bound).pack(
+        Design(model, q, pack_quintic(np.zeros(5), np.zeros(5), 0, 1)))
+    kgain = np.empty(5)
+    smc_switching_gain(cp, s.M, s.Minv @ s.Cp, s.Cp, kgain, np.empty((5, 5)), np.empty((5, 5)), np.empty(5),
+                       np.empty(5))
+    return kgain, s, cp
+
+
+def test_smc_switching_gain_in_both_bound_forms_at_rest():
+    # at rest f* = 0 and k = g* + alpha; g* from numpy's spectral norms:
+    # relative: r2 pi ||M^-1|| tau_max = 43.6; printed: that times cond(M) = 35.5, i.e. 1548
+    rel, s, cp = _gain("relative")
+    printed, _, _ = _gain("printed")
+    nMinv = np.linalg.norm(np.linalg.inv(s.M), 2)
+    g_rel = cp[L.CP_R2] * cp[L.CP_PI] * nMinv * cp[L.CP_TAUMAX]
+    np.testing.assert_allclose(rel, g_rel + cp[L.CP_ALPHA], rtol=1e-12)
+    np.testing.assert_allclose(printed, g_rel * np.linalg.cond(s.M, 2) + cp[L.CP_ALPHA], rtol=1e-10)
+    assert 40 < rel[0] < 48 and 1400 < printed[0] < 1700
