@@ -1,6 +1,7 @@
 """Interleaved A/B timing of one run: a git revision against the working tree, in one process.
 
     python benchmarks/bench_ab.py REV [--reps 21] [--kinds none,nmpc_lqr,smc_lqr]
+                                      [--old-params JSON] [--new-params JSON]
 
 The machines this project is measured on change speed for compiled code by 1.4-2x within
 minutes, so timings from separate processes, even minutes apart, cannot resolve a change of
@@ -10,6 +11,13 @@ N = 2 paper scenario with each in alternation (ABAB..., then BABA..) and prints 
 the best and median wall time of each and the median of the paired ratios new / old, the
 figure that the drift cancels out of. It also prints whether both versions made the same
 number of right-hand-side evaluations.
+
+The controllers run with ``--old-params`` / ``--new-params`` (default ``{"lqr": false}`` for
+both; ``none`` takes none): ``--new-params '{}'`` times the working tree's default composite
+against the revision's controller without fast part. ``--fresh-design`` clears a version's
+cache of fast-part designs before each of its runs (a study shares the design at the initial
+pose between its runs but designs anew at every capture pose; repeated runs of one
+configuration would otherwise find both cached).
 
 The exported copies and their compiled code are kept under ``~/.cache/srfm/ab`` (or
 ``$SRFM_NUMBA_CACHE/ab``), so only the first comparison against a revision compiles it (two to
@@ -21,6 +29,7 @@ from __future__ import annotations
 import argparse
 import hashlib
 import importlib
+import json
 import os
 import shutil
 import subprocess
@@ -81,7 +90,11 @@ def main() -> None:
     ap.add_argument("rev", help="the git revision to compare the working tree with (e.g. HEAD~1)")
     ap.add_argument("--reps", type=int, default=21, help="timed runs per version and controller")
     ap.add_argument("--kinds", default="none,nmpc_lqr,smc_lqr", help="controllers, comma-separated")
+    ap.add_argument("--old-params", default='{"lqr": false}', help="controller parameters of REV's runs (JSON)")
+    ap.add_argument("--new-params", default='{"lqr": false}', help="controller parameters of the working tree's runs")
+    ap.add_argument("--fresh-design", action="store_true", help="design the fast part anew in every run")
     args = ap.parse_args()
+    params_of = {"old": json.loads(args.old_params), "new": json.loads(args.new_params)}
     root = _cache_root()
     root.mkdir(parents=True, exist_ok=True)
     old = _export(args.rev, root)
@@ -89,6 +102,7 @@ def main() -> None:
     _install(ROOT / "srfm_cli", root, new)
     sys.path.insert(0, str(root))
     versions = {}
+    clear_design = {}
     for name in (old, new):
         # compiled code per version and content, as the package keys its own cache: numba checks
         # only a function's own file, and a cached function may hold inlined code of another
@@ -96,13 +110,16 @@ def main() -> None:
         t = time.perf_counter()
         mods = [importlib.import_module(f"{name}.{m}") for m in ("controllers", "params", "simulate")]
         versions[name] = mods
+        design = getattr(importlib.import_module(f"{name}.controllers.composite"), "_reference_design", None)
+        clear_design[name] = design.cache_clear if (design is not None and args.fresh_design) else (lambda: None)
         print(f"{name}: imported in {time.perf_counter() - t:.1f} s", flush=True)
     print(f"{'controller':<10} {'old best':>9} {'old med':>8} {'new best':>9} {'new med':>8} "
           f"{'new/old (median of pairs)':>26}  evaluations")
     for kind in args.kinds.split(","):
         cfgs, evals, times = {}, {}, {}
         for name, (ctrl, params, sim) in versions.items():
-            c = ctrl.make_controller(kind) if kind == "none" else ctrl.make_controller(kind, lqr=False)
+            own = params_of["old" if name == old else "new"]
+            c = ctrl.make_controller(kind) if kind == "none" else ctrl.make_controller(kind, **own)
             cfgs[name] = sim.RunConfig(robot=params.RobotParams(modes=2), controller=c, scenario=params.ScenarioParams())
             t = time.perf_counter()
             r = sim.simulate(cfgs[name])  # warm-up: loads (or compiles) the code
@@ -112,6 +129,7 @@ def main() -> None:
         for rep in range(args.reps):
             for name in (old, new) if rep % 2 == 0 else (new, old):
                 sim = versions[name][2]
+                clear_design[name]()
                 t = time.perf_counter()
                 sim.simulate(cfgs[name])
                 times[name].append(time.perf_counter() - t)

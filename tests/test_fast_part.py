@@ -200,3 +200,33 @@ def test_smc_switching_gain_in_both_bound_forms_at_rest():
     np.testing.assert_allclose(rel, g_rel + cp[L.CP_ALPHA], rtol=1e-12)
     np.testing.assert_allclose(printed, g_rel * np.linalg.cond(s.M, 2) + cp[L.CP_ALPHA], rtol=1e-10)
     assert 40 < rel[0] < 48 and 1400 < printed[0] < 1700
+
+
+@pytest.mark.parametrize("kind", ["nmpc_lqr", "smc_lqr"])
+def test_the_servo_bandwidth_leaves_the_designed_poles_in_place(kind):
+    # the design model takes the slow task acceleration as commanded (an ideal inner loop);
+    # every eigenvalue of A - B K reappears in the full closed loop (plant, servo, shift states)
+    # within 1e-3 relative (measured: 4e-4 under NMPC's 141 rad/s servo, 1e-8 under SMC), so
+    # the servo's error dynamics need not enter the design: the designed poles stay below
+    # 45 rad/s (43 before the capture, 30 after)
+    from srfm_cli.controllers.composite import _lqr
+    from srfm_cli.model.impact import post_impact_robot
+    from srfm_cli.params import ImpactParams
+    from srfm_cli.trajectory import evaluate
+
+    ctrl = make_controller(kind)
+    sc, robot = ScenarioParams(), RobotParams()
+    traj = pack_quintic(sc.start_task(), sc.goal_task(), *sc.move)
+    sets = closed_loop_poles(RunConfig(controller=ctrl))
+    for ps, (t, rb) in zip(sets, [(0.0, robot), (5.0, post_impact_robot(robot, ImpactParams()))], strict=True):
+        q = np.zeros(9)
+        q[:5] = inverse_kinematics(robot, evaluate(traj, [t])[0][0])
+        model = Model(rb)
+        A, B = reference_design_model(model, q)
+        Q, R = reference_weights(model, q, ctrl.ref_deflection, ctrl.ref_base, math.radians(ctrl.ref_attitude_deg),
+                                 ctrl.ref_end_effector, ctrl.ref_accel)
+        K, _ = _lqr(A, B, Q, R)
+        designed = np.linalg.eigvals(A - B @ K)
+        assert np.max(np.abs(designed)) < 45.0
+        for lam in designed:
+            assert np.min(np.abs(ps.eigenvalues - lam)) <= 1e-3 * abs(lam), (ps.point, lam)
