@@ -46,7 +46,7 @@ def simulate(
         "(the paper's LQR torque on the fast subsystem)."))] = "reference",
     delta: Annotated[float, typer.Option(help="Mass/inertia uncertainty of the plant, m -> (1 + delta) m.")] = 0.0,
     t_end: Annotated[float, typer.Option(help="Simulated time, s.")] = 20.0,
-    method: Annotated[str, typer.Option(help="Integrator: dop853, dopri5 or radau (stiff loops).")] = "dop853",
+    method: Annotated[str, typer.Option(help="Integrator: auto (DOP853, Radau once stiff), dop853, dopri5 or radau.")] = "auto",
     control_period: Annotated[float, typer.Option(help="0: continuous; > 0: zero-order hold period, s.")] = 0.0,
 ):
     """Run the paper's scenario once and print the summary.

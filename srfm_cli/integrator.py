@@ -42,7 +42,7 @@ STATUS_TEXT = {
     ST_DIVERGED: "the state left the divergence bounds (scenario.divergence_bound) or became non-finite",
     ST_STIFF: (
         "the closed loop is stiff: the explicit step collapsed to its stability limit; "
-        "set scenario.method = \"radau\" (or a control_period > 0)"
+        "set scenario.method = \"auto\" (the default) or \"radau\" (or a control_period > 0)"
     ),
 }
 
@@ -53,7 +53,7 @@ def coordinates(p):
     return 5 + 2 * int(p[k.P_N])
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def rhs(t, y, pp, cp, pn, active, hold, u_hold, dy, u):
     """dy/dt of the closed loop with freshly allocated work arrays; returns a status code."""
     n = coordinates(pp)
@@ -166,12 +166,74 @@ def segment_start(t, y, pp, cp, pn, active, hold, u_hold, f, u, w, lw, tau, qdd,
     if st != ST_OK:
         return st, ri
     if ri < rec_t.shape[0] and abs(rec_t[ri] - t) <= 1e-12 * max(1.0, abs(t)):
-        for c in range(y.shape[0]):
-            Y[ri, c] = y[c]
-        for c in range(5):
-            U[ri, c] = u[c]
-        ri += 1
+        ri = store_record(Y, U, ri, y, u)
     return ST_OK, ri
+
+
+@njit_noref(inline="always")
+def first_failure(st, new):
+    """``st`` unless it is ok, else ``new``: status codes are small integers, not flags (1 | 2 would
+    read as 3), so of several evaluations the first failure is the one reported."""
+    return st if st != ST_OK else new
+
+
+@njit_noref
+def hold_start(t, y, cp, pn, active, control_period, sample_origin, fresh, u_hold, w, lw):
+    """Start (``fresh``: a new segment, whose first sample is taken at t into ``u_hold``) or
+    continue (after a change of method mid-segment, ``u_hold`` as it is) a zero-order hold with
+    sample instants ``sample_origin`` + k Tc. Returns (ok, index of the next sample after t)."""
+    if control_period <= 0.0:
+        return True, 1
+    nsample = int(np.floor((t - sample_origin) / control_period + 1e-9)) + 1
+    if fresh and active and not sample_law(t, y, cp, pn, u_hold, w, lw):
+        return False, nsample
+    return True, nsample
+
+
+@njit_noref
+def store_record(Y, U, ri, yv, u):
+    """Record ri holds the state ``yv`` and the input ``u``; returns the next record index."""
+    for c in range(yv.shape[0]):
+        Y[ri, c] = yv[c]
+    for c in range(5):
+        U[ri, c] = u[c]
+    return ri + 1
+
+
+@njit_noref
+def record_between_steps(rec_t, ri, yv, cp, pn, active, hold, u_hold, u, w, lw, Y, U):
+    """Record ri from a step's dense output ``yv``: its input (the law alone) and the store.
+    Returns (status, next record index)."""
+    st = input_at(rec_t[ri], yv, cp, pn, active, hold, u_hold, u, w, lw)
+    return st, store_record(Y, U, ri, yv, u)
+
+
+@njit_noref
+def step_end(t, t1, tiny, y, f, u_end, rec_t, ri, Y, U, control_period, sample_origin, nsample,
+             pp, cp, pn, active, hold, u_hold, w, lw, tau, qdd, counters):
+    """After an accepted step that ends at t with derivative ``f`` and input ``u_end``: a new
+    zero-order-hold sample if t is the next sample instant (the derivative and the input at t
+    then change), and the record at t if one falls there (the segment's own end is recorded by
+    the next one). Returns (status, next record index, next sample index, resampled)."""
+    resampled = False
+    if control_period > 0.0 and abs(t - (sample_origin + nsample * control_period)) <= tiny and t1 - t > tiny:
+        nsample += 1
+        resampled = True
+        if active and not sample_law(t, y, cp, pn, u_hold, w, lw):
+            return ST_LAW_SINGULAR, ri, nsample, resampled
+        st = rhs_ws(t, y, pp, cp, pn, active, hold, u_hold, f, u_end, w, lw, tau, qdd)
+        counters[0] += 1
+        if st != ST_OK:
+            return st, ri, nsample, resampled
+    if ri < rec_t.shape[0] and abs(rec_t[ri] - t) <= tiny and t1 - t > tiny:
+        ri = store_record(Y, U, ri, y, u_end)
+    return ST_OK, ri, nsample, resampled
+
+
+@njit_noref(inline="always")
+def initial_step(hmax, t0, t1):
+    """The first step of a segment [s]: 0.1 ms, or less when dt or the segment is shorter."""
+    return min(hmax, 1e-4, t1 - t0)
 
 
 def _tableaus():
@@ -220,17 +282,18 @@ def _stage_state(y, K, A, s, h, out):
         out[i] = y[i] + h * acc
 
 
-@njit(cache=True)
-def rk_segment(pp, cp, pn, active, control_period, y0, t0, t1, rec_t, Y, U, rec_i0,
+@njit(cache=True, nogil=True)
+def rk_segment(pp, cp, pn, active, control_period, sample_origin, fresh, u_hold, y0, t0, t1, rec_t, Y, U, rec_i0,
                rtol, atol, hmax, max_steps, bound, counters, A, B, C, E5, E3, expo, beta, stiff_limit,
                dense, AX, CX, D):
     """Integrate the closed loop over [t0, t1] with an explicit embedded Runge-Kutta pair and
     store the state and input at every record time in ``rec_t`` (from index ``rec_i0``) in [t0, t1).
 
-    Error control on q and q' (rms norm, scale atol + rtol |y|; for the 8(5,3) pair the
-    combined 5th/3rd-order estimate of Hairer's DOP853); the audit quadratures follow.
-    ``control_period`` > 0 holds the input (zero-order hold) between samples t0 + k Tc; sample
-    instants are exact breakpoints, and so are record instants unless ``dense``: DOP853's
+    Error control on q, q' and the controller states (rms norm, scale atol + rtol |y|; for the
+    8(5,3) pair the combined 5th/3rd-order estimate of Hairer's DOP853); the audit quadratures
+    follow. ``control_period`` > 0 holds the input (zero-order hold, in ``u_hold``) between
+    samples ``sample_origin`` + k Tc, the first taken at t0 when ``fresh`` (see
+    :func:`hold_start`); sample instants are exact breakpoints, and so are record instants unless ``dense``: DOP853's
     7th-order interpolant then gives the recorded states (at 3 extra evaluations per step
     that holds record instants and one per record for its input), except that a step whose
     last 20%, or the next 10% beyond it, holds a record instant ends there instead (the
@@ -244,6 +307,7 @@ def rk_segment(pp, cp, pn, active, control_period, y0, t0, t1, rec_t, Y, U, rec_
     quotient of the Jacobian, which for the high-gain loops is far from normal: ||J|| ~ 9e4 1/s
     against eigenvalues below 160 1/s for the reference-shift NMPC, whose steps near 0.02 s
     then read as stiff).
+    ``max_steps``: the most step attempts (accepted and rejected) of this call.
     counters: [rhs evaluations, accepted steps, rejected steps] (accumulated).
     Returns (status, t reached, y, next record index).
     """
@@ -256,13 +320,11 @@ def rk_segment(pp, cp, pn, active, control_period, y0, t0, t1, rec_t, Y, U, rec_
     hold = control_period > 0.0
     u = np.zeros(5)
     u_end = np.zeros(5)
-    u_hold = np.zeros(5)
-    nsample = 1
     w = k.workspace((n - 5) // 2)
     lw = law_workspace(n)
-    if hold and active:
-        if not sample_law(t, y, cp, pn, u_hold, w, lw):
-            return ST_LAW_SINGULAR, t, y, rec_i0
+    ok, nsample = hold_start(t, y, cp, pn, active, control_period, sample_origin, fresh, u_hold, w, lw)
+    if not ok:
+        return ST_LAW_SINGULAR, t, y, rec_i0
     tau_ws = np.zeros(n)
     qdd_ws = np.empty(n)
     K = np.empty((max(ns_ + 1, AX.shape[0]), ny))
@@ -277,7 +339,7 @@ def rk_segment(pp, cp, pn, active, control_period, y0, t0, t1, rec_t, Y, U, rec_
     if st != ST_OK:
         return st, t, y, rec_i0
     nrec = rec_t.shape[0]
-    h = min(hmax, 1e-4, t1 - t0)
+    h = initial_step(hmax, t0, t1)
     iasti = 0
     nonsti = 0
     facold = 1e-4
@@ -299,7 +361,7 @@ def rk_segment(pp, cp, pn, active, control_period, y0, t0, t1, rec_t, Y, U, rec_
                 if dense and h < d:
                     h = d
         if hold:
-            ts = t0 + nsample * control_period
+            ts = sample_origin + nsample * control_period
             if ts < target:
                 target = ts
         land = False
@@ -317,7 +379,8 @@ def rk_segment(pp, cp, pn, active, control_period, y0, t0, t1, rec_t, Y, U, rec_
         st = ST_OK
         for s in range(1, ns_):
             _stage_state(y, K, A, s, h, yt)
-            st |= rhs_ws(t + C[s] * h, yt, pp, cp, pn, active, hold, u_hold, K[s], u, w, lw, tau_ws, qdd_ws)
+            st = first_failure(st, rhs_ws(t + C[s] * h, yt, pp, cp, pn, active, hold, u_hold, K[s], u, w, lw,
+                                          tau_ws, qdd_ws))
             if s == ns_ - 1:
                 for i in range(ny):
                     ylast[i] = yt[i]
@@ -326,7 +389,7 @@ def rk_segment(pp, cp, pn, active, control_period, y0, t0, t1, rec_t, Y, U, rec_
             for j in range(ns_):
                 acc += B[j] * K[j, i]
             ynew[i] = y[i] + h * acc
-        st |= rhs_ws(t + h, ynew, pp, cp, pn, active, hold, u_hold, K[ns_], u, w, lw, tau_ws, qdd_ws)
+        st = first_failure(st, rhs_ws(t + h, ynew, pp, cp, pn, active, hold, u_hold, K[ns_], u, w, lw, tau_ws, qdd_ws))
         counters[0] += ns_
         for i in range(5):
             u_end[i] = u[i]  # the input at the step's end (the first stage of the next step)
@@ -376,7 +439,8 @@ def rk_segment(pp, cp, pn, active, control_period, y0, t0, t1, rec_t, Y, U, rec_
                 # extra stages and the interpolant of the accepted step (scipy's DOP853 layout)
                 for s in range(ns_ + 1, AX.shape[0]):
                     _stage_state(y, K, AX, s, h, yt)
-                    st |= rhs_ws(t + CX[s] * h, yt, pp, cp, pn, active, hold, u_hold, K[s], u, w, lw, tau_ws, qdd_ws)
+                    st = first_failure(st, rhs_ws(t + CX[s] * h, yt, pp, cp, pn, active, hold, u_hold, K[s], u, w,
+                                                  lw, tau_ws, qdd_ws))
                     counters[0] += 1
                 for i in range(ny):
                     dyi = ynew[i] - y[i]
@@ -396,10 +460,8 @@ def rk_segment(pp, cp, pn, active, control_period, y0, t0, t1, rec_t, Y, U, rec_
                             v += F[F.shape[0] - 1 - m, i]
                             v *= x if m % 2 == 0 else 1.0 - x
                         yi[i] = v + y[i]
-                    st |= input_at(rec_t[ri], yi, cp, pn, active, hold, u_hold, u, w, lw)
-                    Y[ri, :] = yi
-                    U[ri, :] = u
-                    ri += 1
+                    sr, ri = record_between_steps(rec_t, ri, yi, cp, pn, active, hold, u_hold, u, w, lw, Y, U)
+                    st = first_failure(st, sr)
                 if st != ST_OK:
                     return st, t, y, ri
             t = t_new
@@ -416,29 +478,12 @@ def rk_segment(pp, cp, pn, active, control_period, y0, t0, t1, rec_t, Y, U, rec_
             if rejected:  # no increase right after a rejection (Hairer's DOP853)
                 hn = min(hn, h)
             rejected = False
-            at_record = ri < nrec and abs(rec_t[ri] - t) <= tiny and t1 - t > tiny
-            if land or at_record:
-                resample = False
-                if hold and abs(t - (t0 + nsample * control_period)) <= tiny:
-                    nsample += 1
-                    if active and not sample_law(t, y, cp, pn, u_hold, w, lw):
-                        return ST_LAW_SINGULAR, t, y, ri
-                    resample = True
-                if at_record:
-                    if resample:  # a new input sample: derivative and input change here
-                        st = rhs_ws(t, y, pp, cp, pn, active, hold, u_hold, fk, u_end, w, lw, tau_ws, qdd_ws)
-                        counters[0] += 1
-                    Y[ri, :] = y
-                    U[ri, :] = u_end
-                    ri += 1
-                elif resample:
-                    st = rhs_ws(t, y, pp, cp, pn, active, hold, u_hold, fk, u, w, lw, tau_ws, qdd_ws)
-                    counters[0] += 1
-                if st != ST_OK:
-                    return st, t, y, ri
-                # keep the step the error estimate allowed before the breakpoint cut it
-                if land and err < 1.0:
-                    hn = max(hn, h_prop)
+            st, ri, nsample, _ = step_end(t, t1, tiny, y, fk, u_end, rec_t, ri, Y, U, control_period, sample_origin,
+                                          nsample, pp, cp, pn, active, hold, u_hold, w, lw, tau_ws, qdd_ws, counters)
+            if st != ST_OK:
+                return st, t, y, ri
+            if land and err < 1.0:  # keep the step the error estimate allowed before the breakpoint cut it
+                hn = max(hn, h_prop)
             h = min(hn, hmax)
         else:
             counters[2] += 1
@@ -447,7 +492,7 @@ def rk_segment(pp, cp, pn, active, control_period, y0, t0, t1, rec_t, Y, U, rec_
     return ST_OK, t1, y, ri
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def rhs_vector(t, y, pp, cp, pn, active, hold, u_hold):
     """(dy/dt as a new array, the input, the status), for callers in Python (the record at the
     final instant; scipy's integrators in the tests)."""
@@ -477,7 +522,7 @@ def fd_jacobian(t, y, f0, pp, cp, pn, active, hold, u_hold, J, yy, dp, u, w, lw,
     return ny - NAUX
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def rhs_jacobian(t, y, pp, cp, pn, active, hold, u_hold, central=False):
     """Finite-difference Jacobian of the closed-loop right-hand side, for analyses from Python:
     forward differences (:func:`fd_jacobian`, what the implicit method uses) or ``central``

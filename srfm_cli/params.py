@@ -12,7 +12,7 @@ from dataclasses import dataclass, field, replace
 
 from .errors import ParameterError
 
-METHODS = ("dop853", "dopri5", "radau")
+METHODS = ("auto", "dop853", "dopri5", "radau")
 _MASS_FIELDS = ("mb", "mL1", "mL2", "mH", "mE")
 _INERTIA_FIELDS = ("Ib", "IH", "IE")
 _POSITIVE_FIELDS = (*_MASS_FIELDS, *_INERTIA_FIELDS, "Lb", "L1", "L2", "EI1", "EI2")
@@ -162,9 +162,12 @@ class ScenarioParams:
     goal_base : tuple or None  End of the base path [m] (None: hold the initial position)
     goal_theta0_deg : float or None  End of the attitude path [deg] (None: hold)
     move : tuple  Start and end time of the quintic [s]
-    method : str  "dop853" (explicit 8th order, compiled), "dopri5" (explicit 5th order) or
-        "radau" (implicit, for stiff loops)
-    max_steps : int  Step budget of the explicit method per segment
+    method : str  "auto" (DOP853 until its stiffness detection fires, then Radau to the end of
+        the integration segment), "dop853" (explicit 8th order, compiled), "dopri5" (explicit
+        5th order) or "radau" (implicit, for stiff loops); an explicit method chosen as such
+        stops a stiff run with status "stiff"
+    max_steps : int  Step budget: the most step attempts (accepted and rejected) of one method
+        over one integration segment (the segments: before the impact, the blackout, after it)
     divergence_bound : float  A run whose |q| or |q'| exceeds this is diverged
     tail : float  Length of the final window of the ``_tail_`` metrics [s]
     """
@@ -182,7 +185,7 @@ class ScenarioParams:
     goal_base: tuple[float, float] | None = None
     goal_theta0_deg: float | None = None
     move: tuple[float, float] = (0.0, 10.0)
-    method: str = "dop853"
+    method: str = "auto"
     max_steps: int = 2_000_000
     divergence_bound: float = 1.0e3
     tail: float = 5.0

@@ -30,10 +30,12 @@ from .integrator import (
     _bad,
     coordinates,
     fd_jacobian,
-    input_at,
+    hold_start,
+    initial_step,
+    record_between_steps,
     rhs_ws,
-    sample_law,
     segment_start,
+    step_end,
 )
 from .model import kernel as k
 from .model.jit import njit_noref
@@ -153,12 +155,13 @@ def _predict_factor(h, h_old, err, err_old):
     return min(1.0, multiplier) * err ** -0.25
 
 
-@njit(cache=True)
-def radau_segment(pp, cp, pn, active, control_period, y0, t0, t1, rec_t, Y, U, rec_i0,
+@njit(cache=True, nogil=True)
+def radau_segment(pp, cp, pn, active, control_period, sample_origin, fresh, u_hold, y0, t0, t1, rec_t, Y, U, rec_i0,
                   rtol, atol, hmax, max_steps, bound, counters):
     """Integrate the closed loop over [t0, t1] with Radau IIA; same contract as
     :func:`srfm_cli.integrator.rk_segment` (zero-order-hold sample instants are breakpoints,
-    records come from the dense output). Returns (status, t reached, y, next record index)."""
+    records come from the dense output, ``max_steps`` bounds the step attempts, accepted and
+    rejected). Returns (status, t reached, y, next record index)."""
     ny = y0.shape[0]
     n = coordinates(pp)
     nerr = ny - NAUX
@@ -169,13 +172,11 @@ def radau_segment(pp, cp, pn, active, control_period, y0, t0, t1, rec_t, Y, U, r
     qdd = np.empty(n)
     u = np.zeros(5)
     u_end = np.zeros(5)
-    u_hold = np.zeros(5)
     y = y0.copy()
     t = t0
-    nsample = 1
-    if hold and active:
-        if not sample_law(t, y, cp, pn, u_hold, w, lw):
-            return ST_LAW_SINGULAR, t, y, rec_i0
+    ok, nsample = hold_start(t, y, cp, pn, active, control_period, sample_origin, fresh, u_hold, w, lw)
+    if not ok:
+        return ST_LAW_SINGULAR, t, y, rec_i0
     f = np.empty(ny)
     st, ri = segment_start(t, y, pp, cp, pn, active, hold, u_hold, f, u_end, w, lw, tau, qdd,
                            rec_t, Y, U, rec_i0, counters)
@@ -208,7 +209,7 @@ def radau_segment(pp, cp, pn, active, control_period, y0, t0, t1, rec_t, Y, U, r
     lu_ok = False
     lu_h = 0.0
     newton_tol = max(10.0 * 2.220446049250313e-16 / rtol, min(0.03, rtol**0.5))
-    h = min(hmax, 1e-4, t1 - t0)
+    h = initial_step(hmax, t0, t1)
     h_old = -1.0
     err_old = -1.0
     have_sol = False
@@ -219,7 +220,7 @@ def radau_segment(pp, cp, pn, active, control_period, y0, t0, t1, rec_t, Y, U, r
     while t1 - t > tiny:
         target = t1
         if hold:
-            ts = t0 + nsample * control_period
+            ts = sample_origin + nsample * control_period
             if ts < target:
                 target = ts
         if h > hmax:
@@ -237,6 +238,9 @@ def radau_segment(pp, cp, pn, active, control_period, y0, t0, t1, rec_t, Y, U, r
         while not accepted:
             if h < 1e-14 * max(1.0, abs(t)):
                 return ST_UNDERFLOW, t, y, ri
+            steps += 1
+            if steps > max_steps:
+                return ST_BUDGET, t, y, ri
             t_new = t + h
             if t_new >= target - tiny:
                 t_new = target
@@ -317,11 +321,9 @@ def radau_segment(pp, cp, pn, active, control_period, y0, t0, t1, rec_t, Y, U, r
             x = (rec_t[ri] - t) / hh
             for c in range(ny):
                 yt[c] = y[c] + x * (Q[c, 0] + x * (Q[c, 1] + x * Q[c, 2]))
-            if input_at(rec_t[ri], yt, cp, pn, active, hold, u_hold, u, w, lw) != ST_OK:
-                return ST_LAW_SINGULAR, t, y, ri
-            Y[ri, :] = yt
-            U[ri, :] = u
-            ri += 1
+            sr, ri = record_between_steps(rec_t, ri, yt, cp, pn, active, hold, u_hold, u, w, lw, Y, U)
+            if sr != ST_OK:
+                return sr, t, y, ri
         h_old = hh
         err_old = err_norm
         h = hh * factor
@@ -335,9 +337,6 @@ def radau_segment(pp, cp, pn, active, control_period, y0, t0, t1, rec_t, Y, U, r
             y[c] = ynew[c]
             f[c] = fnew[c]
         counters[1] += 1
-        steps += 1
-        if steps > max_steps:
-            return ST_BUDGET, t, y, ri
         if _bad(y, bound):
             return ST_DIVERGED, t, y, ri
         if recompute_jac:
@@ -345,18 +344,11 @@ def radau_segment(pp, cp, pn, active, control_period, y0, t0, t1, rec_t, Y, U, r
             current_jac = True
         else:
             current_jac = False
-        if hold and abs(t - (t0 + nsample * control_period)) <= tiny and t1 - t > tiny:
-            # a new input sample: the right-hand side jumps, the old dense output no longer predicts
-            nsample += 1
-            if active and not sample_law(t, y, cp, pn, u_hold, w, lw):
-                return ST_LAW_SINGULAR, t, y, ri
-            st = rhs_ws(t, y, pp, cp, pn, active, hold, u_hold, f, u_end, w, lw, tau, qdd)
-            counters[0] += 1
-            if st != ST_OK:
-                return st, t, y, ri
+        st, ri, nsample, resampled = step_end(t, t1, tiny, y, f, u_end, rec_t, ri, Y, U, control_period,
+                                              sample_origin, nsample, pp, cp, pn, active, hold, u_hold, w, lw,
+                                              tau, qdd, counters)
+        if st != ST_OK:
+            return st, t, y, ri
+        if resampled:  # the right-hand side jumped: the old dense output no longer predicts
             have_sol = False
-        if ri < nrec and abs(rec_t[ri] - t) <= tiny and t1 - t > tiny:
-            Y[ri, :] = y
-            U[ri, :] = u_end
-            ri += 1
     return ST_OK, t1, y, ri

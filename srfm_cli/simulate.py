@@ -8,6 +8,7 @@ it never raises for a run that fails or diverges, so a study of hundreds of runs
 from __future__ import annotations
 
 import math
+import os
 import time
 import traceback
 from dataclasses import dataclass, field
@@ -46,8 +47,10 @@ class RunConfig:
 
 @dataclass
 class RunResult:
-    """status: "ok", "diverged" (the state or the law broke down), "stiff" (explicit step
-    collapsed: use the radau method), or "failed" (set-up error or step budget)."""
+    """status: "ok", "diverged" (the state or the law broke down), "stiff" (the explicit step
+    collapsed under an explicit method the study chose: use "auto" or "radau"), "failed"
+    (set-up error or step budget) or "error" (an unexpected exception: a defect of srfm, with
+    its ``traceback``)."""
 
     status: str
     reason: str
@@ -55,6 +58,7 @@ class RunResult:
     metrics: dict
     stats: dict
     warning: str = ""  # what the controller's design found, e.g. an uncontrollable beam mode
+    traceback: str = ""  # status "error": where the unexpected exception came from
 
     @property
     def ok(self) -> bool:
@@ -97,7 +101,7 @@ def _status_of(code: int) -> str:
     return "diverged"
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _derive(pp_pre, pp_post, t_switch, traj, t, Y):
     """Per sample, the columns: actual end-effector (xe, ye), slow (rigid) end-effector, desired
     task state [5], tip deflections u1, u2, energy, momentum (Px, Py, Lz)."""
@@ -179,15 +183,29 @@ def _columns(t, Y, U, derived, modes) -> dict[str, np.ndarray]:
     return cols
 
 
+RAISE_ENV = "SRFM_RAISE_ERRORS"
+
+
 def simulate(config: RunConfig) -> RunResult:
-    """Run one closed-loop simulation; failures come back as a status, never as an exception."""
+    """Run one closed-loop simulation; failures come back as a status, never as an exception.
+
+    An :class:`~srfm_cli.errors.SrfmError` (a set-up the run cannot have, e.g. an unreachable
+    goal) gives status ``failed``; any other exception is a defect of srfm, not of the run, and
+    gives status ``error`` with its traceback in ``RunResult.traceback`` (a study goes on). With
+    the environment variable ``SRFM_RAISE_ERRORS=1`` such an exception propagates instead (the
+    tests run that way)."""
     wall0 = time.perf_counter()
     try:
         return _simulate(config, wall0)
     except SrfmError as exc:
         return _failed(str(exc), wall0)
-    except Exception as exc:  # noqa: BLE001 - a study must survive any single run
-        return _failed(f"{type(exc).__name__}: {exc} ({traceback.format_exc(limit=1).splitlines()[-1]})", wall0)
+    except Exception as exc:
+        if os.environ.get(RAISE_ENV, "") not in ("", "0"):
+            raise
+        result = _failed(f"{type(exc).__name__}: {exc}", wall0)
+        result.status = "error"
+        result.traceback = traceback.format_exc()
+        return result
 
 
 def _failed(reason: str, wall0: float) -> RunResult:
@@ -237,6 +255,9 @@ def _simulate(config: RunConfig, wall0: float) -> RunResult:
 
     y = np.r_[q0, qd0, np.zeros(nz), np.zeros(ig.NAUX)]
     counters = np.zeros(3, dtype=np.int64)
+    u_hold = np.zeros(5)  # the zero-order hold's current sample
+    steps_by_method = [0, 0]  # accepted steps under the explicit and the implicit method
+    switch_t = math.nan  # method "auto": when the explicit method found the loop stiff
     starts = []  # (t, y, plant) at the start of every segment, for the audit
     status, reason, ri = ig.ST_OK, "", 0
     jump = {}
@@ -263,16 +284,26 @@ def _simulate(config: RunConfig, wall0: float) -> RunResult:
         else:
             cp = np.zeros(controller_size(2 * nominal_pre.modes))
             pn = nominal_pre.p
+        limits = (sc.rtol, sc.atol, sc.dt, sc.max_steps, sc.divergence_bound, counters)
+        hold = (ctrl.control_period, seg.t0)
+        before = int(counters[1])
         if sc.method == "radau":
-            code, t_reached, y, ri = radau_segment(
-                seg.plant.p, cp, pn, active, ctrl.control_period, y, seg.t0, seg.t1, rec_t, Y, U, ri,
-                sc.rtol, sc.atol, sc.dt, sc.max_steps, sc.divergence_bound, counters,
-            )
+            code, t_reached, y, ri = radau_segment(seg.plant.p, cp, pn, active, *hold, True, u_hold, y, seg.t0, seg.t1,
+                                                   rec_t, Y, U, ri, *limits)
+            steps_by_method[1] += int(counters[1]) - before
         else:
-            code, t_reached, y, ri = ig.rk_segment(
-                seg.plant.p, cp, pn, active, ctrl.control_period, y, seg.t0, seg.t1, rec_t, Y, U, ri,
-                sc.rtol, sc.atol, sc.dt, sc.max_steps, sc.divergence_bound, counters, *ig.TABLEAUS[sc.method],
-            )
+            tableau = ig.TABLEAUS["dop853" if sc.method == "auto" else sc.method]
+            code, t_reached, y, ri = ig.rk_segment(seg.plant.p, cp, pn, active, *hold, True, u_hold, y, seg.t0,
+                                                   seg.t1, rec_t, Y, U, ri, *limits, *tableau)
+            steps_by_method[0] += int(counters[1]) - before
+            if code == ig.ST_STIFF and sc.method == "auto":
+                # stiff from here on: Radau from the last accepted step to the segment's end
+                if math.isnan(switch_t):
+                    switch_t = t_reached
+                before = int(counters[1])
+                code, t_reached, y, ri = radau_segment(seg.plant.p, cp, pn, active, *hold, False, u_hold, y,
+                                                       t_reached, seg.t1, rec_t, Y, U, ri, *limits)
+                steps_by_method[1] += int(counters[1]) - before
         if code != ig.ST_OK:
             status, reason = code, f"t = {t_reached:.4f} s: {ig.STATUS_TEXT[code]}"
             break
@@ -297,6 +328,9 @@ def _simulate(config: RunConfig, wall0: float) -> RunResult:
         "rhs_evaluations": int(counters[0]),
         "steps": int(counters[1]),
         "rejected_steps": int(counters[2]),
+        "steps_explicit": steps_by_method[0],
+        "steps_implicit": steps_by_method[1],
+        "method_switch_t": switch_t,
         "t_reached": float(t_reached if status != ig.ST_OK else sc.t_end),
     }
     return RunResult(_status_of(status), reason, ts, metrics, stats, "; ".join(notes))

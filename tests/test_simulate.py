@@ -103,9 +103,11 @@ def test_tighter_tolerances_change_max_errors_below_one_percent(paper_runs):
 
 
 def test_stiff_loop_stops_quickly_with_advice():
-    r = run("nmpc_lqr", fast="paper")  # coupled NMPC + the paper's LQR: closed-loop poles near -2.6e4 1/s
+    # coupled NMPC + the paper's LQR: closed-loop poles near -2.6e4 1/s; the explicit method
+    # chosen as such stops the run and says what to do
+    r = run("nmpc_lqr", scenario=ScenarioParams(method="dop853"), fast="paper")
     assert r.status == "stiff"
-    assert 'scenario.method = "radau"' in r.reason
+    assert 'scenario.method = "auto"' in r.reason and '"radau"' in r.reason
     assert r.stats["t_reached"] < 1.0 and r.stats["rhs_evaluations"] < 10_000
 
 

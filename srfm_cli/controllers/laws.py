@@ -37,7 +37,7 @@ def _matvec(A, x, out):
         out[i] = s
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def law_workspace(n):
     """Work arrays of the control laws, allocated once per integration segment and grouped by
     shape (see :func:`srfm_cli.model.taskspace.slow_workspace`): the slow model's six first, then
@@ -207,7 +207,7 @@ def shift_rate(cp, q, qd, z, dz):
         dz[r] = z[5 + r]
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def control_law(cp, p_nom, t, q, qd, z, u):
     """Composite input u [5] on the nominal model ``p_nom`` with controller states ``z`` (empty
     without a reference-shift fast part), saturated, with freshly allocated work arrays.

@@ -15,12 +15,15 @@ def njit_noref(fn=None, **options):
     and the dynamics pass down, that was ~0.5 us per call level, more than the arithmetic.
     Such functions may still be called from ordinary compiled code and from Python.
 
+    Compiled code releases the GIL (``nogil``): a study's runs integrate on threads of one
+    process in parallel.
+
     Floating-point semantics stay strict (no fastmath): reassociation made results depend on
     how the compiler inlined a function, so a run differed in its last bits (and its step
     count) between a process that compiled the code and one that loaded it from the cache;
     it bought at most 5% here.
     """
-    options = {"cache": True, "_nrt": False, **options}
+    options = {"cache": True, "nogil": True, "_nrt": False, **options}
     if fn is None:
         return lambda f: njit(**options)(f)
     return njit(**options)(fn)

@@ -308,7 +308,7 @@ def _gram(H, c, At, b, R, R1, nb, N):
             H[i, j] = H[j, i]
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def workspace(N):
     """Work arrays of the dynamics, allocated once per integration segment (at this size
     allocating them costs more than half the arithmetic, see benchmarks/bench_dynamics.py),
@@ -391,7 +391,7 @@ def mass_bias_ws(p, q, qd, H, c, w):
     H[2, 2] += p[P_IB]
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def mass_bias(p, q, qd, H, c):
     """Fill H(q) [n x n] and c(q, q') [n] (velocity-product forces), eq 19 without K q."""
     mass_bias_ws(p, q, qd, H, c, workspace(int(p[P_N])))
@@ -452,7 +452,7 @@ def accel_ws(p, q, qd, tau, qdd, w):
     return cholesky_solve(H, rhs, qdd)
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def accel(p, q, qd, tau, qdd):
     """:func:`accel_ws` with freshly allocated work arrays."""
     return accel_ws(p, q, qd, tau, qdd, workspace(int(p[P_N])))
@@ -481,13 +481,13 @@ def task_jacobian_ws(p, q, qd, J, kappa, w):
     return rE[0], rE[1]
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def task_jacobian(p, q, qd, J, kappa):
     """:func:`task_jacobian_ws` with freshly allocated work arrays."""
     return task_jacobian_ws(p, q, qd, J, kappa, workspace(int(p[P_N])))
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def payload_jacobian(p, q, JE3):
     """[end-effector velocity; payload rate] = JE3 q' [3 x n] (DESIGN 3)."""
     N = int(p[P_N])
@@ -557,13 +557,13 @@ def energy_momentum_ws(p, q, qd, w):
     return T, V, Px, Py, Lz
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def energy_momentum(p, q, qd):
     """:func:`energy_momentum_ws` with freshly allocated work arrays."""
     return energy_momentum_ws(p, q, qd, workspace(int(p[P_N])))
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def body_coefficients(p, q, R1, R2):
     """Basis coefficients R_k of both beams (positions of every beam point, eq 4 and 6)."""
     N = int(p[P_N])

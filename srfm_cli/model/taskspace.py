@@ -119,7 +119,7 @@ def rigid_dynamics_ws(p, q, qd, H, c, w, qr, qdr):
     k.mass_bias_ws(p, qr, qdr, H, c, w)
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def rigid_dynamics(p, q, qd, H, c):
     """H, c of the rigid robot: the full model at q_F = 0, q_F' = 0."""
     n = q.shape[0]
@@ -261,7 +261,7 @@ def slow_factor_solve(sw, b, x):
     effective_solve(sw[4], sw[5], sw[2][4], b, x)
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def slow_workspace(n):
     """Work arrays of :func:`slow_task_model`, allocated once per integration segment (at this
     size allocation costs as much as the arithmetic), grouped by shape into six arrays: numba
@@ -309,7 +309,7 @@ def slow_task_model(p, q, qd, coupled, H, c, f, have_full, w, sw, inverse):
     return task_space_form(Heff, ceff, JR, kap, M, Minv, Cp, S, MCp, inverse) and ok
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _slow_model(p, q, qd, coupled):
     n = q.shape[0]
     w = k.workspace((n - 5) // 2)
@@ -321,13 +321,13 @@ def _slow_model(p, q, qd, coupled):
     return ok, M.copy(), Minv.copy(), Cp.copy(), ps.copy(), psd.copy()
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def rigid_slow_model(p, q, qd):
     """(ok, M, M^-1, C p_s', p_s_bar, p_s_bar') of eq 50 as written (q_F = 0)."""
     return _slow_model(p, q, qd, False)
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def coupled_slow_model(p, q, qd):
     """(ok, M, M^-1, C p_s', p_s_bar, p_s_bar') of the full model at the current q_F, q_F'."""
     return _slow_model(p, q, qd, True)
@@ -356,7 +356,7 @@ def quasi_steady_from_rigid(p, Hr, cr, tau_R, out, A, b):
     return True
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def quasi_steady_deflection(p, q, qd, tau_R):
     """q_F_bar of eq 49 for the slow input tau_R, at the rigid state of (q, q')."""
     n = q.shape[0]
