@@ -66,6 +66,7 @@ def simulate(
         cfg = RunConfig(controller=ctrl, delta=delta, scenario=ScenarioParams(t_end=t_end, method=method))
     except SrfmError as exc:
         _fail(exc)
+    _ensure_compiled()
     result = run_one(cfg)
     variant = "" if controller == "none" else (
         f" (slow model {slow_model}, fast part {fast if lqr else 'off'})")
@@ -114,6 +115,7 @@ def poles(
     from .analysis import closed_loop_poles
 
     study = _load(study_file)
+    _ensure_compiled()
     deltas = sorted({r.delta for r in study.runs}, key=abs)
     d = deltas[0] if delta is None else delta
     cells = {}
@@ -166,7 +168,9 @@ def run(
     study_file: Annotated[Path, typer.Argument(help="The study's TOML file.", show_default=False)],
     results: ResultsOpt = None,
     jobs: Annotated[int, typer.Option("--jobs", "-j", help="Parallel workers; 0: every core.")] = 0,
-    backend: Annotated[str, typer.Option(help="loky (this machine) or dask (a cluster, with --scheduler).")] = "loky",
+    backend: Annotated[str, typer.Option(help=(
+        "threads (this process, the default), loky (worker processes) or dask (a cluster, with --scheduler)."
+    ))] = "threads",
     scheduler: Annotated[str | None, typer.Option(help="Dask scheduler address for --backend dask.")] = None,
     force: Annotated[bool, typer.Option("--force", help="Recompute runs already in the store.")] = False,
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress bar.")] = False,
@@ -176,27 +180,42 @@ def run(
     Runs already in the store (same run id) are skipped; a study killed halfway completes on
     the next call. Example: srfm run studies/uncertainty.toml --jobs 2
     """
-    from .runner import run_study
+    from .runner import check_engine, run_study
     from .store import results_root
 
     study = _load(study_file)
-    if backend not in ("loky", "dask"):
-        _fail(f"--backend: expected loky or dask, got {backend!r}")
     if jobs < 0:
         _fail(f"--jobs: expected 0 (every core) or a positive number, got {jobs}")
     try:
+        check_engine(backend, scheduler)
+        _ensure_compiled()
         report = run_study(study, results_root(results), jobs=jobs, backend=backend, scheduler=scheduler,
                            force=force, progress=not quiet)
     except SrfmError as exc:
         _fail(exc)
+    except KeyboardInterrupt:
+        typer.echo("srfm: interrupted; the runs that finished are stored, `srfm run` again completes the rest",
+                   err=True)
+        raise typer.Exit(130) from None
     parts = ", ".join(f"{n} {s}" for s, n in sorted(report.statuses.items()))
     typer.echo(
         f"{study.name}: {report.total} runs ({parts}); computed {report.computed}, "
         f"kept {report.skipped} already stored; {report.wall_s:.1f} s; results in {report.folder}"
     )
+    errors = report.statuses.get("error", 0)
+    if errors:
+        typer.echo(f"srfm: {errors} runs ended with an unexpected error (a defect of srfm; the traceback is stored "
+                   "in the run's row, column traceback): please report it", err=True)
     if not report.all_ok:
         typer.echo("some runs did not finish ok: `srfm report` lists them with their reasons", err=True)
         raise typer.Exit(1)
+
+
+def _ensure_compiled() -> None:
+    """Compile the kernels before the first run on this machine, saying so once."""
+    from .simulate import ensure_compiled
+
+    ensure_compiled(lambda text: typer.echo(f"srfm: {text}", err=True))
 
 
 @app.command()
@@ -226,7 +245,10 @@ def list_(results: ResultsOpt = None):
     from .store import StudyStore, list_studies, results_root
 
     root = results_root(results)
-    folders = list_studies(root)
+    try:
+        folders = list_studies(root)
+    except SrfmError as exc:
+        _fail(exc)
     if not folders:
         typer.echo(f"no studies in {root}")
         return
@@ -268,7 +290,10 @@ def report(
         folders = list(study_dirs)
     else:
         root = results_root(results)
-        folders = list_studies(root)
+        try:
+            folders = list_studies(root)
+        except SrfmError as exc:
+            _fail(exc)
         if not folders:
             _fail(f"no studies in {root} (run `srfm run STUDY.toml` first, or give --results)")
     code = 0

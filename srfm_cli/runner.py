@@ -1,9 +1,16 @@
-"""Fan-out of a study's runs: joblib over local cores (loky) or a Dask cluster, resume from the
-store, failures stored as status rows (DESIGN 9-10).
+"""Fan-out of a study's runs: threads of this process (the default), joblib's loky processes,
+or a Dask cluster; resume from the store; failures stored as status rows.
 
-Runs are short (tens to hundreds of milliseconds), so they travel in batches: a worker pays
-for its start and for loading the compiled code once, then simulates a batch and writes each
-run's files as it finishes it.
+The compiled integration releases the GIL, so a study's runs integrate on threads of one
+process in parallel, with nothing to start or to load per worker. What holds the GIL between
+the compiled segments (the fast part's design, building a run's table, its metrics) is a
+fraction of a run. loky (separate processes) serves what threads cannot, e.g. a law in pure
+Python; Dask sends batches to a cluster. Process workers pay for their start and for loading
+the compiled code once, so their runs travel in batches.
+
+Every argument is checked before the store is touched, and a study folder is locked while a
+``srfm run`` writes it: a second one on the same study is refused with a clear message, so no
+run is ever computed twice at once.
 """
 
 from __future__ import annotations
@@ -11,18 +18,21 @@ from __future__ import annotations
 import json
 import math
 import os
+import threading
 import time
 from collections import Counter
+from collections.abc import Callable, Iterator
+from concurrent.futures import FIRST_COMPLETED, ThreadPoolExecutor, wait
 from dataclasses import dataclass
 from pathlib import Path
-
-from joblib import Parallel, delayed, parallel_config
 
 from . import __version__
 from .errors import StudyError
 from .simulate import simulate
 from .store import StudyStore
 from .study import ResolvedRun, Study
+
+BACKENDS = ("threads", "loky", "dask")
 
 
 @dataclass(frozen=True)
@@ -63,14 +73,15 @@ def summary_row(study: str, run: ResolvedRun, result) -> dict:
     return row
 
 
+def _run_one(store: StudyStore, study: str, run: ResolvedRun) -> tuple[str, str]:
+    result = simulate(run.config)
+    store.write_run(run.run_id, result.timeseries, summary_row(study, run, result))
+    return run.run_id, result.status
+
+
 def _run_batch(folder: str, study: str, runs: list[ResolvedRun]) -> list[tuple[str, str]]:
     store = StudyStore(folder)
-    out = []
-    for run in runs:
-        result = simulate(run.config)
-        store.write_run(run.run_id, result.timeseries, summary_row(study, run, result))
-        out.append((run.run_id, result.status))
-    return out
+    return [_run_one(store, study, run) for run in runs]
 
 
 def _batches(runs: list[ResolvedRun], jobs: int) -> list[list[ResolvedRun]]:
@@ -84,6 +95,7 @@ def _batches(runs: list[ResolvedRun], jobs: int) -> list[list[ResolvedRun]]:
 
 
 def resolve_jobs(jobs: int | None) -> int:
+    """Workers for ``--jobs``: 0 (or None) every core, -k all but k - 1 cores."""
     if jobs is None or jobs == 0:
         return os.cpu_count() or 1
     if jobs < 0:
@@ -91,18 +103,58 @@ def resolve_jobs(jobs: int | None) -> int:
     return jobs
 
 
+def check_engine(backend: str, scheduler: str | None) -> None:
+    """Refuse an engine set-up that cannot run, before anything is written."""
+    if backend not in BACKENDS:
+        raise StudyError(f"--backend: expected one of {', '.join(BACKENDS)}, got {backend!r}")
+    if backend == "dask":
+        try:
+            import dask.distributed  # noqa: F401
+        except ImportError:
+            raise StudyError("--backend dask needs dask.distributed: pip install 'srfm-cli[dask]'") from None
+        if not scheduler:
+            raise StudyError("--backend dask needs --scheduler ADDRESS (e.g. tcp://10.0.0.5:8786)")
+    elif scheduler:
+        raise StudyError(f"--scheduler is for --backend dask only (got --backend {backend})")
+
+
+def _connect(scheduler: str):
+    from dask.distributed import Client
+
+    try:
+        return Client(scheduler, timeout="10s")
+    except (OSError, TimeoutError, ValueError) as exc:
+        raise StudyError(f"--scheduler {scheduler}: cannot connect ({exc})") from None
+
+
 def run_study(
     study: Study,
     root: Path,
     jobs: int | None = None,
-    backend: str = "loky",
+    backend: str = "threads",
     scheduler: str | None = None,
     force: bool = False,
     progress: bool = True,
 ) -> RunReport:
-    """Compute every run of ``study`` that the store does not hold yet (all with ``force``)."""
+    """Compute every run of ``study`` that the store does not hold yet (all with ``force``).
+
+    Raises StudyError for a bad engine set-up and StoreError for an unusable results root or a
+    study folder that another ``srfm run`` holds, before anything is written."""
     t0 = time.perf_counter()
-    store = StudyStore(root / study.name)
+    check_engine(backend, scheduler)
+    n_jobs = resolve_jobs(jobs)
+    client = _connect(scheduler) if backend == "dask" else None
+    try:
+        store = StudyStore(root / study.name)
+        with store.lock():
+            return _run_locked(study, store, n_jobs, backend, force, progress, t0)
+    finally:
+        if client is not None:
+            client.close()
+
+
+def _run_locked(study: Study, store: StudyStore, n_jobs: int, backend: str, force: bool, progress: bool,
+                t0: float) -> RunReport:
     store.prepare(study.text, study.resolved_document())
     ids = [r.run_id for r in study.runs]
     if force:
@@ -110,7 +162,6 @@ def run_study(
     stored = store.stored_ids()
     todo = [r for r in study.runs if r.run_id not in stored]
     skipped = len(study.runs) - len(todo)
-    n_jobs = resolve_jobs(jobs)
     counts: Counter = Counter()
     bar = None
     if progress:
@@ -119,7 +170,7 @@ def run_study(
         bar = tqdm(total=len(study.runs), initial=skipped, unit="run", desc=study.name, dynamic_ncols=True)
     try:
         if todo:
-            for status_list in _execute(store.folder, study.name, todo, n_jobs, backend, scheduler):
+            for status_list in _execute(store, study.name, todo, n_jobs, backend):
                 for _, status in status_list:
                     counts[status] += 1
                 if bar is not None:
@@ -134,30 +185,47 @@ def run_study(
     return RunReport(store.folder, len(ids), len(todo), skipped, dict(statuses), time.perf_counter() - t0)
 
 
-def _execute(folder: Path, name: str, todo: list[ResolvedRun], n_jobs: int, backend: str, scheduler: str | None):
+def _execute(store: StudyStore, name: str, todo: list[ResolvedRun], n_jobs: int,
+             backend: str) -> Iterator[list[tuple[str, str]]]:
+    if backend == "threads" or n_jobs == 1 and backend == "loky":
+        yield from _threads(lambda run: _run_one(store, name, run), todo, n_jobs)
+        return
+    from joblib import Parallel, delayed, parallel_config
+
     batches = _batches(todo, n_jobs)
-    tasks = (delayed(_run_batch)(str(folder), name, b) for b in batches)
+    tasks = (delayed(_run_batch)(str(store.folder), name, b) for b in batches)
     if backend == "loky":
-        if n_jobs == 1:
-            for b in batches:
-                yield _run_batch(str(folder), name, b)
-            return
         yield from Parallel(n_jobs=n_jobs, backend="loky", return_as="generator_unordered")(tasks)
-    elif backend == "dask":
-        try:
-            from dask.distributed import Client
-        except ImportError:
-            raise StudyError("--backend dask needs dask.distributed: pip install 'srfm-cli[dask]'") from None
-        if not scheduler:
-            raise StudyError("--backend dask needs --scheduler ADDRESS (e.g. tcp://10.0.0.5:8786)")
-        try:
-            client = Client(scheduler, timeout="10s")
-        except OSError as exc:
-            raise StudyError(f"--scheduler {scheduler}: cannot connect ({exc})") from None
-        try:
-            with parallel_config(backend="dask"):
-                yield from Parallel(n_jobs=-1, return_as="generator_unordered")(tasks)
-        finally:
-            client.close()
     else:
-        raise StudyError(f"--backend: expected loky or dask, got {backend!r}")
+        with parallel_config(backend="dask"):
+            yield from Parallel(n_jobs=-1, return_as="generator_unordered")(tasks)
+
+
+def _threads(work: Callable[[ResolvedRun], tuple[str, str]], todo: list[ResolvedRun],
+             n_jobs: int) -> Iterator[list[tuple[str, str]]]:
+    """Runs on ``n_jobs`` threads of this process, one run per task, results as they finish.
+
+    On Ctrl-C (or when the consumer stops early) the runs not started are cancelled and the
+    ones under way finish and are stored (each takes a fraction of a second), then the
+    interrupt goes on."""
+    if n_jobs == 1:
+        for run in todo:
+            yield [work(run)]
+        return
+    stop = threading.Event()
+
+    def guarded(run):
+        return None if stop.is_set() else work(run)
+
+    pool = ThreadPoolExecutor(max_workers=n_jobs, thread_name_prefix="srfm-run")
+    try:
+        pending = {pool.submit(guarded, run) for run in todo}
+        while pending:
+            done, pending = wait(pending, timeout=0.25, return_when=FIRST_COMPLETED)
+            for future in done:
+                out = future.result()
+                if out is not None:
+                    yield [out]
+    finally:
+        stop.set()
+        pool.shutdown(wait=True, cancel_futures=True)

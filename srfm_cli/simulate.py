@@ -12,6 +12,7 @@ import os
 import time
 import traceback
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 import pandas as pd
@@ -22,7 +23,7 @@ from .controllers import Controller, Design
 from .controllers import layout as L
 from .controllers.layout import size as controller_size
 from .controllers.nmpc_lqr import NmpcLqr
-from .errors import SrfmError
+from .errors import KinematicsError, SrfmError
 from .metrics import channel_metrics, energy_residual
 from .model import kernel as k
 from .model.impact import object_momentum, post_impact_robot, velocity_jump
@@ -183,7 +184,87 @@ def _columns(t, Y, U, derived, modes) -> dict[str, np.ndarray]:
     return cols
 
 
+def static_problems(robot: RobotParams, scenario: ScenarioParams, impact: ImpactParams) -> list[tuple[str, str]]:
+    """What a run of this set-up could only fail on, found without running it, as (dotted key,
+    message) pairs: an initial or goal end-effector out of the arm's reach or at a straight (or
+    folded) arm, where the task Jacobian is singular and the elbow branch undefined; a desired
+    path (the straight task-space segment of the quintic) that leaves the reach; an impact at or
+    after t_end, or a blackout that lasts to t_end (every metric is taken after it)."""
+    out: list[tuple[str, str]] = []
+    start, goal = np.array(scenario.start_task()), np.array(scenario.goal_task())
+
+    def problem(task) -> str:
+        try:
+            qr = inverse_kinematics(robot, task, elbow=scenario.elbow)
+        except KinematicsError as exc:
+            return str(exc)
+        if abs(np.sin(qr[4])) < 1e-6:
+            return (f"end-effector ({task[3]:.4g}, {task[4]:.4g}) m needs a straight or folded arm (theta2 = "
+                    f"{np.degrees(qr[4]):.3g} deg): the task Jacobian is singular there and the elbow branch "
+                    f"{scenario.elbow!r} undefined")
+        return ""
+
+    for key, task in (("scenario.end_effector", start), ("scenario.goal_end_effector", goal)):
+        text = problem(task)
+        if text:
+            out.append((key, text))
+    if not out:
+        for x in np.linspace(0.0, 1.0, 65)[1:-1]:
+            text = problem(start + x * (goal - start))
+            if text:
+                out.append(("scenario.goal_end_effector",
+                            f"the desired path from the initial to the goal task state leaves the arm's reach "
+                            f"{100 * x:.0f}% of the way: {text}"))
+                break
+    if impact.enabled:
+        if impact.t >= scenario.t_end:
+            out.append(("impact.t", f"expected an impact before scenario.t_end = {scenario.t_end:g} s, "
+                                    f"got {impact.t:g} s (set impact.enabled = false for none)"))
+        elif impact.t + impact.duration >= scenario.t_end:
+            out.append(("impact.duration", f"the blackout lasts to t = {impact.t + impact.duration:g} s, at or after "
+                                           f"scenario.t_end = {scenario.t_end:g} s: nothing after it to measure"))
+    if scenario.record_dt > scenario.t_end:
+        out.append(("scenario.record_dt", f"expected at most scenario.t_end = {scenario.t_end:g} s, "
+                                          f"got {scenario.record_dt:g} s"))
+    return out
+
+
 RAISE_ENV = "SRFM_RAISE_ERRORS"
+
+
+def _compiled_marker() -> Path:
+    from . import _source_digest
+
+    return Path(os.environ["NUMBA_CACHE_DIR"]) / f"srfm-{_source_digest()}.compiled"
+
+
+def warm_up() -> None:
+    """Compile (or load from the cache) every kernel a study uses: short runs under both
+    integrators, with and without the capture, and one linearisation."""
+    from .analysis import closed_loop_poles
+
+    short = dict(t_end=0.04, move=(0.0, 0.04))
+    impact = ImpactParams(t=0.01, duration=0.01)
+    for method in ("dop853", "radau"):
+        simulate(RunConfig(delta=0.1, impact=impact, scenario=ScenarioParams(method=method, **short)))
+    closed_loop_poles(RunConfig())
+
+
+def ensure_compiled(notify=None) -> None:
+    """Make sure the compiled kernels of this version are in the cache; the first time on a
+    machine (minutes) tell ``notify`` first, later calls cost a file check."""
+    marker = _compiled_marker()
+    if marker.exists():
+        return
+    if notify is not None:
+        notify("compiling the numerical kernels for this installation (once; about 3 minutes on a 2-core machine, "
+               "later runs load them in about a second)")
+    warm_up()
+    try:
+        marker.parent.mkdir(parents=True, exist_ok=True)
+        marker.touch()
+    except OSError:
+        pass  # an unwritable cache: numba compiles in memory, the notice comes again next time
 
 
 def simulate(config: RunConfig) -> RunResult:

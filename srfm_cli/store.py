@@ -11,14 +11,18 @@ One folder per study under the results root::
 
 Every file is written to a temporary name in the same folder and renamed into place, so a
 study killed at any instant leaves only complete files (and stray ``*.tmp`` files that are
-removed on the next run).
+removed on the next run). A writer holds ``<study>/.lock`` (an advisory lock, released when its
+process ends, however it ends): a second writer of the same study is refused.
 """
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import os
+import threading
+from datetime import datetime
 from pathlib import Path
 
 import pandas as pd
@@ -30,6 +34,7 @@ from .errors import StoreError
 RUNS_FILE = "runs.parquet"
 TS_DIR = "timeseries"
 SUMMARY_DIR = "runs"
+LOCK_FILE = ".lock"
 
 
 def results_root(option: str | Path | None = None) -> Path:
@@ -44,14 +49,19 @@ def _atomic_write_bytes(path: Path, data: bytes) -> None:
     # included; no fsync (it cost ~20 ms per run here): after a power loss a truncated file
     # is caught by stored_ids(), which parses every summary and opens every time series, and
     # that run is computed again
-    tmp = path.with_name(path.name + f".{os.getpid()}.tmp")
+    tmp = _temporary(path)
     with open(tmp, "wb") as fh:
         fh.write(data)
     os.replace(tmp, path)
 
 
+def _temporary(path: Path) -> Path:
+    """A temporary name beside ``path``, unique per process and thread."""
+    return path.with_name(f"{path.name}.{os.getpid()}-{threading.get_ident()}.tmp")
+
+
 def _atomic_write_table(path: Path, table: pa.Table, dictionary=True) -> None:
-    tmp = path.with_name(path.name + f".{os.getpid()}.tmp")
+    tmp = _temporary(path)
     pq.write_table(table, tmp, compression="zstd", use_dictionary=dictionary)
     os.replace(tmp, path)
 
@@ -83,14 +93,47 @@ class StudyStore:
         return self.folder / SUMMARY_DIR / f"{run_id}.json"
 
     # ------------------------------------------------------------------ writing
+    @contextlib.contextmanager
+    def lock(self):
+        """Hold the study folder for writing (creating it); StoreError if the results root is
+        unusable or another process holds the folder."""
+        import fcntl
+
+        root = self.folder.parent
+        if root.exists() and not root.is_dir():
+            raise StoreError(f"{root}: the results root is a file, not a folder (give --results a folder)")
+        try:
+            self.folder.mkdir(parents=True, exist_ok=True)
+            fh = open(self.folder / LOCK_FILE, "a+")  # noqa: SIM115 - held for the context
+        except OSError as exc:
+            raise StoreError(f"{self.folder}: cannot write the study folder ({exc.strerror or exc})") from None
+        try:
+            try:
+                fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except OSError:
+                fh.seek(0)
+                holder = fh.read().strip() or "another process"
+                raise StoreError(f"{self.folder}: another `srfm run` of this study is writing it ({holder}); "
+                                 "wait for it to finish (its runs will then be kept)") from None
+            fh.seek(0)
+            fh.truncate()
+            fh.write(f"pid {os.getpid()}, since {datetime.now().isoformat(timespec='seconds')}\n")
+            fh.flush()
+            yield self
+        finally:
+            fh.close()  # releases the lock
+
     def prepare(self, study_text: str, resolved: dict) -> None:
         """Create the folder, keep the study file as given and its resolved form; drop stray temp files."""
-        (self.folder / TS_DIR).mkdir(parents=True, exist_ok=True)
-        (self.folder / SUMMARY_DIR).mkdir(parents=True, exist_ok=True)
-        for tmp in self.folder.rglob("*.tmp"):
-            tmp.unlink(missing_ok=True)
-        _atomic_write_bytes(self.folder / "study.toml", study_text.encode())
-        _atomic_write_bytes(self.folder / "resolved.json", json.dumps(_json_safe(resolved), indent=1).encode())
+        try:
+            (self.folder / TS_DIR).mkdir(parents=True, exist_ok=True)
+            (self.folder / SUMMARY_DIR).mkdir(parents=True, exist_ok=True)
+            for tmp in self.folder.rglob("*.tmp"):
+                tmp.unlink(missing_ok=True)
+            _atomic_write_bytes(self.folder / "study.toml", study_text.encode())
+            _atomic_write_bytes(self.folder / "resolved.json", json.dumps(_json_safe(resolved), indent=1).encode())
+        except OSError as exc:
+            raise StoreError(f"{self.folder}: cannot write the study folder ({exc.strerror or exc})") from None
 
     def write_run(self, run_id: str, timeseries: pd.DataFrame | None, summary: dict) -> None:
         """Store one run: its time series first, then its summary row (the completion mark)."""
@@ -187,6 +230,8 @@ class StudyStore:
 
 def list_studies(root: Path) -> list[Path]:
     """Study folders under the results root (those with a run index)."""
+    if root.exists() and not root.is_dir():
+        raise StoreError(f"{root}: the results root is a file, not a folder")
     if not root.is_dir():
         return []
     return sorted(p for p in root.iterdir() if (p / RUNS_FILE).exists())

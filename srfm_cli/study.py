@@ -28,7 +28,7 @@ from . import __version__
 from .controllers import REGISTRY, make_controller
 from .errors import ParameterError, StudyError
 from .params import ImpactParams, RobotParams, ScenarioParams
-from .simulate import RunConfig
+from .simulate import RunConfig, static_problems
 
 NAME_RE = re.compile(r"^[A-Za-z0-9_-]+$")
 TOP_LEVEL = ("study", "robot", "scenario", "impact", "uncertainty", "controllers", "sweep")
@@ -121,6 +121,13 @@ def _describe(v: Any) -> str:
     if isinstance(v, list):
         return f"a list {v!r}" if len(repr(v)) < 60 else "a list"
     return repr(v)
+
+
+def _value_text(v: Any) -> str:
+    """A setting's value as the study file writes it."""
+    if isinstance(v, tuple | list):
+        return "[" + ", ".join(f"{x:g}" if isinstance(x, float) else str(x) for x in v) + "]"
+    return f"{v:g}" if isinstance(v, float) else repr(v)
 
 
 def _convert(ctx: _Ctx, key: str, value: Any, kind: str) -> Any:
@@ -337,6 +344,7 @@ def load_study(path: str | Path) -> Study:
 
     runs = []
     seen = {}
+    checked: set = set()
     for cname, cspec in controllers.items():
         keys = [k for k in sweep if not k.startswith("controllers.") or k.split(".")[1] == cname]
         for combo in itertools.product(*(sweep[k] for k in keys)):
@@ -356,6 +364,15 @@ def load_study(path: str | Path) -> Study:
                 ctrl = make_controller(cspec["kind"], **params)
             except ParameterError as exc:
                 raise ctx.error("", f"controllers.{cname}.{exc}") from None
+            if (rb, sc, im) not in checked:  # what a run could only fail on, refused up front
+                for key, message in static_problems(rb, sc, im):
+                    if key in values:
+                        where = f'sweep."{key}" = {_value_text(values[key])}'
+                    else:
+                        cell = ", ".join(f"{k} = {_value_text(v)}" for k, v in values.items())
+                        where = f"{key} (sweep cell: {cell})" if cell else key
+                    raise ctx.error(where, message)
+                checked.add((rb, sc, im))
             for delta in deltas:
                 config = RunConfig(robot=rb, delta=delta, impact=im, scenario=sc, controller=ctrl)
                 resolved = {

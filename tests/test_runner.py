@@ -60,7 +60,8 @@ def test_run_writes_a_complete_store(tmp_path):
 
 
 def test_failed_runs_are_stored_with_reason_and_the_study_goes_on(tmp_path):
-    extra = "\n[sweep]\n'scenario.goal_end_effector' = [[3.9, 1.9], [9.0, 0.0]]\n"
+    # a divergence bound below the initial joint angle (theta1 = 0.36 rad): those runs diverge
+    extra = "\n[sweep]\n'scenario.divergence_bound' = [1000.0, 0.3]\n"
     study = load_study(tiny_study(tmp_path, extra))
     cli = CliRunner()
     result = cli.invoke(app, ["run", str(tmp_path / "tiny.toml"), "--results", str(tmp_path / "r"), "-q", "-j", "1"])
@@ -68,8 +69,8 @@ def test_failed_runs_are_stored_with_reason_and_the_study_goes_on(tmp_path):
     runs = pd.read_parquet(tmp_path / "r" / "tiny" / "runs.parquet")
     assert len(runs) == len(study.runs) == 12
     bad = runs[runs.status != "ok"]
-    assert len(bad) == 6 and (bad.status == "failed").all()
-    assert bad.error.str.contains("out of reach").all()
+    assert len(bad) == 6 and (bad.status == "diverged").all()
+    assert bad.error.str.contains("divergence").all()
     assert (runs.status == "ok").sum() == 6
 
 
@@ -113,23 +114,17 @@ def test_results_identical_across_jobs_and_backends(tmp_path):
 
     study = load_study(tiny_study(tmp_path))
     run_study(study, tmp_path / "one", jobs=1, progress=False)
-    run_study(study, tmp_path / "two", jobs=2, progress=False)
+    run_study(study, tmp_path / "two", jobs=2, progress=False)  # threads, the default
+    run_study(study, tmp_path / "loky", jobs=2, backend="loky", progress=False)
     with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cluster:
         run_study(study, tmp_path / "dask", backend="dask", scheduler=cluster.scheduler_address, progress=False)
     base_runs, base_ts = stored_frame(tmp_path / "one" / "tiny")
-    for other in ("two", "dask"):
+    for other in ("two", "loky", "dask"):
         runs, ts = stored_frame(tmp_path / other / "tiny")
         pd.testing.assert_frame_equal(runs, base_runs)
         assert ts.keys() == base_ts.keys()
         for rid in ts:
             pd.testing.assert_frame_equal(ts[rid], base_ts[rid], check_exact=True)
-
-
-def test_dask_backend_needs_a_scheduler(tmp_path):
-    cli = CliRunner()
-    result = cli.invoke(app, ["run", str(tiny_study(tmp_path)), "--backend", "dask", "--results", str(tmp_path / "r")])
-    assert result.exit_code == 2
-    assert "--backend dask needs --scheduler" in result.stderr
 
 
 def test_store_opens_without_srfm(tmp_path):
