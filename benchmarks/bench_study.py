@@ -1,15 +1,24 @@
 """Engine benchmarks: whole studies from the shell, start-up included.
 
-    python benchmarks/bench_study.py
+    python benchmarks/bench_study.py [--reps 3] [--only main,short,mc]
 
-1. `srfm run studies/uncertainty.toml` (2 controllers x 21 deltas, 20 s runs) on every core.
-2. A 400-run study (2 controllers x 200 deltas, 4 s runs) with --jobs 1 and --jobs 2: speed-up.
-3. The engine's overhead per run: wall time of the --jobs 1 study minus the runs' own
-   simulate() time, per run, relative to a run's mean time.
+Each study runs with ``--jobs 1`` and ``--jobs 2`` (the thread backend, the default),
+alternating, ``--reps`` times each, every time a fresh `srfm run ... --force` process; the
+best and the median wall time of each are printed with their ratio.
+
+- main: `studies/uncertainty.toml`, the main job (2 composites x 21 deltas, 20 s runs).
+- short: 8 runs of 10 s (2 controllers x 4 deltas) with a largest step of 1 ms.
+- mc: a Monte Carlo study of 400 runs: 100 seeded deltas x impact mass 1.0 / 2.5, NMPC and
+  SMC without the fast part, otherwise defaults; its statuses are printed too.
+
+Last, the engine's overhead per run with ``--jobs 1``: the main job's wall time minus the
+runs' own simulate() time, per run (start-up included), and the cost of writing a run's files.
 """
 
 from __future__ import annotations
 
+import argparse
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -20,53 +29,110 @@ import pandas as pd
 
 ROOT = Path(__file__).resolve().parents[1]
 
-STUDY_400 = """
+SHORT = """
 [study]
-name = "bench400"
+name = "bench_short"
 [scenario]
-t_end = 4.0
-move = [0.0, 4.0]
-[impact]
-t = 2.0
+t_end = 10.0
+dt = 0.001
 [uncertainty]
-delta = { start = -0.2, stop = 0.2, num = 200 }
+delta = [-0.2, -0.1, 0.1, 0.2]
+[controllers.nmpc_lqr]
+kind = "nmpc_lqr"
+[controllers.smc_lqr]
+kind = "smc_lqr"
+"""
+
+MC = """
+[study]
+name = "bench_mc"
+[uncertainty]
+delta = { samples = 100, low = -0.2, high = 0.2, seed = 1 }
 [controllers.nmpc]
 kind = "nmpc_lqr"
 lqr = false
 [controllers.smc]
 kind = "smc_lqr"
 lqr = false
+[sweep]
+"impact.mass" = [1.0, 2.5]
 """
 
 
 def srfm(*args: str) -> float:
     t = time.perf_counter()
-    subprocess.run([sys.executable, "-m", "srfm_cli", *args, "-q"], check=True, cwd=ROOT)
+    subprocess.run([sys.executable, "-m", "srfm_cli", *args, "-q"], check=True, cwd=ROOT,
+                   stdout=subprocess.DEVNULL)
     return time.perf_counter() - t
 
 
+def compare(study: Path, res: Path, reps: int) -> dict[int, list[float]]:
+    walls: dict[int, list[float]] = {1: [], 2: []}
+    for rep in range(reps):
+        for jobs in (1, 2) if rep % 2 == 0 else (2, 1):
+            walls[jobs].append(srfm("run", str(study), "--results", str(res), "--force", "--jobs", str(jobs)))
+    return walls
+
+
+def show(label: str, walls: dict[int, list[float]]) -> None:
+    b1, b2 = min(walls[1]), min(walls[2])
+    m1, m2 = statistics.median(walls[1]), statistics.median(walls[2])
+    print(f"{label}: --jobs 1 best {b1:.1f} s median {m1:.1f} s; --jobs 2 best {b2:.1f} s median {m2:.1f} s; "
+          f"speed-up {b1 / b2:.2f}x (best), {m1 / m2:.2f}x (median)", flush=True)
+
+
 def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--reps", type=int, default=3)
+    ap.add_argument("--only", default="main,short,mc")
+    args = ap.parse_args()
+    only = set(args.only.split(","))
     with tempfile.TemporaryDirectory() as tmp:
         res = Path(tmp) / "results"
-        srfm("run", "studies/smoke.toml", "--results", str(res))  # warm the compiled-code cache
-        wall = srfm("run", "studies/uncertainty.toml", "--results", str(res), "--force")
-        runs = pd.read_parquet(res / "uncertainty" / "runs.parquet")
-        print(f"uncertainty.toml: {len(runs)} runs, {wall:.1f} s wall on every core from the shell "
-              f"(runs' own time {runs.wall_s.sum():.1f} s, mean {runs.wall_s.mean() * 1e3:.0f} ms)")
+        srfm("run", "studies/smoke.toml", "--results", str(res))  # compiled code in the cache
+        if "main" in only:
+            walls = compare(ROOT / "studies" / "uncertainty.toml", res, args.reps)
+            show("main job (studies/uncertainty.toml, 42 runs)", walls)
+            runs = pd.read_parquet(res / "uncertainty" / "runs.parquet")
+            one = srfm("run", "studies/uncertainty.toml", "--results", str(res), "--force", "--jobs", "1")
+            runs = pd.read_parquet(res / "uncertainty" / "runs.parquet")
+            per_run = (one - runs.wall_s.sum()) / len(runs)
+            print(f"  engine overhead with --jobs 1 (start-up included): {per_run * 1e3:.1f} ms per run, "
+                  f"{100 * per_run / runs.wall_s.mean():.0f}% of a run's own {runs.wall_s.mean() * 1e3:.0f} ms; "
+                  f"statuses {runs.status.value_counts().to_dict()}")
+            nothing = srfm("run", "studies/uncertainty.toml", "--results", str(res))
+            print(f"  start-up and index alone (every run stored): {nothing:.2f} s")
+        for name, text, label in (("short", SHORT, "8 runs of 10 s, dt 1 ms"), ("mc", MC, "Monte Carlo, 400 runs")):
+            if name not in only:
+                continue
+            study = Path(tmp) / f"{name}.toml"
+            study.write_text(text)
+            walls = compare(study, res, args.reps)
+            show(label, walls)
+            runs = pd.read_parquet(res / f"bench_{name}" / "runs.parquet")
+            switched = int(runs.method_switch_t.notna().sum()) if "method_switch_t" in runs else 0
+            print(f"  statuses {runs.status.value_counts().to_dict()}; runs that switched to Radau: {switched}")
+    _write_cost()
 
-        study = Path(tmp) / "bench400.toml"
-        study.write_text(STUDY_400)
-        walls = {}
-        for jobs in (1, 2):
-            walls[jobs] = srfm("run", str(study), "--results", str(res), "--force", "--jobs", str(jobs))
-            if jobs == 1:  # the runs' own time, measured without a second worker beside them
-                runs = pd.read_parquet(res / "bench400" / "runs.parquet")
-                own = runs.wall_s.sum()
-        print(f"400-run study: --jobs 1 {walls[1]:.1f} s, --jobs 2 {walls[2]:.1f} s, "
-              f"speed-up {walls[1] / walls[2]:.2f}x")
-        per_run = (walls[1] - own) / len(runs)
-        print(f"engine overhead with --jobs 1 (start-up included): {per_run * 1e3:.1f} ms per run = "
-              f"{100 * per_run / runs.wall_s.mean():.1f}% of a run's {runs.wall_s.mean() * 1e3:.0f} ms")
+
+def _write_cost() -> None:
+    """Milliseconds to store one run of the paper scenario (its 2,001 samples), best of 20."""
+    from srfm_cli.controllers import make_controller
+    from srfm_cli.simulate import RunConfig, simulate
+    from srfm_cli.store import StudyStore
+
+    r = simulate(RunConfig(controller=make_controller("nmpc_lqr")))
+    with tempfile.TemporaryDirectory() as tmp:
+        store = StudyStore(tmp)
+        (store.folder / "timeseries").mkdir()
+        (store.folder / "runs").mkdir()
+        best = float("inf")
+        for i in range(20):
+            t = time.perf_counter()
+            store.write_run(f"r{i}", r.timeseries, {"run_id": f"r{i}"})
+            best = min(best, time.perf_counter() - t)
+    print(f"writing one run's files ({len(r.timeseries)} samples, {r.timeseries.shape[1]} columns): "
+          f"{best * 1e3:.1f} ms (best of 20)")
 
 
 if __name__ == "__main__":

@@ -239,23 +239,25 @@ def initial_step(hmax, t0, t1):
 def _tableaus():
     """Explicit embedded pairs (A, B, C, E5, E3, step-size exponent and its stabilising beta,
     stiffness threshold, dense output, extended A, C and the interpolant's D): Dormand-Prince
-    5(4) and Dormand-Prince 8(5,3) with its 7th-order dense output, coefficients from scipy;
+    5(4) and Dormand-Prince 8(5,3) with its 7th-order dense output, scipy's coefficients
+    (:mod:`srfm_cli.tableau_data`, generated from scipy.integrate);
     step-size control and beta = 0.04 as in Hairer's DOPRI5 and DOP853 codes (Hairer, Norsett
     and Wanner)."""
-    from scipy.integrate._ivp import dop853_coefficients as dc
-    from scipy.integrate._ivp.rk import RK45
+    from . import tableau_data as tb
 
-    s5 = RK45.n_stages
+    def arr(x):
+        return np.ascontiguousarray(np.array(x, dtype=float))
+
+    s5 = len(tb.DP5_B)
     dp5 = (
-        np.ascontiguousarray(RK45.A, dtype=float), np.ascontiguousarray(RK45.B, dtype=float),
-        np.ascontiguousarray(RK45.C, dtype=float), np.ascontiguousarray(RK45.E, dtype=float),
+        arr(tb.DP5_A), arr(tb.DP5_B), arr(tb.DP5_C), arr(tb.DP5_E),
         np.zeros(s5 + 1), 0.2 - 0.75 * 0.04, 0.04, 3.25, False, np.zeros((1, 1)), np.zeros(1), np.zeros((1, 1)),
     )
-    s8 = dc.N_STAGES
+    s8 = tb.DP8_STAGES
+    A8, C8 = arr(tb.DP8_A), arr(tb.DP8_C)
     dp8 = (
-        np.ascontiguousarray(dc.A[:s8, :s8]), np.ascontiguousarray(dc.B), np.ascontiguousarray(dc.C[:s8]),
-        np.ascontiguousarray(dc.E5), np.ascontiguousarray(dc.E3), 1.0 / 8.0 - 0.2 * 0.04, 0.04, 6.1,
-        True, np.ascontiguousarray(dc.A), np.ascontiguousarray(dc.C), np.ascontiguousarray(dc.D),
+        np.ascontiguousarray(A8[:s8, :s8]), arr(tb.DP8_B), np.ascontiguousarray(C8[:s8]), arr(tb.DP8_E5),
+        arr(tb.DP8_E3), 1.0 / 8.0 - 0.2 * 0.04, 0.04, 6.1, True, A8, C8, arr(tb.DP8_D),
     )
     return {"dopri5": dp5, "dop853": dp8}
 

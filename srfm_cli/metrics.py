@@ -1,8 +1,9 @@
-"""Summary numbers of one run and its physics audit (DESIGN 9)."""
+"""Summary numbers of one run and its physics audit."""
 
 from __future__ import annotations
 
 import numpy as np
+from numba import njit
 
 ERROR_CHANNELS = ("e_xb", "e_yb", "e_theta0", "e_xe", "e_ye", "e_xe_actual", "e_ye_actual", "u1_tip", "u2_tip")
 SHIFT_CHANNELS = ("s_xb", "s_yb", "s_theta0", "s_xe", "s_ye")  # the reference shift of the fast part
@@ -32,32 +33,44 @@ def channel_metrics(t: np.ndarray, columns: dict[str, np.ndarray], t_from: float
     m = t >= t_from - 1e-12
     if not np.any(m):
         return out
-    tt = t[m]
     mt = tail_mask(t, t_from, tail)
     for name in SHIFT_CHANNELS:
         if name in columns:
-            x = np.abs(columns[name])
-            out[f"{name}_max"] = float(np.max(x[m]))
-            out[f"{name}_median"] = float(np.median(x[m]))
-            out[f"{name}_tail_max"] = float(np.max(x[mt]))
+            mx, _, med, _, tmx, _ = _abs_stats(np.ascontiguousarray(columns[name]), m, mt)
+            out[f"{name}_max"], out[f"{name}_median"], out[f"{name}_tail_max"] = mx, med, tmx
     for name in ERROR_CHANNELS:
-        x = np.abs(columns[name][m])
-        out[f"{name}_max"] = float(np.max(x))
-        out[f"{name}_rms"] = float(np.sqrt(np.mean(x * x)))
-        out[f"{name}_median"] = float(np.median(x))
-        out[f"{name}_final"] = float(columns[name][m][-1])
-        xt = np.abs(columns[name][mt])
-        out[f"{name}_tail_max"] = float(np.max(xt))
-        out[f"{name}_tail_rms"] = float(np.sqrt(np.mean(xt * xt)))
+        stats = _abs_stats(np.ascontiguousarray(columns[name]), m, mt)
+        for key, v in zip(("max", "rms", "median", "final", "tail_max", "tail_rms"), stats, strict=True):
+            out[f"{name}_{key}"] = v
     effort = 0.0
+    tt = np.ascontiguousarray(t)
     for name in INPUTS:
-        u = columns[name][m]
-        out[f"{name}_peak"] = float(np.max(np.abs(u)))
-        out[f"{name}_rms"] = float(np.sqrt(np.mean(u * u)))
-        if len(tt) > 1:
-            effort += float(np.sum(0.5 * (u[1:] ** 2 + u[:-1] ** 2) * np.diff(tt)))
+        peak, rms, part = _input_stats(tt, np.ascontiguousarray(columns[name]), m)
+        out[f"{name}_peak"], out[f"{name}_rms"] = peak, rms
+        effort += part
     out["effort"] = effort
     return out
+
+
+@njit(cache=True, nogil=True)
+def _abs_stats(x, m, mt):
+    """(max, rms, median of |x| where m; the last x where m; max, rms of |x| where mt), compiled
+    (a study's runs compute these on threads: numpy's reductions would hold the GIL)."""
+    a = np.abs(x[m])
+    b = np.abs(x[mt])
+    return (float(np.max(a)), float(np.sqrt(np.mean(a * a))), float(np.median(a)), float(x[m][-1]),
+            float(np.max(b)), float(np.sqrt(np.mean(b * b))))
+
+
+@njit(cache=True, nogil=True)
+def _input_stats(t, u, m):
+    """(peak |u|, rms of u where m, int u^2 dt over those samples by the trapezoidal rule)."""
+    tt = t[m]
+    v = u[m]
+    e = 0.0
+    for i in range(1, v.shape[0]):
+        e += 0.5 * (v[i] * v[i] + v[i - 1] * v[i - 1]) * (tt[i] - tt[i - 1])
+    return float(np.max(np.abs(v))), float(np.sqrt(np.mean(v * v))), e
 
 
 def energy_residual(energy, energy0, work, work0, dissipated, dissipated0) -> np.ndarray:

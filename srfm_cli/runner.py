@@ -123,8 +123,8 @@ def _connect(scheduler: str):
 
     try:
         return Client(scheduler, timeout="10s")
-    except (OSError, TimeoutError, ValueError) as exc:
-        raise StudyError(f"--scheduler {scheduler}: cannot connect ({exc})") from None
+    except Exception as exc:  # noqa: BLE001 - OSError, TimeoutError, dask's own comm errors alike
+        raise StudyError(f"--scheduler {scheduler}: cannot connect ({type(exc).__name__}: {exc})") from None
 
 
 def run_study(
@@ -208,6 +208,16 @@ def _threads(work: Callable[[ResolvedRun], tuple[str, str]], todo: list[Resolved
     On Ctrl-C (or when the consumer stops early) the runs not started are cancelled and the
     ones under way finish and are stored (each takes a fraction of a second), then the
     interrupt goes on."""
+    from threadpoolctl import threadpool_limits
+
+    # one BLAS thread per run: OpenBLAS's own threads spin beside the runs' threads (measured:
+    # --jobs 1 took 22 s of CPU for 16 s of wall time, --jobs 2 10% longer than with one)
+    with threadpool_limits(limits=1, user_api="blas"):
+        yield from _thread_pool(work, todo, n_jobs)
+
+
+def _thread_pool(work: Callable[[ResolvedRun], tuple[str, str]], todo: list[ResolvedRun],
+                 n_jobs: int) -> Iterator[list[tuple[str, str]]]:
     if n_jobs == 1:
         for run in todo:
             yield [work(run)]

@@ -25,6 +25,7 @@ import threading
 from datetime import datetime
 from pathlib import Path
 
+import numpy as np
 import pandas as pd
 import pyarrow as pa
 import pyarrow.parquet as pq
@@ -139,7 +140,9 @@ class StudyStore:
         """Store one run: its time series first, then its summary row (the completion mark)."""
         if timeseries is not None and len(timeseries):
             columns = {"run_id": pa.array([run_id] * len(timeseries), pa.string())}
-            columns.update({c: pa.array(timeseries[c].to_numpy()) for c in timeseries.columns})
+            # one float block, column-major: every column a contiguous array that pyarrow takes as is
+            block = np.asfortranarray(timeseries.to_numpy(dtype=float))
+            columns.update({c: pa.array(block[:, i]) for i, c in enumerate(timeseries.columns)})
             # float samples do not repeat: dictionary-encode only the run id (smaller and faster)
             _atomic_write_table(self.timeseries_path(run_id), pa.table(columns), dictionary=["run_id"])
             summary = {**summary, "timeseries": f"{TS_DIR}/{run_id}.parquet"}

@@ -76,11 +76,40 @@ def test_lqr_gain_solves_riccati_and_stabilises_fast_subsystem():
 
 
 def test_scalar_lqr_textbook_case():
-    # x' = u, Q = q, R = r: P = sqrt(q r), K = sqrt(q / r) (a check on the python-control call path)
+    # x' = u, Q = q, R = r: P = sqrt(q r), K = sqrt(q / r), through srfm's own LQR
+    from srfm_cli.controllers.composite import _lqr
+
+    K, P = _lqr(np.array([[0.0]]), np.array([[1.0]]), np.array([[4.0]]), np.array([[1.0]]))
+    assert K[0, 0] == pytest.approx(2.0, rel=1e-12) and P[0, 0] == pytest.approx(2.0, rel=1e-12)
+
+
+@pytest.mark.parametrize("fast", ["paper", "reference"])
+def test_fast_part_gains_equal_python_controls_lqr(fast):
+    # srfm solves the Riccati equation with scipy directly (python-control's import costs
+    # seconds per process); the gains equal python-control's lqr on the same (A, B, Q, R)
+    import math
+
     import control
 
-    K, P, _ = control.lqr(np.array([[0.0]]), np.array([[1.0]]), np.array([[4.0]]), np.array([[1.0]]))
-    assert K[0, 0] == pytest.approx(2.0) and P[0, 0] == pytest.approx(2.0)
+    from srfm_cli.controllers.composite import reference_weights
+    from srfm_cli.model.split import reference_design_model
+
+    model = Model(RobotParams())
+    q = np.zeros(9)
+    q[3], q[4] = 0.358, -0.388
+    design = Design(model, q, pack_quintic(np.zeros(5), np.zeros(5), 0, 1))
+    ctrl = make_controller("nmpc_lqr", fast=fast)
+    if fast == "paper":
+        A, B = fast_subsystem(model, q)
+        Q, R = lqr_weights(4, ctrl.lqr_q_deflection, ctrl.lqr_q_rate, ctrl.lqr_r_base, ctrl.lqr_r_joint)
+        K, _ = lqr_gain(design, Q, R)
+    else:
+        A, B = reference_design_model(model, q)
+        Q, R = reference_weights(model, q, ctrl.ref_deflection, ctrl.ref_base, math.radians(ctrl.ref_attitude_deg),
+                                 ctrl.ref_end_effector, ctrl.ref_accel)
+        K, _ = ctrl.reference_gain(design)
+    Kc, _, _ = control.lqr(A, B, Q, R)
+    np.testing.assert_allclose(K, Kc, rtol=1e-8, atol=1e-10 * np.max(np.abs(Kc)))
 
 
 def test_smc_input_decouples_the_nominal_rigid_model(rng):

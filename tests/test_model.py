@@ -2,7 +2,7 @@
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 from scipy.integrate import solve_ivp
 
@@ -284,9 +284,7 @@ def test_inverse_kinematics_round_trips(x, y, th, elbow, alpha):
     robot = RobotParams(alpha=alpha)
     o2 = np.array([0.2, -0.2]) + robot.Lb * np.array([np.cos(th + alpha), np.sin(th + alpha)])
     target = o2 + np.array([x, y])
-    r = np.hypot(x, y)
-    if not 0.05 < r < 3.95:
-        return
+    assume(0.05 < np.hypot(x, y) < 3.95)  # within reach, away from the straight and folded arm
     task = (0.2, -0.2, th, *target)
     qr = inverse_kinematics(robot, task, elbow)
     assert (qr[4] < 0) == (elbow == "up")

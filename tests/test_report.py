@@ -16,7 +16,8 @@ from .test_runner import tiny_study
 @pytest.fixture(scope="module")
 def store(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("report")
-    extra = "\n[sweep]\n'scenario.goal_end_effector' = [[3.9, 1.9], [9.0, 0.0]]\n"  # half the runs fail
+    # a divergence bound below the initial joint angle (theta1 = 0.36 rad): half the runs diverge
+    extra = "\n[sweep]\n'scenario.divergence_bound' = [1000.0, 0.3]\n"
     study = load_study(tiny_study(tmp, extra))
     run_study(study, tmp / "results", jobs=1, progress=False)
     result = CliRunner().invoke(app, ["report", "--results", str(tmp / "results"), "-q"])
@@ -66,7 +67,7 @@ def test_summary_table_matches_numbers_recomputed_from_parquet(store):
             x = np.abs(after[ch].to_numpy()) * scale
             row = summary[(summary.controller == r.controller) & np.isclose(summary.delta, r.delta)
                           & (summary.channel == ch)]
-            row = row[row["scenario.goal_end_effector"] == "[3.9, 1.9]"]
+            row = row[row["scenario.divergence_bound"] == 1000.0]
             assert len(row) == 1
             row = row.iloc[0]
             np.testing.assert_allclose(
@@ -89,14 +90,14 @@ def test_paired_comparison_is_the_ratio_of_medians(store):
 
 def test_failed_runs_are_listed(store):
     failed = pd.read_csv(store / "report" / "tables" / "failed_runs.csv")
-    assert len(failed) == 6 and (failed.status == "failed").all()
-    assert failed.error.str.contains("out of reach").all()
+    assert len(failed) == 6 and (failed.status == "diverged").all()
+    assert failed.error.str.contains("divergence").all()
     md = (store / "report" / "report.md").read_text()
-    assert "## Failed or diverged runs" in md and md.count("out of reach") >= 6
+    assert "## Failed or diverged runs" in md and md.count("divergence") >= 6
 
 
 def test_study_without_successful_run_gives_a_message(tmp_path):
-    text = tiny_study(tmp_path).read_text().replace("[scenario]", "[scenario]\ngoal_end_effector = [9.0, 0.0]")
+    text = tiny_study(tmp_path).read_text().replace("[scenario]", "[scenario]\ndivergence_bound = 0.3")
     (tmp_path / "bad.toml").write_text(text)
     run_study(load_study(tmp_path / "bad.toml"), tmp_path / "r", jobs=1, progress=False)
     result = CliRunner().invoke(app, ["report", str(tmp_path / "r" / "tiny"), "-q"])

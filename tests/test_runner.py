@@ -104,8 +104,18 @@ def test_killed_study_resumes_without_recomputing(tmp_path):
 def test_force_recomputes(tmp_path):
     study = load_study(tiny_study(tmp_path))
     run_study(study, tmp_path / "r", jobs=1, progress=False)
+    folder = tmp_path / "r" / "tiny"
+    files = [*(folder / "runs").glob("*.json"), *(folder / "timeseries").glob("*.parquet")]
+    before = {p: p.stat().st_mtime_ns for p in files}
+    runs_before, ts_before = stored_frame(folder)
+    time.sleep(0.01)  # a rewritten file gets a later modification time
     report = run_study(study, tmp_path / "r", jobs=1, force=True, progress=False)
     assert report.computed == 6 and report.skipped == 0
+    assert len(before) == 12 and all(p.stat().st_mtime_ns > m for p, m in before.items())  # every file rewritten
+    runs_after, ts_after = stored_frame(folder)  # with the same results (timings aside)
+    pd.testing.assert_frame_equal(runs_after, runs_before)
+    for rid, frame in ts_before.items():
+        pd.testing.assert_frame_equal(ts_after[rid], frame, check_exact=True)
 
 
 @pytest.mark.slow

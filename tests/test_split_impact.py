@@ -40,9 +40,14 @@ def test_post_impact_payload_and_energy_loss(rng):
     e_before = sum(Model(robot).energy(q, qd)) + 0.5 * impact.mass * (vx**2 + vy**2) + 0.5 * impact.inertia * 0.04
     e_after = sum(Model(post).energy(q, qd_plus))
     assert e_after < e_before  # a perfectly plastic capture dissipates energy
-    # the payload moves with the object just after capture: same end-effector velocity as the combined body
-    JE = Model(post).payload_jacobian(q)
-    assert np.all(np.isfinite(JE @ qd_plus))
+    # the jump H* q'+ = H q'- + J_E^T [mo vo; Io wo], with H* assembled here independently:
+    # H* = H + J_E^T diag(mo, mo, Io) J_E (the object rides on the payload from then on)
+    H = Model(robot).mass_matrix(q)
+    JE = Model(robot).payload_jacobian(q)
+    Hstar = H + JE.T @ np.diag([impact.mass, impact.mass, impact.inertia]) @ JE
+    np.testing.assert_allclose(Model(post).mass_matrix(q), Hstar, rtol=1e-12, atol=1e-12 * np.max(np.abs(Hstar)))
+    rhs = H @ qd + JE.T @ np.array([impact.mass * vx, impact.mass * vy, impact.inertia * impact.angular_velocity])
+    np.testing.assert_allclose(Hstar @ qd_plus, rhs, rtol=1e-10, atol=1e-10 * np.max(np.abs(rhs)))
 
 
 def _task_space_inertia(model, q):
@@ -134,9 +139,15 @@ def test_fast_subsystem_shapes_and_controllability():
     assert A.shape == (8, 8) and B.shape == (8, 5)
     ctrb = np.hstack([np.linalg.matrix_power(A, i) @ B for i in range(8)])
     assert np.linalg.matrix_rank(ctrb) == 8
-    # the open-loop fast poles are +-j times the scaled flexible frequencies eps * w
+    # the open-loop fast poles are +-j eps w, w^2 the eigenvalues of W_FF K_FF (the free-floating
+    # flexible frequencies at q_F = 0, W = H^-1): 10.52, 20.71, 85.99 and 107.56 rad/s here
     lam = np.linalg.eigvals(A)
     assert np.max(np.abs(lam.real)) < 1e-9
+    qr = q.copy()
+    W = np.linalg.inv(model.mass_matrix(qr))
+    w = np.sort(np.sqrt(np.linalg.eigvals(W[5:, 5:] @ model.K_FF).real))
+    np.testing.assert_allclose(np.sort(lam.imag[lam.imag > 0]), model.eps * w, rtol=1e-9)
+    np.testing.assert_allclose(w, [10.52, 20.71, 85.99, 107.56], rtol=1e-3)
 
 
 def test_closed_form_rigid_block_equals_the_rigid_rows_of_the_full_model(rng):

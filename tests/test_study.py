@@ -50,7 +50,7 @@ def cli(tmp_path, monkeypatch):
 
 BAD = [
     ("[studyy]\nname = 'x'\n", "studyy: unknown table"),
-    (TINY.replace("mass", "x") + "\n[impact]\n", "not a valid TOML file"),
+    (TINY + "\n[impact]\n", "not a valid TOML file"),  # the table defined twice
     (TINY + "\n[sweep]\n'impact.mass' = []\n", 'sweep."impact.mass": expected a list of values, got an empty list'),
     (TINY.replace("duration = 0.1", "duration = 0.1\nmas = 2"), "impact.mas: unknown key"),
     (TINY.replace("t_end = 2.0", "t_end = 'long'"), "scenario.t_end: expected a number, got 'long'"),
@@ -128,15 +128,26 @@ def test_delta_grid_and_seeded_draws(tmp_path):
     assert all(-0.2 <= r.delta <= 0.2 for r in a.runs) and len({r.delta for r in a.runs}) == 5
 
 
+def edit(text: str, old: str, new: str) -> str:
+    """``text`` with ``old`` replaced, which must occur (an edit that does nothing tests nothing)."""
+    assert old in text, old
+    out = text.replace(old, new)
+    assert out != text
+    return out
+
+
 def test_run_ids_are_stable_and_follow_the_configuration(tmp_path):
     a = load_study(write(tmp_path, TINY, "a.toml"))
-    b = load_study(write(tmp_path, TINY.replace("# x", ""), "b.toml"))
+    # the same configuration written differently: a comment, other spacing, keys in another order
+    same = edit(edit(TINY, "[scenario]\nt_end = 2.0\nmove = [0.0, 2.0]", "# short runs\n[scenario]\nmove = [0.0,2.0]\n"
+                     "t_end   = 2.0"), 'description = "two controllers, short runs"', "")
+    b = load_study(write(tmp_path, same, "b.toml"))
     assert [r.run_id for r in a.runs] == [r.run_id for r in b.runs]
     assert len({r.run_id for r in a.runs}) == len(a.runs)
     # a default written out explicitly is the same run; a changed value is another
-    c = load_study(write(tmp_path, TINY.replace("duration = 0.1", "duration = 0.1\nmass = 2.5"), "c.toml"))
+    c = load_study(write(tmp_path, edit(TINY, "duration = 0.1", "duration = 0.1\nmass = 2.5"), "c.toml"))
     assert [r.run_id for r in c.runs] == [r.run_id for r in a.runs]
-    d = load_study(write(tmp_path, TINY.replace("duration = 0.1", "duration = 0.1\nmass = 2.0"), "d.toml"))
+    d = load_study(write(tmp_path, edit(TINY, "duration = 0.1", "duration = 0.1\nmass = 2.0"), "d.toml"))
     assert not {r.run_id for r in d.runs} & {r.run_id for r in a.runs}
     resolved = a.resolved_document()
     assert json.loads(json.dumps(resolved))["runs"][0]["run_id"] == a.runs[0].run_id

@@ -43,17 +43,26 @@ def lqr_weights(nf: int, q_deflection: float, q_rate: float, r_base: float, r_jo
 
 
 def _lqr(A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    import control  # imported here: it costs ~0.9 s per process (and worker) start
+    """(K, P) of the continuous LQR: P solves A^T P + P A - P B R^-1 B^T P + Q = 0, K = R^-1 B^T P.
+
+    The Riccati equation is solved by scipy's ``solve_continuous_are``, which is what
+    python-control's ``lqr`` calls as well (without slycot); calling it directly spares every
+    process the 1.5-4 s import of python-control (scipy.signal, matplotlib), which the runs of a
+    study would pay per worker. The tests check the gain against ``control.lqr``."""
+    from scipy.linalg import solve_continuous_are
 
     try:
-        K, P, _ = control.lqr(A, B, Q, R)
-    except (ValueError, np.linalg.LinAlgError, control.ControlArgument) as exc:
+        P = solve_continuous_are(A, B, Q, R)
+    except (ValueError, np.linalg.LinAlgError) as exc:
         raise ParameterError(f"fast part: the LQR design failed ({exc})") from None
-    return np.asarray(K), np.asarray(P)
+    K = np.linalg.solve(R, B.T @ P)
+    if not (np.all(np.isfinite(K)) and np.max(np.linalg.eigvals(A - B @ K).real) < 0):
+        raise ParameterError("fast part: the LQR design failed (no stabilising solution of the Riccati equation)")
+    return K, P
 
 
 def lqr_gain(design: Design, Q: np.ndarray, R: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(K, P) of eqs 94-96 on the fast subsystem (A_FS, B_FS) at the design state, python-control."""
+    """(K, P) of eqs 94-96 on the fast subsystem (A_FS, B_FS) at the design state."""
     A, B = fast_subsystem(design.model, design.q)
     return _lqr(A, B, Q, R)
 
@@ -116,7 +125,7 @@ def uncontrollable_modes(A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: np.ndar
 @lru_cache(maxsize=256)
 def _reference_design(robot, q: bytes, tolerances: tuple) -> tuple[np.ndarray, tuple[complex, ...]]:
     """The reference-shift LQR of ``robot`` at the pose ``q`` (cached: every run of a study
-    starts from the same pose, and an LQR with its checks costs ~10 ms)."""
+    starts from the same pose, and an LQR with its checks costs ~6 ms)."""
     model = Model(robot)
     qv = np.frombuffer(q, dtype=float)
     A, B = reference_design_model(model, qv)
