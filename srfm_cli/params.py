@@ -92,7 +92,7 @@ class RobotParams:
         return 5 + 2 * self.modes
 
     def scaled(self, delta: float) -> RobotParams:
-        """Masses and inertias times (1 + delta): the plant under uncertainty (DESIGN 6)."""
+        """Masses and inertias times (1 + delta): the plant under uncertainty (docs/model.md)."""
         if not -1.0 < delta:
             raise ParameterError(f"delta: expected a number > -1, got {delta!r}")
         k = 1.0 + float(delta)
@@ -105,7 +105,7 @@ class RobotParams:
 
 @dataclass(frozen=True)
 class ImpactParams:
-    """The captured object and the impact event (DESIGN 3).
+    """The captured object and the impact event (docs/model.md).
 
     Parameters
     ----------
@@ -146,7 +146,7 @@ class ImpactParams:
 
 @dataclass(frozen=True)
 class ScenarioParams:
-    """The run's scenario and integrator settings (Table 2, Section 6, DESIGN 7).
+    """The run's scenario and integrator settings (Table 2, Section 6; docs/study-file.md).
 
     Parameters
     ----------

@@ -1,6 +1,6 @@
 """Reports drawn from the results store alone (never re-simulating): the analogues of the
 paper's Figs. 2-12, summary tables, the paired NMPC vs SMC comparison and the comparison with
-the paper's reported figures (DESIGN 8).
+the paper's reported figures (docs/reproducing.md).
 
 Everything lands in ``<study>/report/``: ``report.md`` and ``index.html`` that show the
 figures (PNG and SVG under ``figures/``) and the tables (Markdown, CSV and LaTeX under
@@ -47,7 +47,7 @@ CHANNELS = (
 BY_NAME = {c.column: c for c in CHANNELS}
 INPUTS = (("Fx", "N"), ("Fy", "N"), ("tau_b", "N m"), ("tau_1", "N m"), ("tau_2", "N m"))
 
-# DESIGN 8: what the paper reports without uncertainty (orders of magnitude, after the impact)
+# what the paper reports without uncertainty (orders of magnitude, after the impact)
 PAPER = {
     "e_xb": (1e-6, 1e-3), "e_yb": (1e-6, 1e-3), "e_theta0": (1e-4, 0.02),
     "e_xe": (1e-5, 1e-3), "e_ye": (1e-5, 1e-3), "u1_tip": (1.0, 5.0), "u2_tip": (0.5, 3.0),
@@ -196,7 +196,7 @@ def paired_comparison(runs, summary, sweep_keys, resamples: int = 2000, seed: in
 
 
 def paper_table(runs: pd.DataFrame, summary: pd.DataFrame, samples: pd.DataFrame) -> pd.DataFrame:
-    """The paper's reported magnitudes (DESIGN 8) beside the measured ones of the runs nearest
+    """The paper's reported magnitudes (docs/reproducing.md) beside the measured ones of the runs nearest
     delta = 0: median |x| after the blackout and max |x| over the final window."""
     rows = []
     pairs = controller_pairs(runs)

@@ -1,5 +1,5 @@
 """One closed-loop run: pre-impact tracking, the velocity jump at t_impact, the control
-blackout, post-impact control with the combined model (DESIGN 3, 5, 7).
+blackout, post-impact control with the combined model (docs/model.md).
 
 :func:`simulate` takes a fully resolved :class:`RunConfig` and returns a :class:`RunResult`;
 it never raises for a run that fails or diverges, so a study of hundreds of runs goes on.
@@ -37,7 +37,7 @@ from .trajectory import pack_quintic, quintic
 @dataclass(frozen=True)
 class RunConfig:
     """Everything one run needs. ``robot`` is the nominal robot (what the controllers know);
-    the plant is ``robot.scaled(delta)`` (DESIGN 6)."""
+    the plant is ``robot.scaled(delta)`` (docs/model.md)."""
 
     robot: RobotParams = field(default_factory=RobotParams)
     delta: float = 0.0

@@ -1,4 +1,4 @@
-"""The results store (DESIGN 9): the only module that reads or writes Parquet.
+"""The results store (docs/results-store.md): the only module that reads or writes Parquet.
 
 One folder per study under the results root::
 

@@ -1,4 +1,4 @@
-"""Study files: TOML schema, validation and expansion into resolved runs with stable ids (DESIGN 10).
+"""Study files: TOML schema, validation and expansion into resolved runs with stable ids (docs/study-file.md).
 
 A study is validated completely before any run starts; every problem raises
 :class:`~srfm_cli.errors.StudyError` with one line naming the file, the dotted key, what was

@@ -40,10 +40,11 @@ def _nmpc_cost(s, pd, pd1, pd2, Ts, Qp, Rp):
 
 
 @pytest.mark.parametrize("slow", ["rigid", "coupled"])
-def test_nmpc_closed_form_equals_numerical_minimiser(rng, slow):
+@pytest.mark.parametrize("rp", [1e-7, 1e-3])  # Table 3's Rp, and a heavier one where Rp matters
+def test_nmpc_closed_form_equals_numerical_minimiser(rng, slow, rp):
     # eq 64: J = 1/2 e(t+Ts)^T Qp e(t+Ts) + 1/2 tau^T Rp tau with the Taylor prediction of eq 61
     model = Model(RobotParams())
-    ctrl = make_controller("nmpc_lqr", lqr=False, slow_model=slow, rp=1e-3)
+    ctrl = make_controller("nmpc_lqr", lqr=False, slow_model=slow, rp=rp)
     for _ in range(5):
         q, qd = random_state(rng, 2, deflection=0.02, rate=0.2)
         design = _design(model, q)

@@ -23,7 +23,7 @@ from .helpers import TABLE2_TASK, random_state
 
 # ---------------------------------------------------------------- modes and parameters
 def test_cantilever_roots_are_the_clamped_free_eigenvalues():
-    # 1 + cosh b cos b = 0: 1.8751, 4.6941, 7.8548 (DESIGN 1)
+    # 1 + cosh b cos b = 0: 1.8751, 4.6941, 7.8548
     np.testing.assert_allclose(cantilever_roots(3), [1.87510407, 4.69409113, 7.85475744], atol=1e-8)
 
 
@@ -37,7 +37,7 @@ def test_modes_are_orthonormal_and_tip_values_alternate():
 
 
 def test_modal_stiffness_matches_quadrature_and_design_values():
-    # K_jj = EI int (psi'')^2 dx; DESIGN 1: 77.26 and 3034.5 N/m, eps = 0.1138
+    # K_jj = EI int (psi'')^2 dx: 77.26 and 3034.5 N/m, eps = 0.1138
     L, EI = 2.0, 50.0
     xg, wg = np.polynomial.legendre.leggauss(128)
     xi = 0.5 * (xg + 1)
@@ -248,7 +248,7 @@ def test_locked_frequencies_match_design_values():
 
 def test_locked_frequencies_tend_to_clamped_beam_values():
     # Each beam alone is a clamped-free cantilever once the masses at its tip vanish:
-    # 6.215 and 38.95 rad/s (DESIGN 1). Link 2 rides on link 1's tip, so for link 1 the
+    # 6.215 and 38.95 rad/s. Link 2 rides on link 1's tip, so for link 1 the
     # tip load includes link 2 itself; with both beams free the coupled values stay lower.
     clamped = clamped_frequencies(50.0, 2.0, 2.0, 2)
     np.testing.assert_allclose(clamped, [6.2155, 38.952], rtol=1e-4)

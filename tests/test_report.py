@@ -79,12 +79,18 @@ def test_summary_table_matches_numbers_recomputed_from_parquet(store):
 
 
 def test_paired_comparison_is_the_ratio_of_medians(store):
+    # recomputed from the time series: per run the median |e_xe| after the blackout, then the
+    # median over each controller's ok runs, SMC over NMPC
     comp = pd.read_csv(store / "report" / "tables" / "comparison.csv")
-    summary = pd.read_csv(store / "report" / "tables" / "summary.csv")
+    runs = pd.read_parquet(store / "runs.parquet")
+    per_run = {}
+    for _, r in runs[runs.status == "ok"].iterrows():
+        ts = pd.read_parquet(store / "timeseries" / f"{r.run_id}.parquet", columns=["t", "e_xe"])
+        per_run.setdefault(r.controller, []).append(np.median(np.abs(ts.e_xe[ts.t >= 1.1 - 1e-9])))
     row = comp[comp.channel == "e_xe"].iloc[0]
-    med = summary[summary.channel == "e_xe"].groupby("controller")["median"].median()
     assert row["nmpc"] == "nmpc" and row["smc"] == "smc" and row["pairs"] == 3
-    np.testing.assert_allclose(row["ratio smc/nmpc"], med["smc"] / med["nmpc"], rtol=1e-9)
+    np.testing.assert_allclose(row["ratio smc/nmpc"], np.median(per_run["smc"]) / np.median(per_run["nmpc"]),
+                               rtol=1e-9)
     assert row["ci low"] <= row["ratio smc/nmpc"] <= row["ci high"]
 
 

@@ -82,15 +82,16 @@ def test_smc_sigma_stays_in_boundary_layer(paper_runs):
 
 
 def test_nmpc_beats_smc_on_rigid_coordinates(paper_runs):
-    # the paper's ordering; measured margins (README): base ~5x, attitude ~2.5x, end-effector ~1900x
+    # the paper's ordering, without the fast part (coupled slow model). Measured SMC / NMPC
+    # ratios of the medians: base x 5.0, y 3.5, attitude 2.47, end-effector x 1906, y 21063;
+    # the bounds leave 15-20% (base, attitude) and 2x (end-effector) of margin
     n, s = paper_runs["nmpc_lqr"].metrics, paper_runs["smc_lqr"].metrics
-    for ch in ("e_xb", "e_yb", "e_theta0"):
-        assert n[f"{ch}_median"] * 2 < s[f"{ch}_median"], ch
-    for ch in ("e_xe", "e_ye"):
-        assert n[f"{ch}_median"] * 100 < s[f"{ch}_median"], ch
-    # NMPC alone holds the base to the paper's ~1e-6 m and attitude ~1e-4 deg over the last 5 s
-    assert n["e_xb_tail_max"] < 1e-5 and n["e_yb_tail_max"] < 1e-5
-    assert np.rad2deg(n["e_theta0_tail_max"]) < 1e-3
+    for ch, ratio in (("e_xb", 4.0), ("e_yb", 3.0), ("e_theta0", 2.0), ("e_xe", 1000.0), ("e_ye", 1e4)):
+        assert n[f"{ch}_median"] * ratio < s[f"{ch}_median"], ch
+    # NMPC alone holds the base to the paper's ~1e-6 m and the attitude to ~1e-4 deg over the
+    # last 5 s (measured 1.9e-6 / 2.5e-6 m and 1.34e-4 deg)
+    assert n["e_xb_tail_max"] < 2.5e-6 and n["e_yb_tail_max"] < 3e-6
+    assert np.rad2deg(n["e_theta0_tail_max"]) < 2e-4
 
 
 def test_tighter_tolerances_change_max_errors_below_one_percent(paper_runs):
@@ -245,3 +246,137 @@ def test_shared_dynamics_evaluation_equals_the_direct_plant(rng, kind, captured,
         assert s1 == s2 == 0
         np.testing.assert_allclose(u2, u1, rtol=1e-12, atol=1e-12)
         np.testing.assert_allclose(shared, direct, rtol=1e-9, atol=1e-9 * np.max(np.abs(direct)))
+
+
+def test_tail_window_never_reaches_before_the_blackout():
+    # 3 s of controlled motion after the blackout, a 5 s tail: the window is the whole
+    # post-blackout record (before the fix it reached back over the impact, whose transient
+    # made the tail max exceed the post-blackout max)
+    sc = ScenarioParams(t_end=6.0, move=(0.0, 6.0), tail=5.0)
+    r = run("nmpc_lqr", scenario=sc, impact=ImpactParams(t=2.7, duration=0.3))
+    assert r.status == "ok", r.reason
+    ts = r.timeseries
+    after = ts[ts.t >= 3.0 - 1e-9]
+    for ch in ("e_xb", "e_theta0", "e_xe_actual", "u1_tip", "u2_tip"):
+        x = np.abs(after[ch].to_numpy())
+        assert r.metrics[f"{ch}_tail_max"] == r.metrics[f"{ch}_max"] == x.max(), ch
+        assert r.metrics[f"{ch}_tail_rms"] == pytest.approx(np.sqrt(np.mean(x**2)), rel=1e-12), ch
+    # pre-impact samples are far larger for the deflection: a window that reached them would show it
+    assert np.abs(ts.loc[ts.t < 2.7, "u1_tip"]).max() > 0.0
+
+
+@pytest.mark.parametrize("method", ["dop853", "radau"])
+def test_step_budget_counts_step_attempts_under_every_method(method):
+    # Radau on the paper's SMC-LQR as written (stiff: it rejects steps early on), DOP853 on the
+    # default composite: both stop at 60 attempts, accepted and rejected together
+    sc = ScenarioParams(t_end=1.0, method=method, max_steps=60, move=(0.0, 1.0))
+    params = {"slow_model": "rigid", "fast": "paper"} if method == "radau" else {}
+    r = run("smc_lqr", scenario=sc, impact=ImpactParams(enabled=False), **params)
+    assert r.status == "failed" and "step budget" in r.reason
+    assert r.stats["steps"] + r.stats["rejected_steps"] == 60
+    if method == "radau":
+        assert r.stats["rejected_steps"] > 0  # so that accepted steps alone would not have reached it
+
+
+def test_underflow_is_its_own_status():
+    from srfm_cli import integrator as ig
+
+    assert ig.STATUS_TEXT[ig.ST_UNDERFLOW] and ig.ST_UNDERFLOW not in (ig.ST_OK, ig.ST_BUDGET, ig.ST_STIFF)
+    # an interval shorter than the smallest step the integrators accept
+    model = Model(RobotParams())
+    from srfm_cli.model.robot import initial_state
+
+    q, qd = initial_state(RobotParams(), ScenarioParams().start_task())
+    y = np.r_[q, qd, np.zeros(ig.NAUX)]
+    rec_t = np.array([0.0])
+    Y, U = np.zeros((1, y.size)), np.zeros((1, 5))
+    for method in ("dop853", "radau"):
+        # at t = 1e13 s the time's resolution (1e-14 t = 0.1 s) exceeds the largest step, 1 ms
+        args = (model.p, np.zeros(200), model.p, False, 0.0, 0.0, True, np.zeros(5), y, 1e13, 1e13 + 100.0, rec_t,
+                Y, U, 1, 1e-6, 1e-8, 1e-3, 100, 1e3, np.zeros(3, np.int64))
+        if method == "dop853":
+            code, *_ = ig.rk_segment(*args, *ig.TABLEAUS["dop853"])
+        else:
+            from srfm_cli.radau import radau_segment
+
+            code, *_ = radau_segment(*args)
+        assert code == ig.ST_UNDERFLOW, method
+    assert "underflow" in ig.STATUS_TEXT[ig.ST_UNDERFLOW] or "step" in ig.STATUS_TEXT[ig.ST_UNDERFLOW]
+
+
+def test_first_failure_is_kept():
+    # status codes are small integers: 1 (law singular) | 2 (inertia) would read as 3 (budget)
+    from srfm_cli import integrator as ig
+
+    assert ig.ST_LAW_SINGULAR | ig.ST_INERTIA == ig.ST_BUDGET
+    assert ig.first_failure(ig.ST_LAW_SINGULAR, ig.ST_INERTIA) == ig.ST_LAW_SINGULAR
+    assert ig.first_failure(ig.ST_OK, ig.ST_INERTIA) == ig.ST_INERTIA
+    assert ig.first_failure(ig.ST_OK, ig.ST_OK) == ig.ST_OK
+
+
+def test_an_unexpected_exception_is_status_error_with_its_traceback(monkeypatch):
+    from srfm_cli import simulate as sim
+
+    def broken(*args):
+        raise ZeroDivisionError("a defect")
+
+    monkeypatch.setattr(sim, "_derive", broken)
+    monkeypatch.setenv(sim.RAISE_ENV, "1")
+    with pytest.raises(ZeroDivisionError):
+        sim.simulate(RunConfig(scenario=ScenarioParams(t_end=0.1)))
+    monkeypatch.delenv(sim.RAISE_ENV)
+    r = sim.simulate(RunConfig(scenario=ScenarioParams(t_end=0.1)))
+    assert r.status == "error" and r.reason == "ZeroDivisionError: a defect"
+    assert "Traceback" in r.traceback and "broken" in r.traceback
+    # an SrfmError is an ordinary failed run
+    far = sim.simulate(RunConfig(scenario=ScenarioParams(goal_end_effector=(9.0, 0.0))))
+    assert far.status == "failed" and far.traceback == ""
+
+
+def test_pd_and_dopri5_and_the_elbow_down_branch_run_the_paper_scenario():
+    # computed-torque PD on the coupled model, no fast part: the slow error obeys
+    # e'' + 20 e' + 100 e = 0 after the blackout (a double pole at -10 1/s): from 1.3 cm at
+    # t = 3.3 s it is below 1e-9 m at 8 s (measured 4e-16)
+    pd_run = run("pd", scenario=ScenarioParams(t_end=8.0, move=(0.0, 6.0)), impact=ImpactParams(t=3.0))
+    assert pd_run.status == "ok" and pd_run.metrics["e_xe_max"] > 1e-2
+    assert abs(pd_run.metrics["e_xe_final"]) < 1e-9 and abs(pd_run.metrics["e_xb_final"]) < 1e-9
+    a = run("smc_lqr", scenario=ScenarioParams(t_end=6.0, method="dopri5"), lqr=False)
+    b = run("smc_lqr", scenario=ScenarioParams(t_end=6.0, method="dop853"), lqr=False)
+    assert a.status == b.status == "ok" and a.stats["rhs_evaluations"] != b.stats["rhs_evaluations"]
+    for ch in ("e_xb_max", "u1_tip_max"):  # two methods, one solution
+        assert a.metrics[ch] == pytest.approx(b.metrics[ch], rel=1e-3), ch
+    down = run("nmpc_lqr", scenario=ScenarioParams(t_end=6.0, elbow="down"))
+    assert down.status == "ok" and down.timeseries["theta2"].iloc[0] > 0
+    assert down.timeseries["theta2"].iloc[0] == pytest.approx(np.deg2rad(22.247), abs=1e-5)
+
+
+def test_damping_balances_in_the_audit_and_damps_the_free_beams():
+    # zeta = 0.02 with no control: the energy lost is the dissipated work (the audit balances it)
+    free = run("none", scenario=ScenarioParams(t_end=8.0), impact=ImpactParams(t=1.0))
+    damped = run("none", scenario=ScenarioParams(t_end=8.0), impact=ImpactParams(t=1.0))
+    from srfm_cli.simulate import RunConfig as RC
+
+    damped = simulate(RC(robot=RobotParams(damping_ratio=0.02), controller=make_controller("none"),
+                         scenario=ScenarioParams(t_end=8.0), impact=ImpactParams(t=1.0)))
+    assert damped.status == "ok" and damped.metrics["audit_energy"] < 1e-6
+    ts = damped.timeseries
+    assert ts["dissipated"].iloc[-1] > 1e-3 * ts["energy"].iloc[-1]  # it did dissipate
+    E = ts["energy"].to_numpy()
+    post = ts.t >= 1.0
+    assert E[post][-1] < E[post][0]  # and the energy fell by it
+    assert free.metrics["u1_tip_tail_max"] > damped.metrics["u1_tip_tail_max"]
+
+
+def test_mount_angle_and_a_moving_base_goal():
+    sc = ScenarioParams(t_end=8.0, move=(0.0, 6.0), goal_base=(0.3, -0.1), goal_theta0_deg=15.0)
+    r = simulate(RunConfig(robot=RobotParams(alpha=np.deg2rad(5.0)), controller=make_controller("nmpc_lqr"),
+                           scenario=sc, impact=ImpactParams(t=3.0)))
+    assert r.status == "ok", r.reason
+    ts = r.timeseries
+    end = ts.iloc[-1]
+    assert end["xb_d"] == pytest.approx(0.3) and end["yb_d"] == pytest.approx(-0.1)
+    assert end["theta0_d"] == pytest.approx(np.deg2rad(15.0))
+    # the joint o2 sits at alpha in the base frame: the slow end-effector from the closed form
+    th = ts.theta0.to_numpy() + np.deg2rad(5.0)
+    xe = (ts.xb + 0.5 * np.cos(th) + 2.0 * np.cos(th + ts.theta1) + 2.0 * np.cos(th + ts.theta1 + ts.theta2))
+    np.testing.assert_allclose(ts.xe_rigid, xe, atol=1e-12)

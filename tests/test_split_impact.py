@@ -1,4 +1,4 @@
-"""Impact jump and singular-perturbation identities (DESIGN 3-4)."""
+"""Impact jump and singular-perturbation identities (docs/model.md)."""
 
 import numpy as np
 import pytest
@@ -75,7 +75,7 @@ def test_w_blocks_match_block_inverse_formulas(rng):
     W = inv(M)
     for a, b in ((WRR, W[:5, :5]), (WRF, W[:5, 5:]), (WFR, W[5:, :5]), (WFF, W[5:, 5:])):
         np.testing.assert_allclose(a, b, rtol=1e-8, atol=1e-10 * np.abs(b).max())
-    # DESIGN 4: the W blocks the fast subsystem needs equal those of the joint-space H^-1
+    # the W blocks the fast subsystem needs equal those of the joint-space H^-1
     _, _, jFR, jFF = w_blocks(model, q)
     np.testing.assert_allclose(WFF, jFF, rtol=1e-9, atol=1e-12)
     np.testing.assert_allclose(WFR, jFR, rtol=1e-9, atol=1e-12)

@@ -63,7 +63,7 @@ def law_views(lw):
 
 @njit_noref
 def nmpc_input(cp, Minv, a, e, ed, pdd, tau, w, A, b):
-    """One-step-ahead NMPC, closed form of eqs 65/77 (DESIGN 5):
+    """One-step-ahead NMPC, closed form of eqs 65/77 (docs/model.md):
     G = (Ts^2/2) M^-1, w = e + Ts e' - (Ts^2/2)(M^-1 C p_s' + p_d''),
     tau = -(G^T Qp G + Rp)^-1 G^T Qp w (a symmetric positive definite system, by Cholesky);
     ``a`` = M^-1 C p_s'. ``w`` [5], ``A`` [5 x 5], ``b`` [5 x 1] scratch. Returns False if singular."""
@@ -145,7 +145,7 @@ def smc_switching_gain(cp, M, a, Cp, kgain, MtM, eA, ed, ee):
 
 @njit_noref
 def smc_input(cp, M, a, e, ed, pdd, kgain, tau, ts):
-    """Sliding mode with boundary layer (eqs 88-92, derived as in DESIGN 5):
+    """Sliding mode with boundary layer (eqs 88-92, derived as in docs/model.md):
     sigma = e' + Lambda e, tau* = p_d'' - Lambda e' + M^-1 C p_s' - k sat(sigma / eps_b),
     tau = M tau*, with the switching gains k of :func:`smc_switching_gain`; ``a`` = M^-1 C p_s'."""
     for i in range(5):

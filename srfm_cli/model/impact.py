@@ -1,4 +1,4 @@
-"""Capture of an external object at the end-effector (DESIGN 3, eqs 30-38).
+"""Capture of an external object at the end-effector (eqs 30-38; docs/model.md).
 
 The object (mass mo, inertia Io) is captured at t_impact and from then on moves
 rigidly with the payload, its centre of mass at the end-effector point. In

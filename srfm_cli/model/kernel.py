@@ -489,7 +489,7 @@ def task_jacobian(p, q, qd, J, kappa):
 
 @njit(cache=True, nogil=True)
 def payload_jacobian(p, q, JE3):
-    """[end-effector velocity; payload rate] = JE3 q' [3 x n] (DESIGN 3)."""
+    """[end-effector velocity; payload rate] = JE3 q' [3 x n] (docs/model.md)."""
     N = int(p[P_N])
     n = 5 + 2 * N
     qd = np.zeros(n)

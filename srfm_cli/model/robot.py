@@ -1,5 +1,5 @@
 """Python API of the robot model: packing parameters for the kernel, dynamics,
-kinematics, energy and momentum (DESIGN 1-2)."""
+kinematics, energy and momentum (docs/model.md)."""
 
 from __future__ import annotations
 
@@ -26,7 +26,7 @@ def coordinate_names(modes: int) -> tuple[str, ...]:
 
 def modal_damping(robot: RobotParams) -> np.ndarray:
     """Modal damping coefficients c_j = 2 zeta sqrt(K_jj m_j) [N s/m], m_j = rho L the
-    modal mass of the clamped mode, i.e. zeta of each clamped-beam frequency (DESIGN 5)."""
+    modal mass of the clamped mode, i.e. zeta of each clamped-beam frequency (docs/model.md)."""
     out = []
     for ei, m, L in ((robot.EI1, robot.mL1, robot.L1), (robot.EI2, robot.mL2, robot.L2)):
         kj = modal_stiffness(ei, L, robot.modes)
@@ -215,7 +215,7 @@ def inverse_kinematics(robot: RobotParams, task, elbow: str = "up") -> np.ndarra
     """Rigid joint coordinates q_R from a task state [xb, yb, theta0, xe, ye] with q_F = 0.
 
     ``elbow``: "up" gives theta2 < 0 (elbow counter-clockwise of the line o2 -> end-effector),
-    "down" gives theta2 > 0 (DESIGN 2). Raises KinematicsError when the point is out of reach.
+    "down" gives theta2 > 0 (docs/model.md). Raises KinematicsError when the point is out of reach.
     """
     if elbow not in ("up", "down"):
         raise ParameterError(f"elbow: expected 'up' or 'down', got {elbow!r}")

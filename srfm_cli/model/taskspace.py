@@ -1,7 +1,7 @@
 """Compiled slow (rigid) task-space models of Section 4 and the quasi-steady deflection.
 
 Both slow models return the task-space form M p_s'' + C p_s' = tau_R of eq 50 for the slow
-task state p_s_bar = p_s(q_R, q_F = 0) (DESIGN 2):
+task state p_s_bar = p_s(q_R, q_F = 0) (docs/model.md):
 
 * rigid (eq 50 as written): the rigid robot (q_F = 0, q_F' = 0),
   M = H_RR J_R^-1, C p_s' = c_R - H_RR J_R^-1 (dJ_R/dt) q_R'.

@@ -1,0 +1,79 @@
+"""The command line as a user meets it: simulate, poles, --version, --help, results roots."""
+
+import re
+
+import pandas as pd
+import pytest
+from typer.testing import CliRunner
+
+from srfm_cli import __version__
+from srfm_cli.cli import app
+from srfm_cli.runner import run_study
+from srfm_cli.study import load_study
+
+from .test_runner import tiny_study
+
+cli = CliRunner()
+
+
+def test_version():
+    r = cli.invoke(app, ["--version"])
+    assert r.exit_code == 0 and r.output.strip() == f"srfm {__version__}"
+
+
+@pytest.mark.parametrize("command", ["run", "report", "validate", "list", "simulate", "poles"])
+def test_every_command_has_help_with_an_example(command):
+    r = cli.invoke(app, [command, "--help"])
+    assert r.exit_code == 0 and "Example: srfm" in r.output
+
+
+def test_simulate_prints_the_run_and_exits_by_its_status():
+    r = cli.invoke(app, ["simulate", "smc_lqr", "--t-end", "8"])
+    assert r.exit_code == 0, r.output
+    lines = r.stdout.splitlines()
+    assert lines[0] == "controller smc_lqr (slow model coupled, fast part reference), delta = 0"
+    assert lines[1] == "status: ok"
+    rows = {line.split()[0]: line.split()[2:] for line in lines if line.startswith("  e_") or line.startswith("  u")}
+    assert set(rows) == {"e_xb", "e_yb", "e_theta0", "e_xe", "e_ye", "e_xe_actual", "e_ye_actual", "u1_tip", "u2_tip"}
+    assert all(len(v) == 3 and all(re.fullmatch(r"\d\.\d{3}e[+-]\d\d", x) for x in v) for v in rows.values())
+    assert "physics audit: energy balance" in r.output
+    # a run that does not finish ok exits 1 and says why
+    bad = cli.invoke(app, ["simulate", "nmpc_lqr", "--fast", "paper", "--method", "dop853", "--t-end", "2"])
+    assert bad.exit_code == 1 and "status: stiff - t = " in bad.stdout
+    # bad input: one line, exit 2
+    wrong = cli.invoke(app, ["simulate", "nmpc_lqr", "--slow-model", "exact"])
+    assert wrong.exit_code == 2 and wrong.stderr.strip() == "srfm: slow_model: expected 'coupled' or 'rigid', got 'exact'"
+
+
+def test_poles_prints_each_controller_before_and_after_the_capture(tmp_path):
+    path = tiny_study(tmp_path)
+    path.write_text(path.read_text().replace("lqr = false", "lqr = true"))
+    r = cli.invoke(app, ["poles", str(path)])
+    assert r.exit_code == 0, r.output
+    out = r.output
+    assert "linearised at delta = 0" in out
+    assert out.count("before capture: stable") == 2 and out.count("after capture: stable") == 2
+    pairs = re.findall(r"(\d+\.?\d*)/(\d\.\d{3})", out)
+    assert pairs and all(float(z) >= 0.05 for _, z in pairs)  # every flexible pair damped
+
+
+def test_results_option_overrides_the_environment(tmp_path, monkeypatch):
+    env_root, opt_root = tmp_path / "env", tmp_path / "opt"
+    monkeypatch.setenv("SRFM_RESULTS", str(env_root))
+    path = tiny_study(tmp_path)
+    r = cli.invoke(app, ["run", str(path), "--results", str(opt_root), "-q", "-j", "1"])
+    assert r.exit_code == 0, r.output
+    assert (opt_root / "tiny" / "runs.parquet").exists() and not env_root.exists()
+    r = cli.invoke(app, ["list"])  # the environment's root: empty
+    assert r.output.strip() == f"no studies in {env_root}"
+
+
+def test_report_of_several_folders(tmp_path):
+    root = tmp_path / "r"
+    for name in ("one", "two"):
+        run_study(load_study(tiny_study(tmp_path, name=name)), root, jobs=1, progress=False)
+    r = cli.invoke(app, ["report", str(root / "one"), str(root / "two"), "-q"])
+    assert r.exit_code == 0, r.output
+    for name in ("one", "two"):
+        assert f"{root / name}: report in {root / name / 'report' / 'report.md'}" in r.output
+        assert len(pd.read_csv(root / name / "report" / "tables" / "summary.csv"))
