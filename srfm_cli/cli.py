@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import math
 from pathlib import Path
 from typing import Annotated
@@ -48,29 +49,44 @@ def simulate(
     t_end: Annotated[float, typer.Option(help="Simulated time, s.")] = 20.0,
     method: Annotated[str, typer.Option(help="Integrator: auto (DOP853, Radau once stiff), dop853, dopri5 or radau.")] = "auto",
     control_period: Annotated[float, typer.Option(help="0: continuous; > 0: zero-order hold period, s.")] = 0.0,
+    run: Annotated[tuple[Path, str] | None, typer.Option(
+        "--run", help="Run a stored case again: STUDY_DIR RUN_ID (its configuration from the store; the other "
+        "options are ignored). Its Figs. 2-5 go to STUDY_DIR/report/runs/RUN_ID/.", show_default=False)] = None,
 ):
-    """Run the paper's scenario once and print the summary.
+    """Run the paper's scenario once (or a stored run again) and print the summary.
 
     Example: srfm simulate smc_lqr --fast paper --slow-model rigid --method radau
+             srfm simulate --run results/uncertainty 3f2a9c0d41b7e655
     """
     from .controllers import make_controller
     from .params import ScenarioParams
     from .simulate import RunConfig
     from .simulate import simulate as run_one
 
+    stored = None
     try:
-        params = {"control_period": control_period}
-        if controller != "none":
-            params.update(slow_model=slow_model, lqr=lqr, fast=fast)
-        ctrl = make_controller(controller, **params)
-        cfg = RunConfig(controller=ctrl, delta=delta, scenario=ScenarioParams(t_end=t_end, method=method))
+        if run is not None:
+            from .store import StudyStore
+            from .study import config_from_resolved
+
+            folder, run_id = run
+            stored = StudyStore(folder).run_row(run_id)
+            cfg = config_from_resolved(json.loads(stored["config_json"]))
+        else:
+            params = {"control_period": control_period}
+            if controller != "none":
+                params.update(slow_model=slow_model, lqr=lqr, fast=fast)
+            ctrl = make_controller(controller, **params)
+            cfg = RunConfig(controller=ctrl, delta=delta, scenario=ScenarioParams(t_end=t_end, method=method))
     except SrfmError as exc:
         _fail(exc)
     _ensure_compiled()
     result = run_one(cfg)
-    variant = "" if controller == "none" else (
-        f" (slow model {slow_model}, fast part {fast if lqr else 'off'})")
-    typer.echo(f"controller {controller}{variant}, delta = {delta:g}")
+    ctrl = cfg.controller
+    variant = "" if ctrl.kind == "none" else (
+        f" (slow model {ctrl.slow_model}, fast part {ctrl.fast if ctrl.lqr else 'off'})")
+    name = f"{stored['controller']}: {ctrl.kind}" if stored else ctrl.kind
+    typer.echo(f"controller {name}{variant}, delta = {cfg.delta:g}")
     typer.echo(f"status: {result.status}" + (f" - {result.reason}" if result.reason else ""))
     if result.warning:
         typer.echo(f"warning: {result.warning}")
@@ -79,6 +95,9 @@ def simulate(
         f"wall time {st['wall_s'] * 1e3:.0f} ms (the first run of a process includes loading the compiled code), "
         f"{st.get('rhs_evaluations', 0)} right-hand-side evaluations, {st.get('steps', 0)} steps"
     )
+    if stored is not None:
+        _compare_with_stored(stored, result)
+        _draw_rerun(run[0], run[1], stored, result)
     m = result.metrics
     if not m or "e_xb_max" not in m:
         raise typer.Exit(1 if result.status != "ok" else 0)
@@ -211,6 +230,41 @@ def run(
         raise typer.Exit(1)
 
 
+def _compare_with_stored(stored: dict, result) -> None:
+    """Say whether the run again reproduced the stored one: status and every stored metric."""
+    keys = [k for k, v in result.metrics.items() if isinstance(stored.get(k), int | float)]
+    worst, where = 0.0, ""
+    for k in keys:
+        a, b = result.metrics[k], stored[k]
+        d = abs(a - b) / max(abs(b), 1e-300) if a != b else 0.0
+        if d > worst:
+            worst, where = d, k
+    same = result.status == stored.get("status")
+    typer.echo(f"the stored run: status {stored.get('status')}; {len(keys)} metrics "
+               + ("equal to the bit" if worst == 0.0 else f"differ by up to {worst:.1e} relative ({where})")
+               + ("" if same else " - the status differs"))
+
+
+def _draw_rerun(folder: Path, run_id: str, stored: dict, result) -> None:
+    from types import SimpleNamespace
+
+    from .report import draw_timeseries
+
+    cfg = json.loads(stored["config_json"])
+    imp, ctrl = cfg["impact"], cfg["controller"]
+    row = SimpleNamespace(run_id=run_id, variant=stored["controller"], kind=ctrl["kind"],
+                          slow_model=ctrl.get("slow_model", "-"),
+                          fast=ctrl.get("fast", "paper") if ctrl.get("lqr") else "off", status=result.status,
+                          t_impact=imp["t"] if imp["enabled"] else float("nan"),
+                          blackout=imp["duration"] if imp["enabled"] else 0.0)
+    if result.timeseries.empty:
+        return
+    out = Path(folder) / "report" / "runs" / run_id
+    files = draw_timeseries({run_id: result.timeseries}, [row], "", out,
+                            where=f" - run {run_id} again (delta = {cfg['delta']:g})")
+    typer.echo(f"figures: {len([p for p in files if p.suffix == '.png'])} in {out}")
+
+
 def _ensure_compiled() -> None:
     """Compile the kernels before the first run on this machine, saying so once."""
     from .simulate import ensure_compiled
@@ -272,11 +326,39 @@ def list_(results: ResultsOpt = None):
 
 
 @app.command()
+def animate(
+    study_dir: Annotated[Path, typer.Argument(help="The study folder (under the results root).", show_default=False)],
+    run_id: Annotated[str, typer.Argument(help="The run's id (runs.parquet, or the report's tables).",
+                                          show_default=False)],
+    out: Annotated[Path | None, typer.Option(help="Output file, .gif or .mp4 (default STUDY_DIR/report/RUN_ID.gif).",
+                                             show_default=False)] = None,
+    exaggerate: Annotated[float, typer.Option(help="Factor on the beams' deflections (written on every frame).")] = 1.0,
+    fps: Annotated[int, typer.Option(help="Frames per second.")] = 20,
+    speed: Annotated[float, typer.Option(help="Simulated seconds per second of the animation.")] = 2.0,
+):
+    """Animate a stored run: the robot with its deflected links, the object and its capture.
+
+    Drawn from the store alone (nothing is simulated). MP4 needs ffmpeg; GIF needs nothing more.
+    Example: srfm animate results/uncertainty 3f2a9c0d41b7e655 --exaggerate 5
+    """
+    from .motion import animate as write_animation
+    from .store import StudyStore
+
+    target = out if out is not None else study_dir / "report" / f"{run_id}.gif"
+    try:
+        path = write_animation(StudyStore(study_dir), run_id, target, exaggerate=exaggerate, fps=fps, speed=speed)
+    except SrfmError as exc:
+        _fail(exc)
+    typer.echo(f"{path}: animation of run {run_id}" + (f", deflections x {exaggerate:g}" if exaggerate != 1 else ""))
+
+
+@app.command()
 def report(
     study_dirs: Annotated[list[Path] | None, typer.Argument(help="Study folders (default: every study).",
                                                            show_default=False)] = None,
     results: ResultsOpt = None,
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress output.")] = False,
+    svg: Annotated[bool, typer.Option("--svg", help="Every figure as SVG too (for publication), beside the PNG.")] = False,
 ):
     """Draw figures and tables from the results store into <study>/report/.
 
@@ -299,7 +381,7 @@ def report(
     code = 0
     for folder in folders:
         try:
-            res = write_report(folder, progress=not quiet)
+            res = write_report(folder, progress=not quiet, svg=svg)
         except SrfmError as exc:
             _fail(exc)
         typer.echo(f"{folder}: report in {res.folder / 'report.md'} ({res.ok_runs} ok runs, "

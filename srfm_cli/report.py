@@ -1,10 +1,21 @@
-"""Reports drawn from the results store alone (never re-simulating): the analogues of the
-paper's Figs. 2-12, summary tables, the paired NMPC vs SMC comparison and the comparison with
-the paper's reported figures (docs/reproducing.md).
+"""Reports drawn from the results store alone (never re-simulating).
 
-Everything lands in ``<study>/report/``: ``report.md`` and ``index.html`` that show the
-figures (PNG and SVG under ``figures/``) and the tables (Markdown, CSV and LaTeX under
-``tables/``).
+``srfm report`` writes ``<study>/report/``: ``index.html`` and ``report.md`` (figures and
+aggregated tables, in sections: failed runs, comparison with the paper, distributions, sweeps,
+worst cases, motion, runs), ``figures/*.png|svg`` and ``tables/*.md|csv|tex`` (the per-run tables
+as CSV and Parquet only).
+
+How runs are grouped. A study's runs differ by controller, delta and the values of its
+``[sweep]`` keys. Sweep keys of the robot, scenario and impact form the *cell* of a run (every
+aggregating figure and table is split by cell, and says which); sweep keys of a controller's
+own parameters make *variants* of that controller (``nmpc_lqr[ref_end_effector=0.006]``), shown
+side by side like controllers. Delta is shown per value when a study has at most 25 of them,
+otherwise (seeded draws) in at most 10 bins of equal counts, labelled by their range.
+
+Scaling. The time series are read one group of runs (cell x variant x delta group) at a time,
+only the columns needed, and reduced to what the figures need (quartiles, whiskers, a bounded
+sample of outliers; per run its statistics) before the next group: memory is bounded by the
+largest group, time grows linearly with the runs.
 """
 
 from __future__ import annotations
@@ -20,6 +31,7 @@ import numpy as np
 import pandas as pd
 
 from .errors import StoreError
+from .metrics import tail_mask
 from .store import StudyStore
 
 DEG = 180.0 / math.pi
@@ -46,13 +58,20 @@ CHANNELS = (
 )
 BY_NAME = {c.column: c for c in CHANNELS}
 INPUTS = (("Fx", "N"), ("Fy", "N"), ("tau_b", "N m"), ("tau_1", "N m"), ("tau_2", "N m"))
+KIND_COLORS = {"nmpc_lqr": "#1f77b4", "smc_lqr": "#ff7f0e", "pd": "#2ca02c", "none": "#7f7f7f"}
+OTHER_COLOR = "#9467bd"
 
-# what the paper reports without uncertainty (orders of magnitude, after the impact)
+# what the paper reports without uncertainty (orders of magnitude, after the impact): docs/reproducing.md
 PAPER = {
     "e_xb": (1e-6, 1e-3), "e_yb": (1e-6, 1e-3), "e_theta0": (1e-4, 0.02),
     "e_xe": (1e-5, 1e-3), "e_ye": (1e-5, 1e-3), "u1_tip": (1.0, 5.0), "u2_tip": (0.5, 3.0),
 }
 FLOOR = 1e-12  # log axes: |e| below this is drawn at the floor
+MAX_GROUPS_PER_VALUE = 25  # more distinct deltas than this: equal-count bins
+DELTA_BINS = 10
+MAX_TICKS = 12
+OUTLIERS = 24  # drawn per box at most, always the extremes
+FIG_NUMBER = {"e_theta0": 6, "e_xb": 7, "e_yb": 8, "e_xe": 9, "e_ye": 10, "u1_tip": 11, "u2_tip": 12}
 
 RUN_COLUMNS = ["run_id", "controller", "kind", "delta", "status", "error", "config_json", "t_reached",
                "effort", *[f"{u}_peak" for u, _ in INPUTS]]
@@ -67,11 +86,30 @@ class ReportResult:
     message: str = ""
 
 
+def rerun_command(study_folder: Path, run_id: str) -> str:
+    """The command that runs one stored case again, prints it and draws its Figs. 2-5."""
+    return f"srfm simulate --run {study_folder} {run_id}"
+
+
 # ---------------------------------------------------------------- reading
-def _load_runs(store: StudyStore) -> tuple[pd.DataFrame, list[str]]:
+def _value_label(v) -> str:
+    if isinstance(v, float):
+        return "-" if math.isnan(v) else f"{v:g}"
+    if np.ndim(v):
+        return "[" + ", ".join(f"{x:g}" for x in v) + "]"
+    return str(v)
+
+
+def _param_name(key: str) -> str:
+    return key.split(".")[-1]
+
+
+def _load_runs(store: StudyStore) -> tuple[pd.DataFrame, list[str], list[str]]:
+    """The current study's runs with their grouping columns; (runs, cell keys, controller keys)."""
     names = store.runs_columns()
     sweep_keys = [c for c in names if "." in c and c.split(".")[0] in ("robot", "scenario", "impact", "controllers")]
-    runs = store.runs([*RUN_COLUMNS, *sweep_keys, *(["in_study"] if "in_study" in names else [])])
+    metric_cols = [c for c in names if c.endswith(("_max", "_median", "_tail_max", "_rms", "_final"))]
+    runs = store.runs([*RUN_COLUMNS, *sweep_keys, *metric_cols, *(["in_study"] if "in_study" in names else [])])
     if "in_study" in runs.columns:  # leave out runs of earlier versions of the study file
         runs = runs[runs["in_study"].astype(bool)].drop(columns="in_study").reset_index(drop=True)
     if runs.empty:
@@ -79,158 +117,288 @@ def _load_runs(store: StudyStore) -> tuple[pd.DataFrame, list[str]]:
     for col in RUN_COLUMNS:
         if col not in runs.columns:
             runs[col] = np.nan
+    cell_keys = [k for k in sweep_keys if not k.startswith("controllers.")]
+    ctrl_keys = [k for k in sweep_keys if k.startswith("controllers.")]
     for key in sweep_keys:  # list-valued settings (pairs) as their TOML text, so they group and print
-        runs[key] = runs[key].map(lambda v: f"[{', '.join(f'{x:g}' for x in v)}]" if np.ndim(v) else v)
+        runs[key] = runs[key].map(lambda v: _value_label(v) if np.ndim(v) else v)
     cfg = runs["config_json"].map(json.loads)
     runs["t_resume"] = cfg.map(lambda c: c["impact"]["t"] + c["impact"]["duration"] if c["impact"]["enabled"] else 0.0)
     runs["t_impact"] = cfg.map(lambda c: c["impact"]["t"] if c["impact"]["enabled"] else np.nan)
     runs["blackout"] = cfg.map(lambda c: c["impact"]["duration"] if c["impact"]["enabled"] else 0.0)
     runs["slow_model"] = cfg.map(lambda c: c["controller"].get("slow_model", "-"))
-    runs["lqr"] = cfg.map(lambda c: c["controller"].get("lqr", False))
+    runs["lqr"] = cfg.map(lambda c: bool(c["controller"].get("lqr", False)))
+    runs["fast"] = cfg.map(lambda c: c["controller"].get("fast", "paper") if c["controller"].get("lqr") else "off")
     runs["tail"] = cfg.map(lambda c: c["scenario"]["tail"])
-    return runs, sweep_keys
+    runs["cell"] = runs.apply(lambda r: ", ".join(f"{k} = {_value_label(r[k])}" for k in cell_keys), axis=1) \
+        if cell_keys else ""
+    # a controller's own swept parameters make variants of it
+    def variant(r) -> str:
+        own = [k for k in ctrl_keys if k.split(".")[1] == r.controller]
+        return r.controller + ("[" + ", ".join(f"{_param_name(k)}={_value_label(r[k])}" for k in own) + "]"
+                               if own else "")
+    runs["variant"] = runs.apply(variant, axis=1)
+    labels, order = delta_groups(runs["delta"].to_numpy())
+    runs["dgroup"] = labels
+    runs["dgroup_pos"] = runs["dgroup"].map({g: i for i, g in enumerate(order)})
+    return runs, cell_keys, ctrl_keys
 
 
-def _samples(store: StudyStore, runs: pd.DataFrame, progress) -> pd.DataFrame:
-    """|x| of every channel after the blackout, every run that stored a time series (long format)."""
+def delta_groups(deltas: np.ndarray) -> tuple[list[str], list[str]]:
+    """A label per run's delta and the labels in order: each value when there are at most 25,
+    else at most 10 bins of (about) equal counts, labelled by their closed range."""
+    values = np.unique(deltas)
+    if len(values) <= MAX_GROUPS_PER_VALUE:
+        order = [f"{v:g}" for v in values]
+        return [f"{d:g}" for d in deltas], order
+    edges = np.unique(np.quantile(deltas, np.linspace(0.0, 1.0, DELTA_BINS + 1)))
+    idx = np.clip(np.searchsorted(edges, deltas, side="right") - 1, 0, len(edges) - 2)
+    labels = []
+    for i in range(len(edges) - 1):
+        inside = deltas[idx == i]
+        labels.append(f"[{inside.min():.3g}, {inside.max():.3g}]" if len(inside) else f"[{edges[i]:.3g}, {edges[i + 1]:.3g}]")
+    return [labels[i] for i in idx], labels
+
+
+def _cells(runs: pd.DataFrame) -> list[str]:
+    return list(dict.fromkeys(runs["cell"]))
+
+
+def _variants(runs: pd.DataFrame) -> list[str]:
+    return list(dict.fromkeys(runs["variant"]))
+
+
+def _kind_color(kind: str) -> str:
+    return KIND_COLORS.get(kind, OTHER_COLOR)
+
+
+@dataclass
+class Scan:
+    """What the figures and tables need of the time series, reduced group by group."""
+
+    per_run: pd.DataFrame  # run_id, channel: median, q1, q3, max, rms, tail_max of |x| (report units)
+    boxes: dict  # (cell, variant, dgroup, channel) -> matplotlib boxplot stats of the pooled samples
+    samples: dict  # (cell, variant, dgroup, channel) -> number of samples pooled
+
+
+def scan_timeseries(store: StudyStore, runs: pd.DataFrame, progress=False) -> Scan:
+    """Per group of ok runs (cell x variant x delta group): read each run's error channels after
+    the blackout, keep its statistics, pool the group's samples into boxplot statistics, and go
+    on to the next group with nothing of this one's samples kept."""
+    from matplotlib import cbook
+
     cols = ["t", *[c.column for c in CHANNELS]]
-    frames = []
-    it = runs.itertuples()
+    ok = runs[runs.status == "ok"]
+    rows = []
+    boxes, counts = {}, {}
+    groups = list(ok.groupby(["cell", "variant", "dgroup"], sort=False))
+    it = groups
     if progress:
         from tqdm import tqdm
 
-        it = tqdm(list(it), desc="reading", unit="run", leave=False)
-    for r in it:
-        if r.status != "ok":
-            continue
-        ts = store.timeseries(r.run_id, cols)
-        ts = ts[ts.t >= r.t_resume - 1e-9]
-        long = ts.melt(id_vars="t", var_name="channel", value_name="x")
-        long["abs"] = long["x"].abs()
-        long["in_tail"] = long["t"] >= ts.t.max() - r.tail - 1e-9
-        long["run_id"] = r.run_id
-        frames.append(long)
-    if not frames:
-        return pd.DataFrame(columns=["t", "channel", "x", "abs", "in_tail", "run_id"])
-    return pd.concat(frames, ignore_index=True)
+        it = tqdm(groups, desc="reading", unit="group", leave=False)
+    for (cell, variant, dgroup), grp in it:
+        pooled: dict[str, list[np.ndarray]] = {c.column: [] for c in CHANNELS}
+        for r in grp.itertuples():
+            try:
+                data = store.timeseries_arrays(r.run_id, cols)
+            except StoreError:
+                continue
+            t = data["t"]
+            m = t >= r.t_resume - 1e-9
+            mt = tail_mask(t, r.t_resume, r.tail)
+            for c in CHANNELS:
+                if c.column not in data or not np.any(m):
+                    continue
+                x = np.abs(data[c.column][m]) * c.scale
+                q1, med, q3 = np.percentile(x, [25, 50, 75])
+                xt = np.abs(data[c.column][mt]) * c.scale
+                rows.append((r.run_id, c.column, med, q1, q3, float(x.max()), float(np.sqrt(np.mean(x * x))),
+                             float(xt.max())))
+                pooled[c.column].append(x)
+        for c in CHANNELS:
+            if not pooled[c.column]:
+                continue
+            x = np.concatenate(pooled[c.column])
+            st = cbook.boxplot_stats(np.maximum(x, FLOOR * c.scale), whis=1.5)[0]
+            fl = np.sort(st["fliers"])
+            if len(fl) > OUTLIERS:
+                fl = fl[np.unique(np.linspace(0, len(fl) - 1, OUTLIERS).round().astype(int))]
+            st["fliers"] = fl
+            boxes[(cell, variant, dgroup, c.column)] = st
+            counts[(cell, variant, dgroup, c.column)] = len(x)
+    per_run = pd.DataFrame(rows, columns=["run_id", "channel", "median", "q1", "q3", "max", "rms", "tail_max"])
+    return Scan(per_run, boxes, counts)
 
 
 # ---------------------------------------------------------------- tables
-def _write_table(df: pd.DataFrame, folder: Path, name: str, floatfmt: str = ".3g") -> list[Path]:
+def _write_table(df: pd.DataFrame, folder: Path, name: str, floatfmt: str = ".3g", parquet=False) -> list[Path]:
     folder.mkdir(parents=True, exist_ok=True)
-    md = folder / f"{name}.md"
+    out = []
     csv = folder / f"{name}.csv"
-    tex = folder / f"{name}.tex"
-    md.write_text(df.to_markdown(index=False, floatfmt=floatfmt) + "\n")
     df.to_csv(csv, index=False)
-    tex.write_text(df.to_latex(index=False, float_format=lambda v: format(v, floatfmt), escape=True))
-    return [md, csv, tex]
+    out.append(csv)
+    if parquet:
+        pq_path = folder / f"{name}.parquet"
+        df.to_parquet(pq_path, index=False)
+        out.append(pq_path)
+    else:
+        md, tex = folder / f"{name}.md", folder / f"{name}.tex"
+        md.write_text(df.to_markdown(index=False, floatfmt=floatfmt) + "\n")
+        tex.write_text(df.to_latex(index=False, float_format=lambda v: format(v, floatfmt), escape=True))
+        out += [md, tex]
+    return out
 
 
-def summary_table(runs: pd.DataFrame, samples: pd.DataFrame, sweep_keys: list[str]) -> pd.DataFrame:
-    """Per run (controller, delta, sweep values) and channel: median, quartiles, max, RMS of |x|."""
-    if samples.empty:
+def summary_table(runs: pd.DataFrame, scan: Scan, sweep_keys: list[str]) -> pd.DataFrame:
+    """Per run (controller, delta, sweep values) and channel: median, quartiles, max, RMS and
+    tail max of |x| after the blackout (CSV and Parquet only: one row per run and channel)."""
+    if scan.per_run.empty:
         return pd.DataFrame()
-    g = samples.groupby(["run_id", "channel"], sort=False)["abs"]
-    stats = pd.DataFrame({
-        "median": g.median(), "q1": g.quantile(0.25), "q3": g.quantile(0.75), "max": g.max(),
-        "rms": g.apply(lambda v: float(np.sqrt(np.mean(np.square(v))))),
-    }).reset_index()
-    stats["scale"] = stats["channel"].map(lambda c: BY_NAME[c].scale)
-    for col in ("median", "q1", "q3", "max", "rms"):
-        stats[col] = stats[col] * stats["scale"]
+    stats = scan.per_run.copy()
     stats["unit"] = stats["channel"].map(lambda c: BY_NAME[c].unit)
-    meta = runs.set_index("run_id")[["controller", "delta", *sweep_keys]]
+    meta = runs.set_index("run_id")[["controller", "variant", "cell", "delta", *sweep_keys]]
     out = stats.join(meta, on="run_id")
     order = {c.column: i for i, c in enumerate(CHANNELS)}
     out["_o"] = out["channel"].map(order)
     out = out.sort_values(["controller", *sweep_keys, "delta", "_o"], kind="stable")
-    return out[["controller", *sweep_keys, "delta", "channel", "unit", "median", "q1", "q3", "max", "rms"]]
+    return out[["run_id", "controller", "variant", "cell", *sweep_keys, "delta", "channel", "unit", "median", "q1", "q3", "max",
+                "rms", "tail_max"]]
+
+
+def aggregate_table(runs: pd.DataFrame, summary: pd.DataFrame) -> pd.DataFrame:
+    """Per cell, variant and delta group: the median over the group's runs of each channel's
+    median |x| after the blackout, the number of runs (the Markdown and HTML table)."""
+    if summary.empty:
+        return pd.DataFrame()
+    s = summary.join(runs.set_index("run_id")[["dgroup", "dgroup_pos"]], on="run_id")
+    piv = s.pivot_table(index=["cell", "variant", "dgroup_pos", "dgroup"], columns="channel", values="median",
+                        aggfunc="median", sort=False)
+    n = s[s.channel == CHANNELS[0].column].groupby(["cell", "variant", "dgroup_pos", "dgroup"], sort=False).size()
+    piv = piv.reindex(columns=[c.column for c in CHANNELS if c.column in piv.columns])
+    piv.columns = [f"{c} [{BY_NAME[c].unit}]" for c in piv.columns]
+    piv.insert(0, "runs", n)
+    out = piv.reset_index().sort_values(["cell", "variant", "dgroup_pos"], kind="stable").drop(columns="dgroup_pos")
+    out = out.rename(columns={"dgroup": "delta", "variant": "controller"})
+    if not (out["cell"] != "").any():
+        out = out.drop(columns="cell")
+    return out.reset_index(drop=True)
 
 
 def inputs_table(runs: pd.DataFrame, sweep_keys: list[str]) -> pd.DataFrame:
     ok = runs[runs.status == "ok"]
     cols = {f"{u}_peak": f"peak {u} [{unit}]" for u, unit in INPUTS}
-    out = ok[["controller", *sweep_keys, "delta", *cols, "effort"]].rename(columns=cols)
+    out = ok[["run_id", "controller", *sweep_keys, "delta", *cols, "effort"]].rename(columns=cols)
     return out.rename(columns={"effort": "effort [N^2 s + (N m)^2 s]"})
 
 
+def worst_cases(runs: pd.DataFrame, summary: pd.DataFrame, sweep_keys: list[str], folder: Path) -> pd.DataFrame:
+    """Per controller and channel, the study's worst run: the largest max |x| after the blackout
+    and the largest max over the tail window, each with its delta, sweep values, run id and the
+    command that runs it again."""
+    if summary.empty:
+        return pd.DataFrame()
+    rows = []
+    for (controller, channel), g in summary.groupby(["controller", "channel"], sort=False):
+        for what, col in (("max after the blackout", "max"), ("max over the tail", "tail_max")):
+            w = g.loc[g[col].idxmax()]
+            row = {"controller": controller, "channel": channel, "worst by": what, "value": w[col],
+                   "unit": BY_NAME[channel].unit, "delta": w["delta"]}
+            row.update({k: _value_label(w[k]) for k in sweep_keys})
+            row["run_id"] = w["run_id"]
+            row["re-run"] = rerun_command(folder, w["run_id"])
+            rows.append(row)
+    out = pd.DataFrame(rows)
+    order = {c.column: i for i, c in enumerate(CHANNELS)}
+    return out.sort_values(["controller", "channel"], key=lambda s: s.map(order) if s.name == "channel" else s,
+                           kind="stable").reset_index(drop=True)
+
+
 def controller_pairs(runs: pd.DataFrame) -> list[tuple[str, str]]:
-    """(NMPC, SMC) controller names with the same slow model and LQR setting."""
-    info = runs.drop_duplicates("controller").set_index("controller")
+    """(NMPC, SMC) variant names with the same slow model and fast part."""
+    info = runs.drop_duplicates("variant").set_index("variant")
     nmpc = [c for c in info.index if info.loc[c, "kind"] == "nmpc_lqr"]
     smc = [c for c in info.index if info.loc[c, "kind"] == "smc_lqr"]
     pairs = []
     for a in nmpc:
         for b in smc:
-            if (info.loc[a, "slow_model"], info.loc[a, "lqr"]) == (info.loc[b, "slow_model"], info.loc[b, "lqr"]):
+            same = (info.loc[a, "slow_model"], info.loc[a, "fast"]) == (info.loc[b, "slow_model"], info.loc[b, "fast"])
+            own_a = a[len(info.loc[a, "controller"]):]
+            own_b = b[len(info.loc[b, "controller"]):]
+            if same and own_a == own_b:  # the same swept parameter values (or none)
                 pairs.append((a, b))
     return pairs
 
 
-def paired_comparison(runs, summary, sweep_keys, resamples: int = 2000, seed: int = 0) -> pd.DataFrame:
-    """Ratio SMC / NMPC of the median over runs of each run's median |x|, per channel, with a
-    95% percentile bootstrap interval over the runs paired by delta and sweep values."""
+def paired_comparison(runs, summary, resamples: int = 2000, seed: int = 0) -> pd.DataFrame:
+    """Per cell: the ratio SMC / NMPC of the median over runs of each run's median |x|, per
+    channel, with a 95% percentile bootstrap interval over the runs paired by delta."""
     if summary.empty:
         return pd.DataFrame()
     rng = np.random.default_rng(seed)
     rows = []
-    keys = ["delta", *sweep_keys]
-    for a, b in controller_pairs(runs):
-        for ch in CHANNELS:
-            sa = summary[(summary.controller == a) & (summary.channel == ch.column)]
-            sb = summary[(summary.controller == b) & (summary.channel == ch.column)]
-            m = sa.merge(sb, on=keys, suffixes=("_a", "_b"))
-            if m.empty:
-                continue
-            xa, xb = m["median_a"].to_numpy(), m["median_b"].to_numpy()
-            ratio = float(np.median(xb) / np.median(xa)) if np.median(xa) > 0 else np.inf
-            idx = rng.integers(0, len(m), size=(resamples, len(m)))
-            with np.errstate(divide="ignore", invalid="ignore"):
-                boot = np.median(xb[idx], axis=1) / np.median(xa[idx], axis=1)
-            lo, hi = np.percentile(boot, [2.5, 97.5]) if len(m) > 1 else (ratio, ratio)
-            rows.append({"nmpc": a, "smc": b, "channel": ch.column, "unit": ch.unit,
-                         "nmpc median": float(np.median(xa)), "smc median": float(np.median(xb)),
-                         "ratio smc/nmpc": ratio, "ci low": float(lo), "ci high": float(hi), "pairs": len(m)})
-    return pd.DataFrame(rows)
+    s = summary
+    for cell in _cells(runs):
+        sc = s[s.cell == cell]
+        for a, b in controller_pairs(runs[runs.cell == cell]):
+            for ch in CHANNELS:
+                sa = sc[(sc.variant == a) & (sc.channel == ch.column)]
+                sb = sc[(sc.variant == b) & (sc.channel == ch.column)]
+                m = sa.merge(sb, on="delta", suffixes=("_a", "_b"))
+                if m.empty:
+                    continue
+                xa, xb = m["median_a"].to_numpy(), m["median_b"].to_numpy()
+                ratio = float(np.median(xb) / np.median(xa)) if np.median(xa) > 0 else np.inf
+                idx = rng.integers(0, len(m), size=(resamples, len(m)))
+                with np.errstate(divide="ignore", invalid="ignore"):
+                    boot = np.median(xb[idx], axis=1) / np.median(xa[idx], axis=1)
+                lo, hi = np.percentile(boot, [2.5, 97.5]) if len(m) > 1 else (ratio, ratio)
+                row = {"cell": cell, "nmpc": a, "smc": b, "channel": ch.column, "unit": ch.unit,
+                       "nmpc median": float(np.median(xa)), "smc median": float(np.median(xb)),
+                       "ratio smc/nmpc": ratio, "ci low": float(lo), "ci high": float(hi), "pairs": len(m)}
+                rows.append(row)
+    out = pd.DataFrame(rows)
+    if len(out) and not (out["cell"] != "").any():
+        out = out.drop(columns="cell")
+    return out
 
 
-def paper_table(runs: pd.DataFrame, summary: pd.DataFrame, samples: pd.DataFrame) -> pd.DataFrame:
-    """The paper's reported magnitudes (docs/reproducing.md) beside the measured ones of the runs nearest
-    delta = 0: median |x| after the blackout and max |x| over the final window."""
+def _nominal_run(runs: pd.DataFrame, variant: str, cell: str | None = None):
+    """The run of ``variant`` nearest delta = 0 (in ``cell``, else the first), ok runs first."""
+    sel = runs[runs.variant == variant]
+    if cell is not None:
+        sel = sel[sel.cell == cell]
+    if sel.empty:
+        return None
+    sel = sel.assign(_d=sel.delta.abs(), _bad=(sel.status != "ok"))
+    return sel.sort_values(["_bad", "_d"], kind="stable").iloc[0]
+
+
+def paper_table(runs: pd.DataFrame, summary: pd.DataFrame) -> pd.DataFrame:
+    """The paper's reported magnitudes beside the measured ones of the runs nearest delta = 0 of
+    each NMPC/SMC pair (first cell): median |x| after the blackout and max over the tail."""
     rows = []
-    pairs = controller_pairs(runs)
+    cell = _cells(runs)[0]
+    pairs = controller_pairs(runs[runs.cell == cell])
     if summary.empty or not pairs:
         return pd.DataFrame()
-    tail = samples[samples.in_tail].groupby(["run_id", "channel"])["abs"].max()
     for a, b in pairs:
-        ra, rb = _nominal_run(runs, a), _nominal_run(runs, b)
+        ra, rb = _nominal_run(runs, a, cell), _nominal_run(runs, b, cell)
         if ra is None or rb is None:
             continue
         for ch in CHANNELS:
             if ch.column not in PAPER:
                 continue
             pa, pb = PAPER[ch.column]
-            notes = [f"{r.controller}: {r.status} ({r.error})" for r in (ra, rb) if r.status != "ok"]
+            notes = [f"{r.variant}: {r.status} ({r.error})" for r in (ra, rb) if r.status != "ok"]
             row = {"pair": f"{a} / {b}", "channel": ch.column, "unit": ch.unit,
                    "paper NMPC-LQR": pa, "paper SMC-LQR": pb}
             for label, r in (("NMPC", ra), ("SMC", rb)):
-                s = summary[(summary.controller == r.controller) & (summary.channel == ch.column)
-                            & (summary.delta == r.delta)]
+                s = summary[(summary.run_id == r.run_id) & (summary.channel == ch.column)]
                 row[f"{label} median"] = float(s["median"].iloc[0]) if len(s) else np.nan
-                row[f"{label} tail max"] = float(tail.get((r.run_id, ch.column), np.nan) * ch.scale)
+                row[f"{label} tail max"] = float(s["tail_max"].iloc[0]) if len(s) else np.nan
             row["note"] = "; ".join(notes)
             rows.append(row)
     return pd.DataFrame(rows)
-
-
-def _nominal_run(runs: pd.DataFrame, controller: str):
-    """The run of ``controller`` nearest delta = 0 (the first sweep combination), ok runs first."""
-    sel = runs[(runs.controller == controller)]
-    if sel.empty:
-        return None
-    sel = sel.assign(_d=(sel.delta.abs()), _bad=(sel.status != "ok"))
-    return sel.sort_values(["_bad", "_d"], kind="stable").iloc[0]
 
 
 # ---------------------------------------------------------------- figures
@@ -241,17 +409,46 @@ def _setup_matplotlib():
     import seaborn as sns
 
     sns.set_theme(style="whitegrid", context="paper", font_scale=1.1)
+    matplotlib.rcParams["svg.fonttype"] = "none"  # text stays text in the SVG files (searchable, editable)
     import matplotlib.pyplot as plt
 
-    return plt, sns
+    return plt
+
+
+FORMATS = ["png"]  # set per figure task by _run_task: png always, svg on request
 
 
 def _save(fig, folder: Path, name: str) -> list[Path]:
     folder.mkdir(parents=True, exist_ok=True)
-    png, svg = folder / f"{name}.png", folder / f"{name}.svg"
-    fig.savefig(png, dpi=130)  # layouts are set by tight_layout, not by a second "tight" draw
-    fig.savefig(svg)
-    return [png, svg]
+    out = []
+    for ext in FORMATS:
+        path = folder / f"{name}.{ext}"
+        fig.savefig(path, dpi=100)
+        out.append(path)
+    return out
+
+
+def _decade(v, _pos=None) -> str:
+    e = math.log10(v) if v > 0 else float("nan")
+    return f"1e{int(round(e))}" if abs(e - round(e)) < 1e-9 else f"{v:.2g}"
+
+
+def _log(ax, axis: str = "y") -> None:
+    """A log axis without minor ticks and with plain labels (1e-6): matplotlib's mathtext labels
+    and minor ticks took most of the time of drawing a report's many panels."""
+    from matplotlib.ticker import FuncFormatter, NullLocator
+
+    getattr(ax, f"set_{axis}scale")("log")
+    a = getattr(ax, f"{axis}axis")
+    a.set_minor_locator(NullLocator())
+    a.set_major_formatter(FuncFormatter(_decade))
+
+
+def _thin_ticks(ax, positions, labels, rotation=90):
+    """At most MAX_TICKS labelled ticks, evenly spread (always the first and the last)."""
+    n = len(positions)
+    keep = np.unique(np.linspace(0, n - 1, min(n, MAX_TICKS)).round().astype(int)) if n else []
+    ax.set_xticks([positions[i] for i in keep], [labels[i] for i in keep], rotation=rotation, fontsize=7)
 
 
 def _mark_impact(ax, run):
@@ -260,229 +457,431 @@ def _mark_impact(ax, run):
         ax.axvline(run.t_impact, color="tab:red", lw=0.8, ls="--", zorder=1)
 
 
-def _nominal_set(runs: pd.DataFrame) -> list:
-    out = []
-    for c in runs.controller.drop_duplicates():
-        r = _nominal_run(runs, c)
-        if r is not None and r.status in ("ok", "diverged", "stiff"):
-            out.append(r)
+def _panel_groups(chosen: list) -> list[tuple[str, list]]:
+    """The nominal runs grouped into comparable panels: same slow model and fast part."""
+    groups: dict[str, list] = {}
+    for r in chosen:
+        fast = {"off": "no fast part", "paper": "paper's fast part", "reference": "reference shift"}.get(r.fast, r.fast)
+        key = f"slow model {r.slow_model}, {fast}" if r.kind != "none" else "no control"
+        groups.setdefault(key, []).append(r)
+    return list(groups.items())
+
+
+def _styles(runs_in_panel: list) -> dict:
+    """Colour per controller kind; line style tells variants of one kind apart."""
+    dashes = ["-", "--", ":", "-."]
+    seen: dict[str, int] = {}
+    out = {}
+    for r in runs_in_panel:
+        i = seen.get(r.kind, 0)
+        seen[r.kind] = i + 1
+        out[r.run_id] = (_kind_color(r.kind), dashes[i % len(dashes)])
     return out
 
 
-def timeseries_figures(store_folder: Path, runs, folder: Path) -> list[Path]:
-    """Figs. 2-5 analogues for the run of each controller nearest delta = 0."""
-    plt, sns = _setup_matplotlib()
+def timeseries_tasks(store_folder: Path, runs: pd.DataFrame, folder: Path) -> list:
+    """Figs. 2-5 analogues for the run of each variant nearest delta = 0 in the first cell, one
+    panel per group of comparable controllers (same slow model and fast part)."""
+    cell = _cells(runs)[0]
+    chosen = [r for v in _variants(runs) if (r := _nominal_run(runs, v, cell)) is not None
+              and r.status in ("ok", "diverged", "stiff")]
+    if not chosen:
+        return []
+    return [(timeseries_figures, (store_folder, chosen, cell, folder))]
+
+
+def _label(r) -> str:
+    extra = "" if r.status == "ok" else f" ({r.status})"
+    return f"{r.variant}{extra}"
+
+
+def timeseries_figures(store_folder: Path, chosen: list, cell: str, folder: Path) -> list[Path]:
     store = StudyStore(store_folder)
-    chosen = _nominal_set(runs)
-    files = []
     data = {}
     for r in chosen:
         try:
             data[r.run_id] = store.timeseries(r.run_id)
         except StoreError:
             continue
-    chosen = [r for r in chosen if r.run_id in data]
+    return draw_timeseries(data, [r for r in chosen if r.run_id in data], cell, folder)
+
+
+def draw_timeseries(data: dict, chosen: list, cell: str, folder: Path, where: str | None = None) -> list[Path]:
+    """Figs. 2-5 of the runs ``chosen`` (rows with run_id, variant, kind, slow_model, fast,
+    status, t_impact, blackout) from their time series ``data`` (run id -> DataFrame)."""
     if not chosen:
-        return files
-    palette = dict(zip([r.controller for r in chosen], sns.color_palette("tab10", len(chosen)), strict=True))
+        return []
+    plt = _setup_matplotlib()
+    panels = _panel_groups(chosen)
+    files = []
+    if where is None:
+        where = f" - runs nearest delta = 0{'; ' + cell if cell else ''}"
 
-    def label(r):
-        extra = "" if r.status == "ok" else f" ({r.status})"
-        return f"{r.controller} (delta = {r.delta:g}){extra}"
-
-    # Fig 2: end-effector path
-    fig, ax = plt.subplots(figsize=(6.5, 5.5))
-    first = data[chosen[0].run_id]
-    ax.plot(first.xe_d, first.ye_d, color="k", lw=2.2, ls="--", label="desired", zorder=5)
-    for r in chosen:
-        ts = data[r.run_id]
-        ax.plot(ts.xe, ts.ye, color=palette[r.controller], lw=1.2, label=f"{label(r)} actual")
-        ax.plot(ts.xe_rigid, ts.ye_rigid, color=palette[r.controller], lw=1.0, ls=":", label=f"{r.controller} slow (q_F = 0)")
-    ax.set(xlabel="x [m]", ylabel="y [m]", title="End-effector path (Fig. 2 analogue)")
-    ax.set_aspect("equal", adjustable="datalim")
-    ax.legend(fontsize=7, loc="best")
-    fig.tight_layout()
+    # Fig 2: end-effector path, one panel per group
+    ncol = min(3, len(panels))
+    nrow = math.ceil(len(panels) / ncol)
+    fig, axes = plt.subplots(nrow, ncol, figsize=(5.2 * ncol, 4.6 * nrow), squeeze=False, layout="constrained")
+    for ax, (title, rs) in zip(axes.flat, panels, strict=False):
+        sty = _styles(rs)
+        first = data[rs[0].run_id]
+        ax.plot(first.xe_d, first.ye_d, color="k", lw=2.0, ls="--", label="desired", zorder=5)
+        for r in rs:
+            ts = data[r.run_id]
+            col, ls = sty[r.run_id]
+            ax.plot(ts.xe, ts.ye, color=col, lw=1.2, ls=ls, label=f"{_label(r)}, actual")
+            ax.plot(ts.xe_rigid, ts.ye_rigid, color=col, lw=0.8, ls=":", alpha=0.8, label=f"{r.variant}, slow (q_F = 0)")
+        ax.set(xlabel="x [m]", ylabel="y [m]")
+        ax.set_title(title, fontsize=9)
+        ax.set_aspect("equal", adjustable="datalim")
+        ax.legend(fontsize=6, loc="upper left", bbox_to_anchor=(1.0, 1.0))
+    for ax in axes.flat[len(panels):]:
+        ax.set_visible(False)
+    fig.suptitle("End-effector path (Fig. 2 analogue)" + where, fontsize=10)
     files += _save(fig, folder, "fig02_end_effector_path")
     plt.close(fig)
 
-    def error_panels(channels, name, title, log=True):
-        fig, axes = plt.subplots(len(channels), 1, figsize=(8, 2.3 * len(channels)), sharex=True, squeeze=False)
-        for ax, ch in zip(axes[:, 0], channels, strict=True):
-            c = BY_NAME[ch] if ch in BY_NAME else None
-            for r in chosen:
-                ts = data[r.run_id]
-                y = ts[ch].to_numpy() * (c.scale if c else 1.0)
+    def error_grid(channels, name, title, log=True, inputs=False):
+        fig, axes = plt.subplots(len(panels), len(channels), figsize=(3.6 * len(channels) + 2.2, 2.3 * len(panels) + 0.9),
+                                 sharex=True, squeeze=False, layout="constrained")
+        for i, (ptitle, rs) in enumerate(panels):
+            sty = _styles(rs)
+            for j, ch in enumerate(channels):
+                ax = axes[i, j]
+                c = BY_NAME.get(ch)
+                unit = dict(INPUTS).get(ch, c.unit if c else "")
+                peak = 1.0
+                for r in rs:
+                    ts = data[r.run_id]
+                    y = ts[ch].to_numpy() * (c.scale if c else 1.0)
+                    col, ls = sty[r.run_id]
+                    if log:
+                        ax.plot(ts.t, np.maximum(np.abs(y), FLOOR), color=col, ls=ls, lw=0.9, label=_label(r))
+                    else:
+                        ax.plot(ts.t, y, color=col, ls=ls, lw=0.9, label=_label(r))
+                    peak = max(peak, float(np.nanmax(np.abs(y))) if len(y) else 1.0)
                 if log:
-                    ax.semilogy(ts.t, np.maximum(np.abs(y), FLOOR), color=palette[r.controller], lw=0.9, label=label(r))
-                else:
-                    ax.plot(ts.t, y, color=palette[r.controller], lw=0.9, label=label(r))
-            _mark_impact(ax, chosen[0])
-            unit = c.unit if c else ""
-            ax.set_ylabel((f"|{ch}| [{unit}]" if log else f"{ch} [{unit}]"), fontsize=9)
-            ax.set_title(c.label if c else ch, fontsize=9, loc="left")
-        axes[-1, 0].set_xlabel("t [s]   (red: impact, grey: control blackout)")
-        axes[0, 0].legend(fontsize=7, loc="best", ncol=2)
-        fig.suptitle(title)
-        fig.tight_layout()
+                    _log(ax)
+                if inputs:  # linear within +-lt (a power of ten), decades beyond
+                    lt = 10.0 ** math.floor(math.log10(max(1e-3, 1e-4 * peak)))
+                    ax.set_yscale("symlog", linthresh=lt, linscale=0.6)
+                _mark_impact(ax, rs[0])
+                if i == 0:
+                    ax.set_title((c.label if c else ch) + (f" [{unit}]" if unit else ""), fontsize=8)
+                if j == 0:
+                    ax.set_ylabel(ptitle.replace(", ", ",\n"), fontsize=7)
+            axes[i, -1].legend(fontsize=6, loc="upper left", bbox_to_anchor=(1.02, 1.0))
+        for ax in axes[-1]:
+            ax.set_xlabel("t [s]", fontsize=8)
+        fig.suptitle(title + where + "\n(red: impact, grey: control blackout" + ("; |x| on log axes)" if log else ")"),
+                     fontsize=10)
         out = _save(fig, folder, name)
         plt.close(fig)
         return out
 
-    files += error_panels(["e_xb", "e_yb", "e_theta0"], "fig03_base_errors", "Base tracking errors (Fig. 3 analogue)")
-    files += error_panels(["e_xe", "e_ye", "e_xe_actual", "e_ye_actual"], "fig04a_end_effector_errors",
-                          "End-effector errors: slow state (q_F = 0) and actual (Fig. 4a analogue)")
-    files += error_panels(["u1_tip", "u2_tip"], "fig04b_tip_deflections", "Tip deflections (Fig. 4b analogue)", log=False)
-
-    # Fig 5: inputs, symmetric log scale (they span decades after the blackout)
-    fig, axes = plt.subplots(5, 1, figsize=(8, 11), sharex=True)
-    for ax, (u, unit) in zip(axes, INPUTS, strict=True):
-        peak = 1.0
-        for r in chosen:
-            ts = data[r.run_id]
-            ax.plot(ts.t, ts[u], color=palette[r.controller], lw=0.8, label=label(r))
-            peak = max(peak, float(np.nanmax(np.abs(ts[u]))) if len(ts) else 1.0)
-        # linear within +-lt (a power of ten), decades beyond; ticks only at 0 and the decades
-        lt = 10.0 ** math.floor(math.log10(max(1e-3, 1e-4 * peak)))
-        ax.set_yscale("symlog", linthresh=lt, linscale=0.6)
-        decades = [lt * 10.0**k for k in range(1, int(math.ceil(math.log10(peak / lt))) + 1)]
-        step = max(1, math.ceil(len(decades) / 4))
-        decades = decades[::step]
-        ax.set_yticks([-d for d in reversed(decades)] + [0.0] + decades)
-        _mark_impact(ax, chosen[0])
-        ax.set_ylabel(f"{u} [{unit}]")
-    axes[0].legend(fontsize=7, loc="best", ncol=2)
-    axes[-1].set_xlabel("t [s]   (red: impact, grey: control blackout)")
-    fig.suptitle("Control inputs, symmetric log scale (Fig. 5 analogue)")
-    fig.tight_layout()
-    files += _save(fig, folder, "fig05_inputs")
-    plt.close(fig)
+    files += error_grid(["e_xb", "e_yb", "e_theta0"], "fig03_base_errors", "Base tracking errors (Fig. 3 analogue)")
+    files += error_grid(["e_xe", "e_ye", "e_xe_actual", "e_ye_actual"], "fig04a_end_effector_errors",
+                        "End-effector errors, slow (q_F = 0) and actual (Fig. 4a analogue)")
+    files += error_grid(["u1_tip", "u2_tip", "s_xe", "s_ye"] if "s_xe" in data[chosen[0].run_id] else
+                        ["u1_tip", "u2_tip"], "fig04b_tip_deflections",
+                        "Tip deflections and the reference shift of the fast part (Fig. 4b analogue)", log=False)
+    files += error_grid([u for u, _ in INPUTS], "fig05_inputs", "Control inputs, symmetric log scale (Fig. 5 analogue)",
+                        log=False, inputs=True)
     return files
 
 
-FIG_NUMBER = {"e_theta0": 6, "e_xb": 7, "e_yb": 8, "e_xe": 9, "e_ye": 10, "u1_tip": 11, "u2_tip": 12}
-
-
-def uncertainty_tasks(runs, samples, summary, folder: Path) -> list:
-    """Figure tasks (function, arguments) of the uncertainty figures: one boxplot per channel
-    and the median-versus-delta figure; each task draws and saves one figure."""
-    if samples.empty or runs[runs.status == "ok"].delta.nunique() < 2:
+def distribution_tasks(runs: pd.DataFrame, scan: Scan, summary: pd.DataFrame, folder: Path) -> list:
+    """The boxplot figures (Figs. 6-12 analogues) and the medians against delta."""
+    if not scan.boxes:
         return []
-    import seaborn as sns
-
-    meta = runs.set_index("run_id")[["controller", "delta"]]
-    s = samples.join(meta, on="run_id")
-    controllers = list(runs.controller.drop_duplicates())
-    deltas = sorted(s["delta"].unique())
-    colors = dict(zip(controllers, sns.color_palette("tab10", len(controllers)), strict=True))
+    cells, variants = _cells(runs), _variants(runs)
+    order = list(runs.drop_duplicates("dgroup").sort_values("dgroup_pos")["dgroup"])
+    kinds = runs.drop_duplicates("variant").set_index("variant")["kind"].to_dict()
     tasks = []
     for ch in CHANNELS:
-        sub = s[s.channel == ch.column]
-        groups = {key: g["abs"].to_numpy() for key, g in sub.groupby(["controller", "delta"], sort=False)}
-        tasks.append((boxplot_figure, (ch, controllers, deltas, groups, colors, folder)))
+        sub = {k[:3]: v for k, v in scan.boxes.items() if k[3] == ch.column}
+        if sub:
+            tasks.append((boxplot_figure, (ch, cells, variants, order, kinds, sub, folder)))
     if not summary.empty:
-        tasks.append((median_figure, (summary, folder)))
+        s = summary.join(runs.set_index("run_id")[["dgroup", "dgroup_pos"]], on="run_id")
+        tasks.append((median_figure, (s[["variant", "cell", "delta", "channel", "median"]], kinds, cells,
+                                      runs.delta.nunique() > MAX_GROUPS_PER_VALUE, folder)))
     return tasks
 
 
-def boxplot_figure(ch: Channel, controllers, deltas, groups, colors, folder: Path) -> list[Path]:
-    """Boxplots per delta of one channel after the blackout, one panel per controller (Figs. 6-12)."""
-    from matplotlib import cbook
-
-    plt, _ = _setup_matplotlib()
-    ncols = min(3, len(controllers))
-    nrows = math.ceil(len(controllers) / ncols)
-    fig, axes = plt.subplots(nrows, ncols, figsize=(4.6 * ncols, 3.6 * nrows), sharey=True, squeeze=False)
-    drawn = False
-    for ax, c in zip(axes.flat, controllers, strict=False):
-        stats, pos = [], []
-        for i, d in enumerate(deltas):
-            v = groups.get((c, d))
-            if v is None or not len(v):
+def boxplot_figure(ch: Channel, cells, variants, order, kinds, boxes, folder: Path) -> list[Path]:
+    """One channel after the blackout: a panel per cell, the controllers side by side at each
+    delta group (Figs. 6-12)."""
+    plt = _setup_matplotlib()
+    nv = len(variants)
+    per_group = max(1, nv)
+    width = 0.8 / per_group
+    ng = len(order)
+    fig_w = min(16.0, max(6.0, 0.35 * ng * per_group + 2.5))
+    fig, axes = plt.subplots(len(cells), 1, figsize=(fig_w, 3.2 * len(cells) + 1.0), squeeze=False, sharey=True,
+                             layout="constrained")
+    for ax, cell in zip(axes[:, 0], cells, strict=True):
+        handles = {}
+        for j, v in enumerate(variants):
+            stats, pos = [], []
+            for i, g in enumerate(order):
+                st = boxes.get((cell, v, g))
+                if st is not None:
+                    stats.append(st)
+                    pos.append(i + (j - (per_group - 1) / 2) * width)
+            if not stats:
                 continue
-            st = cbook.boxplot_stats(np.maximum(v * ch.scale, FLOOR), whis=1.5)[0]
-            fl = np.sort(st["fliers"])
-            if len(fl) > 24:  # draw a spread of the outliers, always the extremes
-                fl = fl[np.unique(np.linspace(0, len(fl) - 1, 24).round().astype(int))]
-            st["fliers"] = fl
-            stats.append(st)
-            pos.append(i)
-        if not stats:
-            ax.set_visible(False)
-            continue
-        drawn = True
-        ax.bxp(stats, positions=pos, widths=0.6, patch_artist=True, showfliers=True,
-               boxprops={"facecolor": colors[c], "alpha": 0.75, "linewidth": 0.7},
-               medianprops={"color": "tab:red", "linewidth": 1.2},
-               flierprops={"marker": ".", "markersize": 2.5, "markerfacecolor": "tab:red",
-                           "markeredgecolor": "none"})
-        ax.set_yscale("log")
-        ax.set_xticks(range(len(deltas)), [f"{d:g}" for d in deltas], rotation=90, fontsize=7)
-        ax.set_title(c, fontsize=10)
-        ax.set_xlabel("delta")
-    for ax in axes.flat[len(controllers):]:
-        ax.set_visible(False)
-    if not drawn:
-        plt.close(fig)
-        return []
-    for row in axes:
-        row[0].set_ylabel(f"|{ch.column}| [{ch.unit}]")
+            col = _kind_color(kinds.get(v, ""))
+            b = ax.bxp(stats, positions=pos, widths=width * 0.85, patch_artist=True, showfliers=True,
+                       boxprops={"facecolor": col, "alpha": 0.75, "linewidth": 0.6},
+                       medianprops={"color": "k", "linewidth": 1.0},
+                       flierprops={"marker": ".", "markersize": 2.5, "markerfacecolor": col, "markeredgecolor": "none"})
+            handles[v] = b["boxes"][0]
+        _log(ax)
+        if ng > 1:
+            _thin_ticks(ax, list(range(ng)), order)
+            ax.set_xlabel("delta" + (" (bins of equal counts)" if order and order[0].startswith("[") else ""))
+        else:
+            ax.set_xticks([])
+        ax.set_xlim(-0.6, ng - 0.4)
+        ax.set_ylabel(f"|{ch.column}| [{ch.unit}]")
+        ax.set_title(cell or "all runs", fontsize=9, loc="left")
+        if handles:
+            ax.legend(handles.values(), handles.keys(), fontsize=6, loc="upper left", bbox_to_anchor=(1.0, 1.0))
     n = FIG_NUMBER.get(ch.column)
     fig.suptitle(f"{ch.label} after the blackout, per delta (plant masses and inertias x (1 + delta))"
-                 + (f" - Fig. {n} analogue" if n else "") + "\nbox: quartiles, red line: median, "
-                 "whiskers: 1.5 IQR, dots: outliers (at most 24 drawn)", fontsize=10)
-    # fixed margins: tight_layout would draw every figure once more just to measure its labels
-    h = fig.get_figheight()
-    fig.subplots_adjust(left=0.75 / fig.get_figwidth(), right=0.98, bottom=0.85 / h, top=1 - 0.75 / h,
-                        wspace=0.06, hspace=0.45)
+                 + (f" - Fig. {n} analogue" if n else "") + "\nbox: quartiles of the pooled samples, black line: "
+                 f"median, whiskers: 1.5 IQR, dots: outliers (at most {OUTLIERS} drawn)", fontsize=9)
     stem = f"fig{n:02d}_box_{ch.column}" if n else f"fig{9 if 'xe' in ch.column else 10}b_box_{ch.column}"
     files = _save(fig, folder, stem)
     plt.close(fig)
     return files
 
 
-def median_figure(summary: pd.DataFrame, folder: Path) -> list[Path]:
-    """Median error after the blackout versus delta, per controller and channel."""
-    plt, _ = _setup_matplotlib()
-    fig, axes = plt.subplots(3, 3, figsize=(12, 9), sharex=True)
+def _running_median(x: np.ndarray, y: np.ndarray, window: int) -> tuple[np.ndarray, np.ndarray]:
+    o = np.argsort(x)
+    xs, ys = x[o], y[o]
+    if len(xs) < window:
+        return xs, ys
+    med = np.array([np.median(ys[max(0, i - window // 2): i + window // 2 + 1]) for i in range(len(xs))])
+    return xs, med
+
+
+def median_figure(s: pd.DataFrame, kinds: dict, cells: list, continuous: bool, folder: Path) -> list[Path]:
+    """Each run's median error after the blackout against delta, per controller; a running
+    median through the points of seeded draws. Line style per cell."""
+    plt = _setup_matplotlib()
+    fig, axes = plt.subplots(3, 3, figsize=(13, 9.5), sharex=True, layout="constrained")
+    dashes = ["-", "--", ":", "-."]
     for ax, ch in zip(axes.flat, CHANNELS, strict=True):
-        sub = summary[summary.channel == ch.column]
-        for c, grp in sub.groupby("controller", sort=False):
-            med = grp.groupby("delta")["median"].median()
-            ax.semilogy(med.index, np.maximum(med.to_numpy(), FLOOR), marker="o", ms=3, lw=1, label=c)
+        sub = s[s.channel == ch.column]
+        for (v, cell), grp in sub.groupby(["variant", "cell"], sort=False):
+            col = _kind_color(kinds.get(v, ""))
+            ls = dashes[cells.index(cell) % len(dashes)]
+            label = v + (f" ({cell})" if cell else "")
+            x, y = grp["delta"].to_numpy(), np.maximum(grp["median"].to_numpy(), FLOOR)
+            if continuous:
+                ax.scatter(x, y, s=5, color=col, alpha=0.4)
+                xs, med = _running_median(x, y, max(5, len(x) // 10))
+                ax.plot(xs, med, color=col, ls=ls, lw=1.2, label=label)
+            else:
+                med = grp.groupby("delta")["median"].median()
+                ax.plot(med.index, np.maximum(med.to_numpy(), FLOOR), color=col, ls=ls, marker="o", ms=2.5, lw=1,
+                        label=label)
+        _log(ax)
         ax.set_title(ch.label, fontsize=9, loc="left")
         ax.set_ylabel(f"median |{ch.column}| [{ch.unit}]", fontsize=8)
     for ax in axes[-1]:
         ax.set_xlabel("delta")
-    axes[0, 0].legend(fontsize=7)
-    fig.suptitle("Median error after the blackout versus delta")
-    fig.tight_layout()
+    handles, labels = axes[0, 0].get_legend_handles_labels()
+    fig.legend(handles, labels, fontsize=7, loc="outside right center")
+    fig.suptitle("Median error after the blackout versus delta" + (" (dots: runs; lines: running median)"
+                                                                   if continuous else ""))
     files = _save(fig, folder, "fig13_median_vs_delta")
     plt.close(fig)
     return files
 
 
-def _draw(tasks: list, jobs: int) -> list[Path]:
+def sweep_tasks(runs: pd.DataFrame, summary: pd.DataFrame, cell_keys: list[str], ctrl_keys: list[str],
+                folder: Path) -> list:
+    """For each swept setting, the medians against its value; for swept controller weights, the
+    trade-off between rigid error and the deflection left at the end."""
+    if summary.empty:
+        return []
+    tasks = []
+    s = summary.join(runs.set_index("run_id")[["kind"]], on="run_id")  # summary has the cell and sweep values
+    params = {}
+    for k in ctrl_keys:  # the same parameter swept for several controllers is one axis
+        params.setdefault(_param_name(k), []).append(k)
+    axes = [(k, [k]) for k in cell_keys] + [(f"{p} (controller parameter)", ks) for p, ks in params.items()]
+    for i, (label, keys) in enumerate(axes):
+        x = s[keys].bfill(axis=1).iloc[:, 0]  # a run has a value for its own controller's key only
+        others = [k for k in cell_keys if k not in keys]
+        d = s.assign(_x=x)[["controller", "kind", "_x", "channel", "median", "q1", "q3", *others]]
+        d = d[d["_x"].notna()]
+        tasks.append((sweep_figure, (label, d, others, f"fig14_{i + 1}_sweep_{_slug(label)}", folder)))
+    if ctrl_keys:
+        runs_ok = runs[runs.status == "ok"]
+        tasks.append((tradeoff_figure, (runs_ok[["variant", "controller", "kind", "cell", *ctrl_keys, "e_xb_median",
+                                                 "e_theta0_median", "e_xe_median", "u1_tip_tail_max",
+                                                 "u2_tip_tail_max"]].copy(), ctrl_keys, folder)))
+    return tasks
+
+
+def _slug(text: str) -> str:
+    return "".join(c if c.isalnum() else "_" for c in text.split(" (")[0]).strip("_")
+
+
+def sweep_figure(label: str, d: pd.DataFrame, others: list[str], stem: str, folder: Path) -> list[Path]:
+    """Each channel's median against the swept value, one line per controller, the band the
+    interquartile range over the group's runs (over delta), or of the samples of a single run;
+    the other cell keys as panel rows (at most four combinations, else the first held)."""
+    plt = _setup_matplotlib()
+    combos = list(dict.fromkeys(tuple(r) for r in d[others].astype(str).itertuples(index=False))) if others else [()]
+    if len(combos) > 4:
+        combos = combos[:1]
+    numeric = pd.to_numeric(d["_x"], errors="coerce").notna().all()
+    fig, axes = plt.subplots(len(combos), len(CHANNELS), figsize=(2.6 * len(CHANNELS), 2.4 * len(combos) + 1.0),
+                             squeeze=False, sharex=True, layout="constrained")
+    for i, combo in enumerate(combos):
+        sel = d
+        for k, v in zip(others, combo, strict=True):
+            sel = sel[sel[k].astype(str) == v]
+        for j, ch in enumerate(CHANNELS):
+            ax = axes[i, j]
+            sub = sel[sel.channel == ch.column]
+            for controller, g in sub.groupby("controller", sort=False):
+                col = _kind_color(g["kind"].iloc[0])
+                xs = g["_x"].astype(float) if numeric else g["_x"].astype(str)
+                agg = g.assign(_xs=xs).groupby("_xs", sort=True)
+                med = agg["median"].median()
+                many = agg.size().max() >= 4
+                lo = agg["median"].quantile(0.25) if many else agg["q1"].median()
+                hi = agg["median"].quantile(0.75) if many else agg["q3"].median()
+                xv = med.index.to_numpy() if numeric else np.arange(len(med))
+                ax.plot(xv, np.maximum(med.to_numpy(), FLOOR), color=col, marker="o", ms=3, lw=1, label=controller)
+                ax.fill_between(xv, np.maximum(lo.to_numpy(), FLOOR), np.maximum(hi.to_numpy(), FLOOR), color=col,
+                                alpha=0.2, lw=0)
+                if not numeric:
+                    _thin_ticks(ax, list(xv), list(med.index), rotation=45)
+            _log(ax)
+            if numeric and (pd.Series(d["_x"]).astype(float) > 0).all() and \
+                    d["_x"].astype(float).max() / max(d["_x"].astype(float).min(), 1e-300) > 20:
+                _log(ax, "x")
+            if i == 0:
+                ax.set_title(f"{ch.label} [{ch.unit}]", fontsize=7)
+            if j == 0:
+                ax.set_ylabel(", ".join(f"{k} = {v}" for k, v in zip(others, combo, strict=True)) or "median",
+                              fontsize=7)
+        axes[i, -1].legend(fontsize=6, loc="upper left", bbox_to_anchor=(1.02, 1.0))
+    for ax in axes[-1]:
+        ax.set_xlabel(label, fontsize=7)
+    fig.suptitle(f"Median error after the blackout against {label} (band: interquartile range)", fontsize=10)
+    files = _save(fig, folder, stem)
+    plt.close(fig)
+    return files
+
+
+def tradeoff_figure(r: pd.DataFrame, ctrl_keys: list[str], folder: Path) -> list[Path]:
+    """Rigid error against the tip deflection left over the tail window, one point per run, one
+    colour per controller: the Pareto view of what damping the beams costs."""
+    plt = _setup_matplotlib()
+    r = r.assign(deflection=1e3 * np.maximum(r["u1_tip_tail_max"], r["u2_tip_tail_max"]))
+    panels = (("e_xb_median", "median |e_xb| [m]", 1.0), ("e_theta0_median", "median |e_theta0| [deg]", DEG),
+              ("e_xe_median", "median |e_xe| (slow) [m]", 1.0))
+    fig, axes = plt.subplots(1, 3, figsize=(15, 4.6), layout="constrained")
+    markers = ["o", "s", "^", "D", "v", "P"]
+    cells = list(dict.fromkeys(r["cell"]))
+    for ax, (col, label, scale) in zip(axes, panels, strict=True):
+        for (controller, cell), g in r.groupby(["controller", "cell"], sort=False):
+            c = _kind_color(g["kind"].iloc[0])
+            mk = markers[cells.index(cell) % len(markers)]
+            ax.plot(g["deflection"], np.maximum(g[col] * scale, FLOOR), ls="-", lw=0.6, color=c, marker=mk, ms=5,
+                    label=controller + (f" ({cell})" if cell else ""))
+            own = [k for k in ctrl_keys if k.split(".")[1] == controller]
+            for _, row in g.iterrows():
+                text = ",".join(_value_label(row[k]) for k in own)
+                ax.annotate(text, (row["deflection"], max(row[col] * scale, FLOOR)), fontsize=5,
+                            xytext=(3, 3), textcoords="offset points")
+        _log(ax, "x")
+        _log(ax)
+        ax.set(xlabel="tip deflection, max over the tail window [mm]", ylabel=label)
+    axes[-1].legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.02, 1.0))
+    params = ", ".join(dict.fromkeys(_param_name(k) for k in ctrl_keys))
+    fig.suptitle(f"What damping costs: rigid error against the deflection left (labels: {params})", fontsize=10)
+    files = _save(fig, folder, "fig15_tradeoff")
+    plt.close(fig)
+    return files
+
+
+def motion_tasks(store_folder: Path, runs: pd.DataFrame, folder: Path) -> list:
+    cell = _cells(runs)[0]
+    chosen = [r for v in _variants(runs) if (r := _nominal_run(runs, v, cell)) is not None and r.status == "ok"]
+    return [(strobe_figure, (store_folder, chosen, folder))] if chosen else []
+
+
+def strobe_figure(store_folder: Path, chosen: list, folder: Path, exaggerate: float = 1.0) -> list[Path]:
+    """The robot drawn at a few instants (start, impact, end of the blackout, middle, end) for
+    the run of each controller nearest delta = 0: the base as a box, each link along its
+    deflected shape, hub, payload, the object before and after the capture."""
+    from . import motion
+
+    plt = _setup_matplotlib()
+    store = StudyStore(store_folder)
+    ncol = min(3, len(chosen))
+    nrow = math.ceil(len(chosen) / ncol)
+    fig, axes = plt.subplots(nrow, ncol, figsize=(5.0 * ncol, 4.8 * nrow), squeeze=False, layout="constrained")
+    for ax, r in zip(axes.flat, chosen, strict=False):
+        scene = motion.Scene.from_store(store, r.run_id, exaggerate=exaggerate)
+        motion.draw_strobe(ax, scene)
+        ax.set_title(r.variant + f" (delta = {r.delta:g})", fontsize=9)
+    for ax in axes.flat[len(chosen):]:
+        ax.set_visible(False)
+    fig.suptitle("The motion: the robot at the instants marked (darker: later)"
+                 + (f"; deflections x {exaggerate:g}" if exaggerate != 1 else "; deflections to scale"), fontsize=10)
+    files = _save(fig, folder, "fig16_motion")
+    plt.close(fig)
+    return files
+
+
+def _run_task(f, args, formats: list[str]) -> list[Path]:
+    FORMATS[:] = formats
+    return f(*args)
+
+
+def _draw(tasks: list, jobs: int, formats: list[str]) -> list[Path]:
     """Run figure tasks, in worker processes when there are several cores (each figure is
     independent; matplotlib's drawing is single-threaded Python)."""
     if jobs > 1 and len(tasks) > 1:
         from joblib import Parallel, delayed
 
-        results = Parallel(n_jobs=min(jobs, len(tasks)), backend="loky")(delayed(f)(*a) for f, a in tasks)
+        results = Parallel(n_jobs=min(jobs, len(tasks)), backend="loky")(
+            delayed(_run_task)(f, a, formats) for f, a in tasks)
     else:
-        results = [f(*a) for f, a in tasks]
+        results = [_run_task(f, a, formats) for f, a in tasks]
     return [p for r in results for p in r]
 
 
 # ---------------------------------------------------------------- documents
-def _md_image(rel: str, title: str) -> str:
-    return f"![{title}]({rel})\n"
+SECTIONS = (("failed", "Failed runs"), ("paper", "Comparison with the paper"), ("distributions", "Distributions"),
+            ("sweeps", "Sweeps and trade-offs"), ("worst", "Worst cases"), ("motion", "Motion"), ("runs", "Runs"))
 
 
-def write_report(study_folder: str | Path, progress: bool = False, jobs: int = 0) -> ReportResult:
+def _section_of(name: str) -> str:
+    if name.startswith(("fig02", "fig03", "fig04", "fig05")):
+        return "paper"
+    if name.startswith(("fig14", "fig15")):
+        return "sweeps"
+    if name.startswith("fig16"):
+        return "motion"
+    return "distributions"
+
+
+def write_report(study_folder: str | Path, progress: bool = False, jobs: int = 0, svg: bool = False) -> ReportResult:
     """Draw every figure and table of one study folder; returns what was written.
-    ``jobs``: processes drawing figures (0: every core)."""
+    ``jobs``: processes drawing figures (0: every core); ``svg``: every figure as SVG too."""
     store = StudyStore(study_folder)
-    runs, sweep_keys = _load_runs(store)
+    runs, cell_keys, ctrl_keys = _load_runs(store)
+    sweep_keys = [*cell_keys, *ctrl_keys]
     out = store.folder / "report"
     figs, tabs = out / "figures", out / "tables"
     for old in (*figs.glob("*"), *tabs.glob("*")) if out.exists() else ():
@@ -490,67 +889,106 @@ def write_report(study_folder: str | Path, progress: bool = False, jobs: int = 0
     files: list[Path] = []
     ok = runs[runs.status == "ok"]
     bad = runs[runs.status != "ok"]
+    # unexpected errors first: they are defects of srfm, not results
+    bad = bad.assign(_e=(bad.status != "error")).sort_values(["_e", "status"], kind="stable").drop(columns="_e")
     failed = bad[["run_id", "controller", "delta", *sweep_keys, "status", "error"]]
     files += _write_table(failed, tabs, "failed_runs")
-    samples = _samples(store, runs, progress)
-    summary = summary_table(runs, samples, sweep_keys)
+    scan = scan_timeseries(store, runs, progress)
+    summary = summary_table(runs, scan, sweep_keys)
+    tables: dict[str, pd.DataFrame] = {}
     if not summary.empty:
-        files += _write_table(summary, tabs, "summary")
-        files += _write_table(inputs_table(runs, sweep_keys), tabs, "inputs")
-        comp = paired_comparison(runs, summary, sweep_keys)
-        if not comp.empty:
-            files += _write_table(comp, tabs, "comparison")
-        ptab = paper_table(runs, summary, samples)
-        if not ptab.empty:
-            files += _write_table(ptab, tabs, "paper")
-    else:
-        comp = ptab = pd.DataFrame()
-    tasks = [(timeseries_figures, (store.folder, runs, figs)), *uncertainty_tasks(runs, samples, summary, figs)]
-    figure_files = _draw(tasks, jobs if jobs else (os.cpu_count() or 1))
+        files += _write_table(summary, tabs, "summary", parquet=True)
+        files += _write_table(inputs_table(runs, sweep_keys), tabs, "inputs", parquet=True)
+        tables["aggregate"] = aggregate_table(runs, summary)
+        tables["comparison"] = paired_comparison(runs, summary)
+        tables["paper"] = paper_table(runs, summary)
+        tables["worst_cases"] = worst_cases(runs, summary, sweep_keys, store.folder)
+        for name, df in tables.items():
+            if not df.empty:
+                files += _write_table(df, tabs, name)
+    tasks = [*timeseries_tasks(store.folder, runs, figs), *distribution_tasks(runs, scan, summary, figs),
+             *sweep_tasks(runs, summary, cell_keys, ctrl_keys, figs), *motion_tasks(store.folder, runs, figs)]
+    figure_files = _draw(tasks, jobs if jobs else (os.cpu_count() or 1), ["png", "svg"] if svg else ["png"])
     files += figure_files
+    pngs = sorted((p for p in figure_files if p.suffix == ".png"), key=lambda p: p.name)
 
     title = store.folder.name
     message = "" if len(ok) else f"{title}: no run finished ok ({len(bad)} failed or diverged); see the failed-runs table"
-    md = [f"# Study `{title}`\n"]
-    md.append(f"{len(runs)} runs: " + ", ".join(f"{n} {s}" for s, n in runs.status.value_counts().items()) + ".\n")
+    counts = ", ".join(f"{n} {s}" for s, n in runs.status.value_counts().items())
+    intro = ("Errors are those of the slow task state p_s(q_R, q_F = 0) against the desired one (the paper's "
+             "errors); `_actual` channels include the beam deflection. Statistics are taken over the samples after "
+             "the control blackout; the tail window is the last `scenario.tail` seconds of that record.")
+    grouping = (f"Cells (sweep values): {', '.join(cell_keys)}. " if cell_keys else "") + \
+        (f"Controller variants: {', '.join(ctrl_keys)}. " if ctrl_keys else "") + \
+        ("Delta in bins of equal counts. " if runs.delta.nunique() > MAX_GROUPS_PER_VALUE else "")
+    content = {key: [] for key, _ in SECTIONS}
+    for p in pngs:
+        content[_section_of(p.stem)].append(("figure", p))
+    placement = {"paper": "paper", "comparison": "paper", "aggregate": "distributions", "worst_cases": "worst"}
+    for name in ("paper", "comparison", "aggregate", "worst_cases"):
+        df = tables.get(name)
+        if df is not None and not df.empty:
+            content[placement[name]].insert(0 if name != "aggregate" else len(content[placement[name]]),
+                                            ("table", name, df))
+    content["failed"].append(("table", "failed_runs", failed))
+    content["runs"].append(("links", [("per run and channel (summary)", "tables/summary.csv", "tables/summary.parquet"),
+                                      ("inputs per run", "tables/inputs.csv", "tables/inputs.parquet")]))
+    table_titles = {"paper": "The paper's reported magnitudes beside the runs nearest delta = 0",
+                    "comparison": "Paired comparison NMPC vs SMC (ratio of medians, 95% bootstrap interval)",
+                    "aggregate": "Median |error| per controller, delta group and cell",
+                    "worst_cases": "Worst run per controller and channel, and the command that runs it again",
+                    "failed_runs": "Runs that did not finish ok (unexpected errors first)"}
+
+    md = [f"# Study `{title}`\n", f"{len(runs)} runs: {counts}.\n"]
     if message:
         md.append(f"**{message}.**\n")
-    md.append("Errors are those of the slow task state p_s(q_R, q_F = 0) against the desired one "
-              "(the paper's errors); `_actual` channels include the beam deflection. Statistics are "
-              "taken over the samples after the control blackout; `tail` is the final window.\n")
-    pngs = [p for p in figure_files if p.suffix == ".png"]
-    if pngs:
-        md.append("## Figures\n")
-        for p in pngs:
-            md.append(_md_image(f"figures/{p.name}", p.stem))
-    sections = [("Comparison with the paper (runs nearest delta = 0)", ptab, "paper"),
-                ("Paired comparison NMPC vs SMC", comp, "comparison"),
-                ("Summary per run and channel", summary, "summary")]
-    for head, df, name in sections:
-        if df is not None and not df.empty:
-            md.append(f"## {head}\n")
-            md.append(f"(also [CSV](tables/{name}.csv), [LaTeX](tables/{name}.tex))\n")
-            md.append(df.to_markdown(index=False, floatfmt=".3g") + "\n")
-    md.append("## Failed or diverged runs\n")
-    md.append((failed.to_markdown(index=False) if len(failed) else "None: every run finished ok.") + "\n")
+    md.append(intro + (" " + grouping if grouping else "") + "\n")
+    md.append("Contents: " + " · ".join(f"[{t}](#{k})" for k, t in SECTIONS if content[k]) + "\n")
+    body = [f"<h1>Study {html.escape(title)}</h1>", f"<p>{len(runs)} runs: {html.escape(counts)}.</p>"]
+    if message:
+        body.append(f"<p><strong>{html.escape(message)}</strong></p>")
+    body.append(f"<p>{html.escape(intro + (' ' + grouping if grouping else ''))}</p>")
+    body.append("<nav><strong>Contents</strong><ul>" + "".join(
+        f'<li><a href="#{k}">{html.escape(t)}</a></li>' for k, t in SECTIONS if content[k]) + "</ul></nav>")
+    for key, head in SECTIONS:
+        items = content[key]
+        if not items:
+            continue
+        md.append(f'<a id="{key}"></a>\n\n## {head}\n')
+        body.append(f'<h2 id="{key}">{html.escape(head)}</h2>')
+        for item in items:
+            if item[0] == "figure":
+                p = item[1]
+                md.append(f"![{p.stem}](figures/{p.name})\n")
+                body.append(f'<figure><img src="figures/{p.name}" alt="{p.stem}"><figcaption>{p.stem}</figcaption>'
+                            "</figure>")
+            elif item[0] == "table":
+                _, name, df = item
+                md.append(f"### {table_titles[name]}\n")
+                body.append(f"<h3>{html.escape(table_titles[name])}</h3>")
+                if df.empty:
+                    md.append("None: every run finished ok.\n")
+                    body.append("<p>None: every run finished ok.</p>")
+                    continue
+                md.append(f"(also [CSV](tables/{name}.csv), [LaTeX](tables/{name}.tex))\n")
+                md.append(df.to_markdown(index=False, floatfmt=".3g") + "\n")
+                body.append(f'<p><a href="tables/{name}.csv">CSV</a> · <a href="tables/{name}.tex">LaTeX</a></p>'
+                            + df.to_html(index=False, float_format=lambda v: f"{v:.3g}", border=0))
+            else:
+                for label, csv, parquet in item[1]:
+                    md.append(f"- {label}: [CSV]({csv}), [Parquet]({parquet})\n")
+                    body.append(f'<p>{html.escape(label)}: <a href="{csv}">CSV</a> · <a href="{parquet}">Parquet</a></p>')
     report_md = out / "report.md"
     report_md.write_text("\n".join(md))
     files.append(report_md)
-
-    body = [f"<h1>Study {html.escape(title)}</h1>", f"<p>{len(runs)} runs: "
-            + ", ".join(f"{n} {html.escape(str(s))}" for s, n in runs.status.value_counts().items()) + "</p>"]
-    if message:
-        body.append(f"<p><strong>{html.escape(message)}</strong></p>")
-    for p in pngs:
-        body.append(f'<figure><img src="figures/{p.name}" style="max-width:100%"><figcaption>{p.stem}</figcaption></figure>')
-    for head, df, _ in sections:
-        if df is not None and not df.empty:
-            body.append(f"<h2>{html.escape(head)}</h2>" + df.to_html(index=False, float_format=lambda v: f"{v:.3g}"))
-    body.append("<h2>Failed or diverged runs</h2>" + (failed.to_html(index=False) if len(failed) else "<p>None.</p>"))
+    style = ("body{font-family:sans-serif;max-width:1200px;margin:auto;padding:0 1em}"
+             "nav ul{columns:2}img{max-width:100%;height:auto}figure{margin:1em 0}"
+             "table{border-collapse:collapse;font-size:12px;margin-bottom:1em}td,th{border:1px solid #ccc;"
+             "padding:2px 6px}th{background:#f3f3f3}h2{border-bottom:1px solid #ddd;margin-top:2em}")
     index = out / "index.html"
     index.write_text("<!doctype html><html><head><meta charset='utf-8'><title>srfm report: "
-                     f"{html.escape(title)}</title><style>body{{font-family:sans-serif;max-width:1100px;margin:auto}}"
-                     "table{border-collapse:collapse;font-size:12px}td,th{border:1px solid #ccc;padding:2px 6px}"
-                     "</style></head><body>" + "\n".join(body) + "</body></html>")
+                     f"{html.escape(title)}</title><style>{style}</style></head><body>" + "\n".join(body)
+                     + "</body></html>")
     files.append(index)
     return ReportResult(out, files, len(ok), len(bad), message)
+

@@ -220,6 +220,28 @@ class StudyStore:
         except Exception as exc:  # noqa: BLE001
             raise StoreError(f"{self.runs_path}: unreadable run index ({exc})") from None
 
+    def timeseries_arrays(self, run_id: str, columns: list[str]) -> dict[str, np.ndarray]:
+        """Columns of one run's time series as numpy arrays (no DataFrame: the report reads
+        hundreds of runs one group at a time)."""
+        path = self.timeseries_path(run_id)
+        try:
+            table = pq.read_table(path, columns=columns)
+        except FileNotFoundError:
+            raise StoreError(f"{path}: missing time series of run {run_id}") from None
+        except Exception as exc:  # noqa: BLE001
+            raise StoreError(f"{path}: unreadable time series ({exc})") from None
+        return {c: table.column(c).to_numpy() for c in columns}
+
+    def run_row(self, run_id: str) -> dict:
+        """One run's row of the index, from its summary file."""
+        path = self.summary_path(run_id)
+        try:
+            return json.loads(path.read_text())
+        except FileNotFoundError:
+            raise StoreError(f"{self.folder}: no run {run_id!r} in this study folder") from None
+        except (OSError, ValueError) as exc:
+            raise StoreError(f"{path}: unreadable run summary ({exc})") from None
+
     def timeseries(self, run_id: str, columns: list[str] | None = None) -> pd.DataFrame:
         """One run's time series (only ``columns`` if given)."""
         path = self.timeseries_path(run_id)

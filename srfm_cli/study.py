@@ -301,6 +301,29 @@ def _plain(obj) -> Any:
     return obj
 
 
+def config_from_resolved(resolved: dict) -> RunConfig:
+    """The RunConfig of a run's resolved configuration (``config_json`` of the store), so that a
+    stored run can be run again exactly; inverse of the ``resolved`` form of :func:`load_study`."""
+
+    def values(d: dict) -> dict:
+        out = {}
+        for k, v in d.items():
+            if v == "inf":
+                v = math.inf
+            out[k] = tuple(float("inf") if x == "inf" else x for x in v) if isinstance(v, list) else v
+        return out
+
+    try:
+        ctrl = dict(resolved["controller"])
+        kind = ctrl.pop("kind")
+        return RunConfig(robot=RobotParams(**values(resolved["robot"])), delta=float(resolved["delta"]),
+                         impact=ImpactParams(**values(resolved["impact"])),
+                         scenario=ScenarioParams(**values(resolved["scenario"])),
+                         controller=make_controller(kind, **values(ctrl)))
+    except (KeyError, TypeError, ParameterError) as exc:
+        raise StudyError(f"the stored configuration cannot be rebuilt by this version of srfm ({exc})") from None
+
+
 def run_id_of(resolved: dict) -> str:
     """Stable id: the first 16 hex digits of the SHA-256 of the canonical JSON of the configuration."""
     text = json.dumps(resolved, sort_keys=True, separators=(",", ":"))

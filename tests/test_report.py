@@ -1,4 +1,7 @@
-"""srfm report from a small store: files, numbers recomputed from Parquet, failures, bad stores."""
+"""srfm report from small stores: files, numbers recomputed from Parquet, sweeps and draws,
+worst cases, the motion, failures, bad stores."""
+
+import re
 
 import numpy as np
 import pandas as pd
@@ -7,7 +10,9 @@ from PIL import Image
 from typer.testing import CliRunner
 
 from srfm_cli.cli import app
+from srfm_cli.motion import Scene
 from srfm_cli.runner import run_study
+from srfm_cli.store import StudyStore
 from srfm_cli.study import load_study
 
 from .test_runner import tiny_study
@@ -20,15 +25,15 @@ def store(tmp_path_factory):
     extra = "\n[sweep]\n'scenario.divergence_bound' = [1000.0, 0.3]\n"
     study = load_study(tiny_study(tmp, extra))
     run_study(study, tmp / "results", jobs=1, progress=False)
-    result = CliRunner().invoke(app, ["report", "--results", str(tmp / "results"), "-q"])
+    result = CliRunner().invoke(app, ["report", "--results", str(tmp / "results"), "-q", "--svg"])
     assert result.exit_code == 0, result.output
     return tmp / "results" / "tiny"
 
 
 FIGURES = ["fig02_end_effector_path", "fig03_base_errors", "fig04a_end_effector_errors", "fig04b_tip_deflections",
            "fig05_inputs", "fig06_box_e_theta0", "fig07_box_e_xb", "fig08_box_e_yb", "fig09_box_e_xe",
-           "fig10_box_e_ye", "fig11_box_u1_tip", "fig12_box_u2_tip", "fig13_median_vs_delta"]
-TABLES = ["summary", "inputs", "comparison", "paper", "failed_runs"]
+           "fig10_box_e_ye", "fig11_box_u1_tip", "fig12_box_u2_tip", "fig13_median_vs_delta", "fig16_motion"]
+TABLES = ["aggregate", "comparison", "paper", "worst_cases", "failed_runs"]
 
 
 def test_every_promised_file_exists(store):
@@ -40,23 +45,30 @@ def test_every_promised_file_exists(store):
     for t in TABLES:
         for ext in ("md", "csv", "tex"):
             assert (rep / "tables" / f"{t}.{ext}").exists(), t
+    for t in ("summary", "inputs"):  # per-run tables: CSV and Parquet only, linked
+        assert (rep / "tables" / f"{t}.csv").exists() and (rep / "tables" / f"{t}.parquet").exists()
+        assert not (rep / "tables" / f"{t}.md").exists()
     md = (rep / "report.md").read_text()
     assert all(f"figures/{f}.png" in md for f in FIGURES)
+    assert "tables/summary.csv" in md and "tables/summary.parquet" in md
     html = (rep / "index.html").read_text()
     assert all(f'src="figures/{f}.png"' in html for f in FIGURES)
+    # a table of contents, the sections in order, the failed runs first, tables as HTML tables
+    heads = re.findall(r'<h2 id="(\w+)">', html)
+    assert heads[0] == "failed" and heads == [h for h in ["failed", "paper", "distributions", "sweeps", "worst",
+                                                          "motion", "runs"] if h in heads]
+    assert all(f'href="#{h}"' in html for h in heads) and html.count("<table") >= 5
 
 
-def test_figures_are_images_of_the_expected_size(store):
-    # 130 dpi: Fig. 3 is 8 x 6.9 in, the boxplots 4.6 in per controller panel x 3.6 in
-    with Image.open(store / "report" / "figures" / "fig03_base_errors.png") as im:
-        assert im.size == (1040, 897)
-        assert np.asarray(im.convert("L")).std() > 10  # not a blank canvas
-    with Image.open(store / "report" / "figures" / "fig07_box_e_xb.png") as im:
-        assert im.size == (round(2 * 4.6 * 130), round(3.6 * 130))
+def test_figures_are_images_with_content(store):
+    for name in ("fig03_base_errors", "fig07_box_e_xb", "fig16_motion"):
+        with Image.open(store / "report" / "figures" / f"{name}.png") as im:
+            assert min(im.size) > 300
+            assert np.asarray(im.convert("L")).std() > 10  # not a blank canvas
 
 
 def test_summary_table_matches_numbers_recomputed_from_parquet(store):
-    summary = pd.read_csv(store / "report" / "tables" / "summary.csv")
+    summary = pd.read_parquet(store / "report" / "tables" / "summary.parquet")
     runs = pd.read_parquet(store / "runs.parquet")
     ok = runs[runs.status == "ok"]
     assert set(summary.controller) == {"nmpc", "smc"}
@@ -65,9 +77,7 @@ def test_summary_table_matches_numbers_recomputed_from_parquet(store):
         after = ts[ts.t >= 1.1 - 1e-9]  # impact at 1.0 s, blackout 0.1 s
         for ch, scale in (("e_xb", 1.0), ("e_theta0", 180 / np.pi), ("u2_tip", 1e3)):
             x = np.abs(after[ch].to_numpy()) * scale
-            row = summary[(summary.controller == r.controller) & np.isclose(summary.delta, r.delta)
-                          & (summary.channel == ch)]
-            row = row[row["scenario.divergence_bound"] == 1000.0]
+            row = summary[(summary.run_id == r.run_id) & (summary.channel == ch)]
             assert len(row) == 1
             row = row.iloc[0]
             np.testing.assert_allclose(
@@ -99,7 +109,8 @@ def test_failed_runs_are_listed(store):
     assert len(failed) == 6 and (failed.status == "diverged").all()
     assert failed.error.str.contains("divergence").all()
     md = (store / "report" / "report.md").read_text()
-    assert "## Failed or diverged runs" in md and md.count("divergence") >= 6
+    assert "## Failed runs" in md and md.count("divergence") >= 6
+    assert md.index("## Failed runs") < md.index("## Comparison with the paper")
 
 
 def test_study_without_successful_run_gives_a_message(tmp_path):
@@ -144,3 +155,115 @@ def test_runs_of_an_earlier_study_version_are_kept_but_not_reported(tmp_path):
     assert sorted(set(np.round(summary.delta, 6))) == [0.0, 0.05]
     listing = CliRunner().invoke(app, ["list", "--results", str(root)])
     assert "4 ok" in listing.output and "4 of an earlier version" in listing.output
+
+
+@pytest.fixture(scope="module")
+def swept(tmp_path_factory):
+    """12 seeded delta draws x a 2-value sweep of the impact mass, and a swept controller weight."""
+    tmp = tmp_path_factory.mktemp("swept")
+    text = tiny_study(tmp).read_text().replace("delta = [-0.1, 0.0, 0.1]",
+                                               "delta = { samples = 12, low = -0.2, high = 0.2, seed = 3 }")
+    text = text.replace("lqr = false", "lqr = true", 1)  # nmpc with its fast part
+    text += "\n[sweep]\n'impact.mass' = [1.0, 2.5]\n'controllers.nmpc.ref_end_effector' = [0.006, 0.02]\n"
+    path = tmp / "swept.toml"
+    path.write_text(text)
+    run_study(load_study(path), tmp / "results", jobs=2, progress=False)
+    result = CliRunner().invoke(app, ["report", str(tmp / "results" / "tiny"), "-q", "--svg"])
+    assert result.exit_code == 0, result.output
+    return tmp / "results" / "tiny"
+
+
+def _svg_text(path):
+    return re.findall(r"<text[^>]*>([^<]*)</text>", path.read_text())
+
+
+def test_figures_split_by_sweep_cell_with_readable_delta_axes(swept):
+    figs = swept / "report" / "figures"
+    texts = _svg_text(figs / "fig07_box_e_xb.svg")
+    assert "impact.mass = 1" in texts and "impact.mass = 2.5" in texts  # a panel per cell, named
+    deltas = [t for t in texts if re.fullmatch(r"-?0\.\d+|-?0", t.strip())]
+    assert 0 < len(deltas) <= 2 * 12  # at most 12 delta labels on each of the two panels
+    for v in ("nmpc[ref_end_effector=0.006]", "nmpc[ref_end_effector=0.02]", "smc"):
+        assert v in texts  # the variants side by side
+    # a figure per swept key: the impact mass, and the controller weight (with its trade-off)
+    assert (figs / "fig14_1_sweep_impact_mass.png").exists()
+    assert (figs / "fig14_2_sweep_ref_end_effector.png").exists() and (figs / "fig15_tradeoff.png").exists()
+    # the aggregated table: one row per cell, variant and delta group, never one per sample
+    agg = pd.read_csv(swept / "report" / "tables" / "aggregate.csv")
+    assert len(agg) == 2 * 3 * 12 and set(agg.cell) == {"impact.mass = 1", "impact.mass = 2.5"}
+
+
+def test_seeded_draws_beyond_25_values_are_binned():
+    from srfm_cli.report import delta_groups
+
+    d = np.random.default_rng(1).uniform(-0.2, 0.2, 100)
+    labels, order = delta_groups(d)
+    assert len(order) == 10 and all(o.startswith("[") for o in order)
+    counts = pd.Series(labels).value_counts()
+    assert counts.min() >= 9 and counts.max() <= 11  # equal counts
+    lo = [float(o[1:-1].split(",")[0]) for o in order]
+    assert lo == sorted(lo) and lo[0] == pytest.approx(d.min(), abs=1e-3)
+    few = np.linspace(-0.2, 0.2, 21)
+    assert delta_groups(few)[1] == [f"{v:g}" for v in few]
+
+
+def test_worst_case_table_names_the_run_with_the_largest_max(swept):
+    worst = pd.read_csv(swept / "report" / "tables" / "worst_cases.csv")
+    runs = pd.read_parquet(swept / "runs.parquet")
+    for controller in ("nmpc", "smc"):
+        best, best_id = -1.0, None
+        for rid in runs.loc[(runs.controller == controller) & (runs.status == "ok"), "run_id"]:
+            ts = pd.read_parquet(swept / "timeseries" / f"{rid}.parquet", columns=["t", "u1_tip"])
+            m = np.abs(ts.u1_tip[ts.t >= 1.1 - 1e-9]).max() * 1e3
+            if m > best:
+                best, best_id = m, rid
+        row = worst[(worst.controller == controller) & (worst.channel == "u1_tip")
+                    & (worst["worst by"] == "max after the blackout")].iloc[0]
+        assert row.run_id == best_id and row.value == pytest.approx(best, rel=1e-12)
+        assert row["re-run"] == f"srfm simulate --run {swept} {best_id}"
+
+
+def test_the_rerun_command_reproduces_the_stored_run(swept):
+    worst = pd.read_csv(swept / "report" / "tables" / "worst_cases.csv")
+    rid = worst.run_id.iloc[0]
+    r = CliRunner().invoke(app, ["simulate", "--run", str(swept), rid])
+    assert r.exit_code == 0, r.output
+    assert re.search(r"the stored run: status ok; \d+ metrics equal to the bit", r.stdout), r.stdout
+    assert len(list((swept / "report" / "runs" / rid).glob("fig0*.png"))) == 5
+
+
+def test_the_motion_is_drawn_where_the_store_says(swept):
+    store = StudyStore(swept)
+    runs = pd.read_parquet(swept / "runs.parquet")
+    rid = runs.loc[runs.status == "ok", "run_id"].iloc[0]
+    scene = Scene.from_store(store, rid)
+    ts = store.timeseries(rid, ["t", "xe", "ye"])
+    for i in scene.instants():
+        pose = scene.pose(i)
+        np.testing.assert_allclose(pose.link2[-1], [ts.xe[i], ts.ye[i]], atol=1e-9)  # the tip where it was
+        np.testing.assert_allclose(pose.link2[0], pose.link1[-1], atol=1e-12)  # link 2 starts at the hub
+        np.testing.assert_allclose(pose.link1[0], pose.joint, atol=1e-12)
+    # the object flies in with its velocity and is carried from the capture on
+    before, after = scene.pose(scene.index(0.5)), scene.pose(scene.index(1.5))
+    np.testing.assert_allclose(before.obj, scene.capture_point + np.array([-0.4, 0.4]) * (scene.t[scene.index(0.5)]
+                                                                                            - 1.0), atol=1e-12)
+    np.testing.assert_allclose(after.obj, after.payload, atol=1e-12)
+    # exaggeration scales the deflection of the drawing, not the rigid pose
+    big = Scene.from_store(store, rid, exaggerate=10.0).pose(scene.index(1.5))
+    np.testing.assert_allclose(big.joint, after.joint, atol=1e-12)
+    assert np.max(np.abs(big.link2 - after.link2)) > 0
+
+
+def test_animate_writes_a_gif_and_refuses_bad_input(swept):
+    runs = pd.read_parquet(swept / "runs.parquet")
+    rid = runs.loc[runs.status == "ok", "run_id"].iloc[0]
+    out = swept.parent / "anim.gif"
+    r = CliRunner().invoke(app, ["animate", str(swept), rid, "--out", str(out), "--speed", "1", "--fps", "5",
+                                 "--exaggerate", "5"])
+    assert r.exit_code == 0, r.output
+    with Image.open(out) as im:
+        assert im.n_frames == 11  # 2 s at 1 s per second, 5 frames per second, and the last
+    bad = CliRunner().invoke(app, ["animate", str(swept), "nope"])
+    assert bad.exit_code == 2 and "no run 'nope' in this study folder" in bad.stderr
+    wrong = CliRunner().invoke(app, ["animate", str(swept), rid, "--out", str(swept / "x.avi")])
+    assert wrong.exit_code == 2 and "expected a .gif or .mp4 file name" in wrong.stderr
