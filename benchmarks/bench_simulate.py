@@ -27,11 +27,13 @@ from srfm_cli.params import RobotParams, ScenarioParams
 from srfm_cli.simulate import RunConfig, simulate
 
 CASES = [
-    ("none", {}, "dop853"),
-    ("nmpc_lqr", {"lqr": False}, "dop853"),
-    ("smc_lqr", {"lqr": False}, "dop853"),
-    ("smc_lqr", {"slow_model": "rigid"}, "radau"),
-    ("nmpc_lqr", {"slow_model": "rigid"}, "radau"),
+    ("none", {}, "auto"),
+    ("nmpc_lqr", {"lqr": False}, "auto"),
+    ("smc_lqr", {"lqr": False}, "auto"),
+    ("nmpc_lqr", {}, "auto"),
+    ("smc_lqr", {}, "auto"),
+    ("smc_lqr", {"slow_model": "rigid", "fast": "paper"}, "radau"),
+    ("nmpc_lqr", {"slow_model": "rigid", "fast": "paper"}, "radau"),
 ]
 
 

@@ -49,6 +49,8 @@ class PoleSet:
     notes: tuple[str, ...]
     tolerance: float  # |Re| below this is within the finite-difference Jacobian's error [1/s]
     locked: np.ndarray  # the beams' locked-joint frequencies at the pose [rad/s]
+    smc_gain: float | None = None  # SMC: the switching gain k at rest at the pose (f* = 0: g* + alpha)
+    smc_condition: float | None = None  # SMC: cond(M_O) of the rigid nominal task-space inertia there
 
     @property
     def max_real(self) -> float:
@@ -114,6 +116,21 @@ def closed_loop_poles(config: RunConfig) -> list[PoleSet]:
         H = nominal.mass_matrix(q)
         locked = np.sort(np.sqrt(np.linalg.eigvals(np.linalg.solve(H[5:, 5:], nominal.K_FF)).real))
         tolerance = 1e-8 * np.linalg.norm(J[:m, :m], 2) + 1e-6
+        gain = cond = None
+        if ctrl.kind == "smc_lqr":
+            gain, cond = _smc_gain_at_rest(nominal, q, cp)
         out.append(PoleSet(label, eig, _modes(eig, vec, n, nz, names, 1.5 * locked[-1]), tuple(notes), tolerance,
-                           locked))
+                           locked, gain, cond))
     return out
+
+
+def _smc_gain_at_rest(model: Model, q: np.ndarray, cp: np.ndarray) -> tuple[float, float]:
+    """The SMC's switching gain k_1 (= g* + alpha at rest) and cond(M_O) of the rigid nominal
+    task-space inertia at the pose, from the compiled gain law."""
+    from .controllers.laws import smc_switching_gain
+    from .model.split import slow_model
+
+    s = slow_model(model, q, np.zeros(model.n), "rigid")
+    k = np.empty(5)
+    smc_switching_gain(cp, s.M, s.Minv @ s.Cp, s.Cp, k, np.empty((5, 5)), np.empty((5, 5)), np.empty(5), np.empty(5))
+    return float(k[0]), float(np.linalg.cond(s.M, 2))

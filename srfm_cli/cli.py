@@ -161,6 +161,10 @@ def poles(
                        f"|Re| < {ps.tolerance:.1g} is within the Jacobian's error)")
             for note in ps.notes:
                 typer.echo(f"    note: {note}")
+            if ps.smc_gain is not None:
+                typer.echo(f"    SMC switching gain at rest k = g* + alpha = {ps.smc_gain:.4g} (gain_bound "
+                           f"{c.gain_bound}; cond(M_O) = {ps.smc_condition:.3g}), boundary-layer pole "
+                           f"-k/eps_b = {-ps.smc_gain / c.boundary_layer:.4g} 1/s")
             shown = ps.modes if every else ps.flexible_pairs()
             label = "eigenvalues" if every else "flexible pairs"
             typer.echo(f"    {label} (frequency rad/s / damping ratio): " + ", ".join(

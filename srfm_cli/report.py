@@ -57,6 +57,7 @@ CHANNELS = (
     Channel("u2_tip", "tip deflection, link 2", "mm", 1e3),
 )
 BY_NAME = {c.column: c for c in CHANNELS}
+SHIFT_LABELS = {"s_xe": "reference shift, end-effector x", "s_ye": "reference shift, end-effector y"}
 INPUTS = (("Fx", "N"), ("Fy", "N"), ("tau_b", "N m"), ("tau_1", "N m"), ("tau_2", "N m"))
 KIND_COLORS = {"nmpc_lqr": "#1f77b4", "smc_lqr": "#ff7f0e", "pd": "#2ca02c", "none": "#7f7f7f"}
 OTHER_COLOR = "#9467bd"
@@ -180,12 +181,14 @@ class Scan:
     samples: dict  # (cell, variant, dgroup, channel) -> number of samples pooled
 
 
-def scan_timeseries(store: StudyStore, runs: pd.DataFrame, progress=False) -> Scan:
+def scan_timeseries(store: StudyStore | Path, runs: pd.DataFrame, progress=False) -> Scan:
     """Per group of ok runs (cell x variant x delta group): read each run's error channels after
     the blackout, keep its statistics, pool the group's samples into boxplot statistics, and go
     on to the next group with nothing of this one's samples kept."""
     from matplotlib import cbook
 
+    if not isinstance(store, StudyStore):
+        store = StudyStore(store)
     cols = ["t", *[c.column for c in CHANNELS]]
     ok = runs[runs.status == "ok"]
     rows = []
@@ -429,17 +432,23 @@ def _save(fig, folder: Path, name: str) -> list[Path]:
 
 
 def _decade(v, _pos=None) -> str:
-    e = math.log10(v) if v > 0 else float("nan")
-    return f"1e{int(round(e))}" if abs(e - round(e)) < 1e-9 else f"{v:.2g}"
+    if not v > 0:
+        return ""
+    e = math.floor(math.log10(v) + 1e-9)
+    m = v / 10.0**e
+    if -2 <= e <= 3:
+        return f"{v:g}"
+    return f"1e{e}" if abs(m - 1.0) < 1e-6 else f"{m:.0f}e{e}"
 
 
 def _log(ax, axis: str = "y") -> None:
     """A log axis without minor ticks and with plain labels (1e-6): matplotlib's mathtext labels
     and minor ticks took most of the time of drawing a report's many panels."""
-    from matplotlib.ticker import FuncFormatter, NullLocator
+    from matplotlib.ticker import FuncFormatter, LogLocator, NullLocator
 
     getattr(ax, f"set_{axis}scale")("log")
     a = getattr(ax, f"{axis}axis")
+    a.set_major_locator(LogLocator(base=10.0, subs=(1.0, 2.0, 5.0), numticks=8))  # 1, 2, 5 per decade when few
     a.set_minor_locator(NullLocator())
     a.set_major_formatter(FuncFormatter(_decade))
 
@@ -548,7 +557,7 @@ def draw_timeseries(data: dict, chosen: list, cell: str, folder: Path, where: st
             for j, ch in enumerate(channels):
                 ax = axes[i, j]
                 c = BY_NAME.get(ch)
-                unit = dict(INPUTS).get(ch, c.unit if c else "")
+                unit = dict(INPUTS).get(ch, c.unit if c else ("m" if ch.startswith("s_") else ""))
                 peak = 1.0
                 for r in rs:
                     ts = data[r.run_id]
@@ -566,7 +575,8 @@ def draw_timeseries(data: dict, chosen: list, cell: str, folder: Path, where: st
                     ax.set_yscale("symlog", linthresh=lt, linscale=0.6)
                 _mark_impact(ax, rs[0])
                 if i == 0:
-                    ax.set_title((c.label if c else ch) + (f" [{unit}]" if unit else ""), fontsize=8)
+                    heading = c.label if c else SHIFT_LABELS.get(ch, ch)
+                    ax.set_title(heading + (f" [{unit}]" if unit else ""), fontsize=8)
                 if j == 0:
                     ax.set_ylabel(ptitle.replace(", ", ",\n"), fontsize=7)
             axes[i, -1].legend(fontsize=6, loc="upper left", bbox_to_anchor=(1.02, 1.0))
@@ -651,7 +661,7 @@ def boxplot_figure(ch: Channel, cells, variants, order, kinds, boxes, folder: Pa
     fig.suptitle(f"{ch.label} after the blackout, per delta (plant masses and inertias x (1 + delta))"
                  + (f" - Fig. {n} analogue" if n else "") + "\nbox: quartiles of the pooled samples, black line: "
                  f"median, whiskers: 1.5 IQR, dots: outliers (at most {OUTLIERS} drawn)", fontsize=9)
-    stem = f"fig{n:02d}_box_{ch.column}" if n else f"fig{9 if 'xe' in ch.column else 10}b_box_{ch.column}"
+    stem = f"fig{n:02d}_box_{ch.column}" if n else f"fig{9 if 'xe' in ch.column else 10:02d}b_box_{ch.column}"
     files = _save(fig, folder, stem)
     plt.close(fig)
     return files
@@ -793,16 +803,16 @@ def tradeoff_figure(r: pd.DataFrame, ctrl_keys: list[str], folder: Path) -> list
     cells = list(dict.fromkeys(r["cell"]))
     for ax, (col, label, scale) in zip(axes, panels, strict=True):
         for (controller, cell), g in r.groupby(["controller", "cell"], sort=False):
+            own = [k for k in ctrl_keys if k.split(".")[1] == controller]
+            g = g.sort_values(own) if own else g  # along the swept weight
             c = _kind_color(g["kind"].iloc[0])
             mk = markers[cells.index(cell) % len(markers)]
             ax.plot(g["deflection"], np.maximum(g[col] * scale, FLOOR), ls="-", lw=0.6, color=c, marker=mk, ms=5,
                     label=controller + (f" ({cell})" if cell else ""))
-            own = [k for k in ctrl_keys if k.split(".")[1] == controller]
             for _, row in g.iterrows():
                 text = ",".join(_value_label(row[k]) for k in own)
                 ax.annotate(text, (row["deflection"], max(row[col] * scale, FLOOR)), fontsize=5,
                             xytext=(3, 3), textcoords="offset points")
-        _log(ax, "x")
         _log(ax)
         ax.set(xlabel="tip deflection, max over the tail window [mm]", ylabel=label)
     axes[-1].legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.02, 1.0))
@@ -848,17 +858,58 @@ def _run_task(f, args, formats: list[str]) -> list[Path]:
     return f(*args)
 
 
-def _draw(tasks: list, jobs: int, formats: list[str]) -> list[Path]:
-    """Run figure tasks, in worker processes when there are several cores (each figure is
-    independent; matplotlib's drawing is single-threaded Python)."""
-    if jobs > 1 and len(tasks) > 1:
-        from joblib import Parallel, delayed
+class _Pool:
+    """Figure tasks and the time-series scan on worker processes (loky's process pool, its own:
+    joblib's reusable one is joblib's) when there are several cores, inline otherwise:
+    matplotlib's drawing is single-threaded Python, and every figure and every group of runs is
+    independent."""
 
-        results = Parallel(n_jobs=min(jobs, len(tasks)), backend="loky")(
-            delayed(_run_task)(f, a, formats) for f, a in tasks)
-    else:
-        results = [_run_task(f, a, formats) for f, a in tasks]
-    return [p for r in results for p in r]
+    def __init__(self, jobs: int, formats: list[str]):
+        self.formats = formats
+        self.executor = None
+        if jobs > 1:
+            from joblib.externals.loky import ProcessPoolExecutor
+
+            self.executor = ProcessPoolExecutor(max_workers=jobs)
+        self.jobs = jobs
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        if self.executor is not None:
+            self.executor.shutdown(wait=True)
+
+    def submit(self, f, *args):
+        if self.executor is None:
+            value = f(*args)
+            return _Done(value)
+        return self.executor.submit(f, *args)
+
+    def figures(self, tasks: list) -> list:
+        return [self.submit(_run_task, f, a, self.formats) for f, a in tasks]
+
+    def scan(self, store: StudyStore, runs: pd.DataFrame, progress) -> Scan:
+        """The scan of :func:`scan_timeseries`, its groups split between the workers."""
+        ok = runs[runs.status == "ok"]
+        keys = list(ok.groupby(["cell", "variant", "dgroup"], sort=False).groups)
+        if self.executor is None or len(keys) < 2:
+            return scan_timeseries(store, runs, progress)
+        chunks = [keys[i:: 2 * self.jobs] for i in range(min(len(keys), 2 * self.jobs))]
+        index = ok.set_index(["cell", "variant", "dgroup"]).index
+        parts = [self.submit(scan_timeseries, store.folder, ok[index.isin(chunk)], False) for chunk in chunks]
+        scans = [p.result() for p in parts]
+        return Scan(pd.concat([s.per_run for s in scans], ignore_index=True),
+                    {k: v for s in scans for k, v in s.boxes.items()},
+                    {k: v for s in scans for k, v in s.samples.items()})
+
+
+class _Done:
+    def __init__(self, value):
+        self.value = value
+
+    def result(self):
+        return self.value
 
 
 # ---------------------------------------------------------------- documents
@@ -893,23 +944,26 @@ def write_report(study_folder: str | Path, progress: bool = False, jobs: int = 0
     bad = bad.assign(_e=(bad.status != "error")).sort_values(["_e", "status"], kind="stable").drop(columns="_e")
     failed = bad[["run_id", "controller", "delta", *sweep_keys, "status", "error"]]
     files += _write_table(failed, tabs, "failed_runs")
-    scan = scan_timeseries(store, runs, progress)
-    summary = summary_table(runs, scan, sweep_keys)
-    tables: dict[str, pd.DataFrame] = {}
-    if not summary.empty:
-        files += _write_table(summary, tabs, "summary", parquet=True)
-        files += _write_table(inputs_table(runs, sweep_keys), tabs, "inputs", parquet=True)
-        tables["aggregate"] = aggregate_table(runs, summary)
-        tables["comparison"] = paired_comparison(runs, summary)
-        tables["paper"] = paper_table(runs, summary)
-        tables["worst_cases"] = worst_cases(runs, summary, sweep_keys, store.folder)
-        for name, df in tables.items():
-            if not df.empty:
-                files += _write_table(df, tabs, name)
-    tasks = [*timeseries_tasks(store.folder, runs, figs), *distribution_tasks(runs, scan, summary, figs),
-             *sweep_tasks(runs, summary, cell_keys, ctrl_keys, figs), *motion_tasks(store.folder, runs, figs)]
-    figure_files = _draw(tasks, jobs if jobs else (os.cpu_count() or 1), ["png", "svg"] if svg else ["png"])
-    files += figure_files
+    with _Pool(jobs if jobs else (os.cpu_count() or 1), ["png", "svg"] if svg else ["png"]) as pool:
+        # the figures that need no statistics are drawn while the workers scan the time series
+        early = pool.figures([*timeseries_tasks(store.folder, runs, figs), *motion_tasks(store.folder, runs, figs)])
+        scan = pool.scan(store, runs, progress)
+        summary = summary_table(runs, scan, sweep_keys)
+        late = pool.figures([*distribution_tasks(runs, scan, summary, figs),
+                             *sweep_tasks(runs, summary, cell_keys, ctrl_keys, figs)])
+        tables: dict[str, pd.DataFrame] = {}
+        if not summary.empty:
+            files += _write_table(summary, tabs, "summary", parquet=True)
+            files += _write_table(inputs_table(runs, sweep_keys), tabs, "inputs", parquet=True)
+            tables["aggregate"] = aggregate_table(runs, summary)
+            tables["comparison"] = paired_comparison(runs, summary)
+            tables["paper"] = paper_table(runs, summary)
+            tables["worst_cases"] = worst_cases(runs, summary, sweep_keys, store.folder)
+            for name, df in tables.items():
+                if not df.empty:
+                    files += _write_table(df, tabs, name)
+        figure_files = [p for future in (*early, *late) for p in future.result()]
+        files += figure_files
     pngs = sorted((p for p in figure_files if p.suffix == ".png"), key=lambda p: p.name)
 
     title = store.folder.name

@@ -191,15 +191,15 @@ def _gain(bound: str):
 
 
 def test_smc_switching_gain_in_both_bound_forms_at_rest():
-    # at rest f* = 0 and k = g* + alpha; g* from numpy's spectral norms:
-    # relative: r2 pi ||M^-1|| tau_max = 43.6; printed: that times cond(M) = 35.5, i.e. 1548
+    # at rest f* = 0 and k = g* + alpha; g* from numpy's spectral norms at the Table 2 pose:
+    # relative: r2 pi ||M^-1|| tau_max + alpha = 43.71; printed: g* times cond(M) = 34.72, 1517.4
     rel, s, cp = _gain("relative")
     printed, _, _ = _gain("printed")
     nMinv = np.linalg.norm(np.linalg.inv(s.M), 2)
     g_rel = cp[L.CP_R2] * cp[L.CP_PI] * nMinv * cp[L.CP_TAUMAX]
     np.testing.assert_allclose(rel, g_rel + cp[L.CP_ALPHA], rtol=1e-12)
     np.testing.assert_allclose(printed, g_rel * np.linalg.cond(s.M, 2) + cp[L.CP_ALPHA], rtol=1e-10)
-    assert 40 < rel[0] < 48 and 1400 < printed[0] < 1700
+    assert rel[0] == pytest.approx(43.71, abs=0.01) and printed[0] == pytest.approx(1517.4, abs=0.1)
 
 
 @pytest.mark.parametrize("kind", ["nmpc_lqr", "smc_lqr"])

@@ -181,8 +181,10 @@ def test_figures_split_by_sweep_cell_with_readable_delta_axes(swept):
     figs = swept / "report" / "figures"
     texts = _svg_text(figs / "fig07_box_e_xb.svg")
     assert "impact.mass = 1" in texts and "impact.mass = 2.5" in texts  # a panel per cell, named
-    deltas = [t for t in texts if re.fullmatch(r"-?0\.\d+|-?0", t.strip())]
-    assert 0 < len(deltas) <= 2 * 12  # at most 12 delta labels on each of the two panels
+    draws = {f"{d:g}" for d in pd.read_parquet(swept / "runs.parquet").delta}
+    assert len(draws) == 12
+    labels = [t for t in texts if t.strip() in draws]
+    assert 2 <= len(labels) <= 2 * 12  # at most 12 delta labels on each of the two panels
     for v in ("nmpc[ref_end_effector=0.006]", "nmpc[ref_end_effector=0.02]", "smc"):
         assert v in texts  # the variants side by side
     # a figure per swept key: the impact mass, and the controller weight (with its trade-off)
