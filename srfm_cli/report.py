@@ -388,20 +388,37 @@ def paper_table(runs: pd.DataFrame, summary: pd.DataFrame) -> pd.DataFrame:
         ra, rb = _nominal_run(runs, a, cell), _nominal_run(runs, b, cell)
         if ra is None or rb is None:
             continue
+        notes = [f"{r.variant}: {r.status} ({r.error})" for r in (ra, rb) if r.status != "ok"]
+        if notes:  # one row that says why, not a row of blanks per channel
+            rows.append({"pair": f"{a} / {b}", "channel": "-", "note": "; ".join(notes)})
+            continue
         for ch in CHANNELS:
             if ch.column not in PAPER:
                 continue
             pa, pb = PAPER[ch.column]
-            notes = [f"{r.variant}: {r.status} ({r.error})" for r in (ra, rb) if r.status != "ok"]
             row = {"pair": f"{a} / {b}", "channel": ch.column, "unit": ch.unit,
                    "paper NMPC-LQR": pa, "paper SMC-LQR": pb}
             for label, r in (("NMPC", ra), ("SMC", rb)):
                 s = summary[(summary.run_id == r.run_id) & (summary.channel == ch.column)]
                 row[f"{label} median"] = float(s["median"].iloc[0]) if len(s) else np.nan
                 row[f"{label} tail max"] = float(s["tail_max"].iloc[0]) if len(s) else np.nan
-            row["note"] = "; ".join(notes)
+            row["note"] = ""
             rows.append(row)
     return pd.DataFrame(rows)
+
+
+def comparison_digest(comp: pd.DataFrame) -> pd.DataFrame:
+    """The paired comparison as the documents show it: a row per pair (and cell), per channel
+    the ratio SMC / NMPC with its 95% interval (the long form stays in comparison.csv)."""
+    if comp.empty:
+        return comp
+    keys = [k for k in ("cell", "nmpc", "smc") if k in comp.columns]
+    text = comp.assign(value=comp.apply(lambda r: f"{r['ratio smc/nmpc']:.3g} ({r['ci low']:.3g}-{r['ci high']:.3g})",
+                                        axis=1))
+    out = text.pivot_table(index=keys, columns="channel", values="value", aggfunc="first", sort=False)
+    out = out.reindex(columns=[c.column for c in CHANNELS if c.column in out.columns])
+    out.insert(0, "pairs", comp.groupby(keys, sort=False)["pairs"].max())
+    return out.reset_index()
 
 
 # ---------------------------------------------------------------- figures
@@ -448,7 +465,9 @@ def _log(ax, axis: str = "y") -> None:
 
     getattr(ax, f"set_{axis}scale")("log")
     a = getattr(ax, f"{axis}axis")
-    a.set_major_locator(LogLocator(base=10.0, subs=(1.0, 2.0, 5.0), numticks=8))  # 1, 2, 5 per decade when few
+    lo, hi = (ax.dataLim.y0, ax.dataLim.y1) if axis == "y" else (ax.dataLim.x0, ax.dataLim.x1)
+    few = lo > 0 and np.isfinite(hi) and hi / lo < 1e3  # under three decades: 1, 2, 5 per decade
+    a.set_major_locator(LogLocator(base=10.0, subs=(1.0, 2.0, 5.0) if few else (1.0,), numticks=8))
     a.set_minor_locator(NullLocator())
     a.set_major_formatter(FuncFormatter(_decade))
 
@@ -962,6 +981,7 @@ def write_report(study_folder: str | Path, progress: bool = False, jobs: int = 0
             for name, df in tables.items():
                 if not df.empty:
                     files += _write_table(df, tabs, name)
+            tables["comparison"] = comparison_digest(tables["comparison"])
         figure_files = [p for future in (*early, *late) for p in future.result()]
         files += figure_files
     pngs = sorted((p for p in figure_files if p.suffix == ".png"), key=lambda p: p.name)
@@ -988,7 +1008,8 @@ def write_report(study_folder: str | Path, progress: bool = False, jobs: int = 0
     content["runs"].append(("links", [("per run and channel (summary)", "tables/summary.csv", "tables/summary.parquet"),
                                       ("inputs per run", "tables/inputs.csv", "tables/inputs.parquet")]))
     table_titles = {"paper": "The paper's reported magnitudes beside the runs nearest delta = 0",
-                    "comparison": "Paired comparison NMPC vs SMC (ratio of medians, 95% bootstrap interval)",
+                    "comparison": "Paired comparison: SMC / NMPC ratio of the median errors per channel (95% "
+                                  "bootstrap interval over runs paired by delta)",
                     "aggregate": "Median |error| per controller, delta group and cell",
                     "worst_cases": "Worst run per controller and channel, and the command that runs it again",
                     "failed_runs": "Runs that did not finish ok (unexpected errors first)"}
