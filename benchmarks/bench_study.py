@@ -129,7 +129,7 @@ def _write_cost() -> None:
         best = float("inf")
         for i in range(20):
             t = time.perf_counter()
-            store.write_run(f"r{i}", r.timeseries, {"run_id": f"r{i}"})
+            store.write_run(f"r{i}", {"run_id": f"r{i}"}, r.columns, r.block)
             best = min(best, time.perf_counter() - t)
     print(f"writing one run's files ({len(r.timeseries)} samples, {r.timeseries.shape[1]} columns): "
           f"{best * 1e3:.1f} ms (best of 20)")

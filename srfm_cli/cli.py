@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 from pathlib import Path
 from typing import Annotated
 
@@ -11,6 +12,13 @@ import typer
 
 from . import __version__
 from .errors import SrfmError
+
+# srfm's matrices are at most a few dozen rows: a BLAS call never gains from threads, and
+# OpenBLAS's idle threads spin on the cores the runs need (measured on the main job with
+# --jobs 2: 18.5 s of CPU for 11.7 s of wall time, against 12.9 s and 8.6 s single-threaded).
+# Set before numpy and scipy load their OpenBLAS; a value the user set stays.
+for _var in ("OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "BLIS_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
 
 app = typer.Typer(
     add_completion=False,

@@ -75,7 +75,7 @@ def summary_row(study: str, run: ResolvedRun, result) -> dict:
 
 def _run_one(store: StudyStore, study: str, run: ResolvedRun) -> tuple[str, str]:
     result = simulate(run.config)
-    store.write_run(run.run_id, result.timeseries, summary_row(study, run, result))
+    store.write_run(run.run_id, summary_row(study, run, result), result.columns, result.block)
     return run.run_id, result.status
 
 
@@ -181,7 +181,8 @@ def _run_locked(study: Study, store: StudyStore, n_jobs: int, backend: str, forc
         if bar is not None:
             bar.close()
         index = store.rebuild_index()
-    statuses = Counter(index.loc[index.run_id.isin(ids), "status"]) if len(index) else Counter()
+    wanted = set(ids)
+    statuses = Counter(row.get("status") for row in index if row.get("run_id") in wanted)
     return RunReport(store.folder, len(ids), len(todo), skipped, dict(statuses), time.perf_counter() - t0)
 
 
@@ -208,10 +209,12 @@ def _threads(work: Callable[[ResolvedRun], tuple[str, str]], todo: list[Resolved
     On Ctrl-C (or when the consumer stops early) the runs not started are cancelled and the
     ones under way finish and are stored (each takes a fraction of a second), then the
     interrupt goes on."""
+    import scipy.linalg  # noqa: F401 - its own OpenBLAS, loaded now so that the limit covers it
     from threadpoolctl import threadpool_limits
 
     # one BLAS thread per run: OpenBLAS's own threads spin beside the runs' threads (measured:
-    # --jobs 1 took 22 s of CPU for 16 s of wall time, --jobs 2 10% longer than with one)
+    # --jobs 1 took 22 s of CPU for 16 s of wall time, --jobs 2 10% longer than with one); the
+    # command line sets the same limit for the whole process before numpy loads
     with threadpool_limits(limits=1, user_api="blas"):
         yield from _thread_pool(work, todo, n_jobs)
 

@@ -12,10 +12,11 @@ import os
 import time
 import traceback
 from dataclasses import dataclass, field
+from functools import cached_property
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
-import pandas as pd
 from numba import njit
 
 from . import integrator as ig
@@ -32,6 +33,9 @@ from .model.taskspace import rigid_kinematics
 from .params import ImpactParams, RobotParams, ScenarioParams
 from .radau import radau_segment
 from .trajectory import pack_quintic, quintic
+
+if TYPE_CHECKING:
+    import pandas as pd
 
 
 @dataclass(frozen=True)
@@ -55,7 +59,8 @@ class RunResult:
 
     status: str
     reason: str
-    timeseries: pd.DataFrame
+    columns: tuple[str, ...]  # the time series' column names
+    block: np.ndarray  # the time series, shape (samples, columns), column-major
     metrics: dict
     stats: dict
     warning: str = ""  # what the controller's design found, e.g. an uncontrollable beam mode
@@ -64,6 +69,14 @@ class RunResult:
     @property
     def ok(self) -> bool:
         return self.status == "ok"
+
+    @cached_property
+    def timeseries(self) -> pd.DataFrame:
+        """The time series as a DataFrame (built on first use: a study run stores the block
+        as it is and never imports pandas, whose import costs ~0.5 s a process)."""
+        import pandas as pd
+
+        return pd.DataFrame(self.block, columns=list(self.columns))
 
 
 @dataclass
@@ -290,7 +303,7 @@ def simulate(config: RunConfig) -> RunResult:
 
 
 def _failed(reason: str, wall0: float) -> RunResult:
-    return RunResult("failed", reason, pd.DataFrame(), {}, {"wall_s": time.perf_counter() - wall0})
+    return RunResult("failed", reason, (), np.empty((0, 0)), {}, {"wall_s": time.perf_counter() - wall0})
 
 
 def _simulate(config: RunConfig, wall0: float) -> RunResult:
@@ -399,8 +412,10 @@ def _simulate(config: RunConfig, wall0: float) -> RunResult:
     Yf, Uf = Y[filled], U[filled]
     derived = _derive(plant_pre.p, plant_post.p, imp.t if captured else np.inf, traj, t, Yf)
     cols = _columns(t, Yf, Uf, derived, config.robot.modes)
-    # one float block: a frame of 50 separate columns costs milliseconds to consolidate
-    ts = pd.DataFrame(np.column_stack(list(cols.values())), columns=list(cols))
+    # one float block, column-major: the store hands each column to pyarrow as it is
+    block = np.empty((len(t), len(cols)), order="F")
+    for i, values in enumerate(cols.values()):
+        block[:, i] = values
     metrics = channel_metrics(t, cols, t_resume, sc.tail) if len(t) else {}
     metrics.update(_audit(cols, starts, segments, n))
     metrics.update(jump)
@@ -414,7 +429,7 @@ def _simulate(config: RunConfig, wall0: float) -> RunResult:
         "method_switch_t": switch_t,
         "t_reached": float(t_reached if status != ig.ST_OK else sc.t_end),
     }
-    return RunResult(_status_of(status), reason, ts, metrics, stats, "; ".join(notes))
+    return RunResult(_status_of(status), reason, tuple(cols), block, metrics, stats, "; ".join(notes))
 
 
 def _audit(cols: dict[str, np.ndarray], starts, segments, n) -> dict:

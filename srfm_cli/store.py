@@ -24,13 +24,16 @@ import os
 import threading
 from datetime import datetime
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
-import pandas as pd
 import pyarrow as pa
 import pyarrow.parquet as pq
 
 from .errors import StoreError
+
+if TYPE_CHECKING:
+    import pandas as pd
 
 RUNS_FILE = "runs.parquet"
 TS_DIR = "timeseries"
@@ -65,6 +68,36 @@ def _atomic_write_table(path: Path, table: pa.Table, dictionary=True) -> None:
     tmp = _temporary(path)
     pq.write_table(table, tmp, compression="zstd", use_dictionary=dictionary)
     os.replace(tmp, path)
+
+
+# pyarrow's array() from Python lists or numpy arrays imports pandas (~0.5 s a process); the
+# builders below use Arrow's buffer layout directly, so that `srfm run` never loads pandas
+
+def _float_array(values: np.ndarray) -> pa.Array:
+    """A float64 Arrow array over ``values`` (contiguous; no copy, NaN stays NaN)."""
+    values = np.ascontiguousarray(values, dtype=np.float64)
+    return pa.Array.from_buffers(pa.float64(), len(values), [None, pa.py_buffer(values)])
+
+
+def _repeated_string(value: str, n: int) -> pa.Array:
+    """A string Arrow array of ``n`` copies of ``value``."""
+    data = value.encode()
+    offsets = np.arange(n + 1, dtype=np.int32) * len(data)
+    return pa.Array.from_buffers(pa.string(), n, [None, pa.py_buffer(offsets), pa.py_buffer(data * n)])
+
+
+def _rows_table(rows: list[dict]) -> pa.Table:
+    """A table of JSON-able rows (columns in the first row's key order, a missing key null;
+    ints among floats become float64): Arrow's JSON reader, reading them as one block so
+    that every column's type is inferred from all rows."""
+    import io
+
+    import pyarrow.json as pj
+
+    if not rows:
+        return pa.table({})
+    data = "\n".join(json.dumps(row) for row in rows).encode() + b"\n"
+    return pj.read_json(io.BytesIO(data), read_options=pj.ReadOptions(block_size=len(data) + 1))
 
 
 def _json_safe(v):
@@ -136,15 +169,17 @@ class StudyStore:
         except OSError as exc:
             raise StoreError(f"{self.folder}: cannot write the study folder ({exc.strerror or exc})") from None
 
-    def write_run(self, run_id: str, timeseries: pd.DataFrame | None, summary: dict) -> None:
-        """Store one run: its time series first, then its summary row (the completion mark)."""
-        if timeseries is not None and len(timeseries):
-            columns = {"run_id": pa.array([run_id] * len(timeseries), pa.string())}
-            # one float block, column-major: every column a contiguous array that pyarrow takes as is
-            block = np.asfortranarray(timeseries.to_numpy(dtype=float))
-            columns.update({c: pa.array(block[:, i]) for i, c in enumerate(timeseries.columns)})
+    def write_run(self, run_id: str, summary: dict, columns: tuple[str, ...] = (),
+                  block: np.ndarray | None = None) -> None:
+        """Store one run: its time series first (``block``, shape (samples, len(columns)),
+        best column-major: pyarrow then takes every column as it is), then its summary row
+        (the completion mark)."""
+        if block is not None and len(block):
+            table = {"run_id": _repeated_string(run_id, len(block))}
+            block = np.asfortranarray(block, dtype=float)
+            table.update({c: _float_array(block[:, i]) for i, c in enumerate(columns)})
             # float samples do not repeat: dictionary-encode only the run id (smaller and faster)
-            _atomic_write_table(self.timeseries_path(run_id), pa.table(columns), dictionary=["run_id"])
+            _atomic_write_table(self.timeseries_path(run_id), pa.table(table), dictionary=["run_id"])
             summary = {**summary, "timeseries": f"{TS_DIR}/{run_id}.parquet"}
         else:
             self.timeseries_path(run_id).unlink(missing_ok=True)
@@ -176,9 +211,11 @@ class StudyStore:
             self.summary_path(rid).unlink(missing_ok=True)
             self.timeseries_path(rid).unlink(missing_ok=True)
 
-    def rebuild_index(self) -> pd.DataFrame:
-        """Rebuild runs.parquet from the run summaries on disk, in the study's run order; the
-        column ``in_study`` tells the current study's runs from those of earlier versions."""
+    def rebuild_index(self) -> list[dict]:
+        """Rebuild runs.parquet from the run summaries on disk, in the study's run order, and
+        return its rows; the column ``in_study`` tells the current study's runs from those of
+        earlier versions (which stay on disk and in the index: reports show the current
+        study's runs only). Built with pyarrow alone: `srfm run` never imports pandas."""
         rows = []
         order = {}
         resolved = self.folder / "resolved.json"
@@ -189,15 +226,16 @@ class StudyStore:
                 rows.append(json.loads(path.read_text()))
             except (OSError, ValueError):
                 continue
-        df = pd.DataFrame(rows)
-        if len(df):
-            # runs of an earlier version of the study file (or of earlier defaults) stay on disk
-            # and in the index, flagged: reports show the current study's runs only
-            df["in_study"] = df["run_id"].isin(order) if order else True
-            df["_order"] = df["run_id"].map(order).fillna(len(order)).astype(int)
-            df = df.sort_values(["_order", "run_id"]).drop(columns="_order").reset_index(drop=True)
-        _atomic_write_table(self.runs_path, pa.Table.from_pandas(df, preserve_index=False))
-        return df
+        rows.sort(key=lambda r: (order.get(r.get("run_id"), len(order)), str(r.get("run_id"))))
+        names = [*dict.fromkeys(k for row in rows for k in row if k != "in_study"), "in_study"]
+        rows = [{k: row.get(k) for k in names[:-1]} | {"in_study": row.get("run_id") in order if order else True}
+                for row in rows]
+        try:
+            table = _rows_table(rows)
+        except (pa.ArrowInvalid, pa.ArrowTypeError) as exc:
+            raise StoreError(f"{self.folder}/{SUMMARY_DIR}: run summaries that do not form one table ({exc})") from None
+        _atomic_write_table(self.runs_path, table)
+        return rows
 
     # ------------------------------------------------------------------ reading
     def runs_columns(self) -> list[str]:

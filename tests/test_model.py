@@ -27,6 +27,17 @@ def test_cantilever_roots_are_the_clamped_free_eigenvalues():
     np.testing.assert_allclose(cantilever_roots(3), [1.87510407, 4.69409113, 7.85475744], atol=1e-8)
 
 
+def test_cantilever_roots_agree_with_brentq_to_the_last_bits():
+    # the library's own bisection replaces scipy's brentq (whose import costs ~0.6 s a
+    # process); on the original form 1 + cosh b cos b, brentq to 1e-15 is the reference
+    from scipy.optimize import brentq
+
+    f = lambda b: 1.0 + np.cosh(b) * np.cos(b)  # noqa: E731
+    centres = (2 * np.arange(1, 11) - 1) * np.pi / 2
+    reference = [brentq(f, c - 1.0, c + 1.0, xtol=1e-15, rtol=1e-15) for c in centres]
+    np.testing.assert_allclose(cantilever_roots(10), reference, rtol=4e-16, atol=0)
+
+
 def test_modes_are_orthonormal_and_tip_values_alternate():
     xg, wg = np.polynomial.legendre.leggauss(128)
     xi = 0.5 * (xg + 1)

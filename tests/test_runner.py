@@ -182,3 +182,48 @@ def test_store_reader_errors_are_clear(tmp_path):
 
     with pytest.raises(StoreError, match="not a study folder"):
         StudyStore(tmp_path).runs()
+
+
+def test_run_index_equals_what_pandas_builds_from_the_same_summaries(tmp_path):
+    # runs.parquet is built by Arrow's JSON reader (srfm run never imports pandas); the
+    # reference is pandas' own construction from the same rows, in the same order
+    store = StudyStore(tmp_path / "s")
+    store.prepare("x", {"runs": [{"run_id": "b"}, {"run_id": "a"}]})
+    rows = {
+        "a": {"run_id": "a", "status": "ok", "delta": 0, "steps": 3, "e_max": 1e-300, "flag": True,
+              "cell": [1.0, 2.0], "error": "", "tail": None},
+        "b": {"run_id": "b", "status": "failed", "delta": -0.25, "steps": None, "e_max": None, "flag": None,
+              "cell": [1, 2], "error": "line 1\nline \"2\"", "extra": 7, "tail": None},
+        "c": {"run_id": "c", "status": "ok", "delta": 0.5, "steps": 4, "e_max": 2.5, "flag": False,
+              "cell": None, "error": "é", "tail": None},  # a run of an earlier version of the study
+    }
+    for rid, row in rows.items():
+        store.write_run(rid, row)
+    out = store.rebuild_index()
+    assert [r["run_id"] for r in out] == ["b", "a", "c"]  # the study's order, then the others
+    got = pd.read_parquet(store.runs_path)
+    want = pd.DataFrame([{**rows[r], "timeseries": None} for r in ("b", "a", "c")])
+    want["in_study"] = [True, True, False]
+    want = want[[c for c in got.columns]]  # same columns ...
+    assert set(want.columns) == set(got.columns) and list(got.columns)[-1] == "in_study"
+    import pyarrow as pa
+
+    pd.testing.assert_frame_equal(got, pa.Table.from_pandas(want, preserve_index=False).to_pandas())
+
+
+def test_a_study_run_does_not_load_pandas(tmp_path):
+    # pandas' import is ~0.5 s of every `srfm run`'s serial start (the reports use it)
+    path = tiny_study(tmp_path)
+    script = textwrap.dedent(f"""
+        import sys
+        from srfm_cli.cli import app
+        sys.argv = ["srfm", "run", {str(path)!r}, "--results", {str(tmp_path / "r")!r}, "-q", "-j", "2"]
+        try:
+            app()
+        except SystemExit as exc:
+            assert exc.code in (0, None), exc.code
+        print(sorted(m for m in sys.modules if m.split(".")[0] == "pandas"))
+    """)
+    out = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, check=True).stdout
+    assert out.strip().splitlines()[-1] == "[]"
+    assert len(pd.read_parquet(tmp_path / "r" / "tiny" / "runs.parquet")) == 6

@@ -10,6 +10,7 @@ K_jj = EI (beta_j / L)^4 L.
 
 from __future__ import annotations
 
+import math
 from functools import cache, lru_cache
 
 import numpy as np
@@ -22,15 +23,35 @@ QUADRATURE_POINTS = 64
 
 @cache
 def cantilever_roots(n: int) -> tuple[float, ...]:
-    """The first ``n`` roots beta_j of 1 + cosh(beta) cos(beta) = 0 [-]."""
-    from scipy.optimize import brentq
+    """The first ``n`` roots beta_j of 1 + cosh(beta) cos(beta) = 0 [-].
 
-    f = lambda b: 1.0 + np.cosh(b) * np.cos(b)  # noqa: E731
+    Solved as cos(beta) + 1/cosh(beta) = 0 (the same roots, without cosh's growth) by
+    bisection on [(2j - 1) pi/2 - 1, (2j - 1) pi/2 + 1], which holds exactly one root, down to
+    adjacent doubles. Bisection rather than scipy.optimize.brentq: importing scipy.optimize
+    costs ~0.6 s per process, more than a short study's runs take (tests compare with brentq)."""
     roots = []
     for j in range(1, n + 1):
-        centre = (2 * j - 1) * np.pi / 2
-        roots.append(brentq(f, centre - 1.0, centre + 1.0, xtol=1e-15, rtol=1e-15))
+        centre = (2 * j - 1) * math.pi / 2
+        lo, hi = centre - 1.0, centre + 1.0
+        f_lo = _frequency_equation(lo)
+        while True:
+            mid = 0.5 * (lo + hi)
+            if mid in (lo, hi):
+                break
+            f_mid = _frequency_equation(mid)
+            if f_mid == 0.0:
+                lo = hi = mid
+                break
+            if (f_mid > 0.0) == (f_lo > 0.0):
+                lo, f_lo = mid, f_mid
+            else:
+                hi = mid
+        roots.append(lo if abs(_frequency_equation(lo)) <= abs(_frequency_equation(hi)) else hi)
     return tuple(roots)
+
+
+def _frequency_equation(beta: float) -> float:
+    return math.cos(beta) + 1.0 / math.cosh(beta)
 
 
 def _gamma(beta: np.ndarray) -> np.ndarray:
