@@ -90,11 +90,20 @@ def beam_gram(length: float, mass: float, n: int, points: int = QUADRATURE_POINT
 
 @lru_cache(maxsize=256)
 def _beam_gram(length: float, mass: float, n: int, points: int) -> np.ndarray:
-    xg, wg = np.polynomial.legendre.leggauss(points)
+    xg, wg = _gauss_legendre(points)
     x = 0.5 * length * (xg + 1.0)
     w = 0.5 * length * wg * (mass / length)
     b = beam_basis(x, length, n)
     return (b * w) @ b.T
+
+
+@cache
+def _gauss_legendre(points: int) -> tuple[np.ndarray, np.ndarray]:
+    # the nodes come from an eigenvalue problem (~4 ms for 64 points): once per process, not
+    # once per run (every delta scales the beam masses, so every run packs its own Gram matrix)
+    xg, wg = np.polynomial.legendre.leggauss(points)
+    xg.flags.writeable = wg.flags.writeable = False
+    return xg, wg
 
 
 def modal_stiffness(ei: float, length: float, n: int) -> np.ndarray:
