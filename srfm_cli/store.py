@@ -80,24 +80,33 @@ def _float_array(values: np.ndarray) -> pa.Array:
 
 
 def _repeated_string(value: str, n: int) -> pa.Array:
-    """A string Arrow array of ``n`` copies of ``value``."""
+    """A string Arrow array of ``n`` copies of ``value`` (64-bit offsets past 2^31 bytes)."""
     data = value.encode()
-    offsets = np.arange(n + 1, dtype=np.int32) * len(data)
-    return pa.Array.from_buffers(pa.string(), n, [None, pa.py_buffer(offsets), pa.py_buffer(data * n)])
+    small = n * len(data) < 2**31
+    offsets = np.arange(n + 1, dtype=np.int32 if small else np.int64) * len(data)
+    kind = pa.string() if small else pa.large_string()
+    return pa.Array.from_buffers(kind, n, [None, pa.py_buffer(offsets), pa.py_buffer(data * n)])
 
 
 def _rows_table(rows: list[dict]) -> pa.Table:
-    """A table of JSON-able rows (columns in the first row's key order, a missing key null;
-    ints among floats become float64): Arrow's JSON reader, reading them as one block so
-    that every column's type is inferred from all rows."""
+    """A table of JSON-able rows (columns in the first row's key order, a missing key null):
+    Arrow's JSON reader, reading them as one block (up to 1 GiB, a few hundred thousand runs)
+    so that every column's type is inferred from all rows: ints among floats become float64,
+    ints with nulls stay int64, and a column of strings stays a string column (the reader
+    would otherwise take date-like strings for timestamps)."""
     import io
 
     import pyarrow.json as pj
 
     if not rows:
         return pa.table({})
+    keys = dict.fromkeys(k for row in rows for k in row)
+    values = {k: [row[k] for row in rows if row.get(k) is not None] for k in keys}
+    text = [k for k, v in values.items() if v and all(isinstance(x, str) for x in v)]
+    schema = pa.schema([(k, pa.string()) for k in text])
     data = "\n".join(json.dumps(row) for row in rows).encode() + b"\n"
-    return pj.read_json(io.BytesIO(data), read_options=pj.ReadOptions(block_size=len(data) + 1))
+    return pj.read_json(io.BytesIO(data), read_options=pj.ReadOptions(block_size=min(len(data) + 1, 2**30)),
+                        parse_options=pj.ParseOptions(explicit_schema=schema))
 
 
 def _json_safe(v):
@@ -175,6 +184,8 @@ class StudyStore:
         best column-major: pyarrow then takes every column as it is), then its summary row
         (the completion mark)."""
         if block is not None and len(block):
+            if block.ndim != 2 or block.shape[1] != len(columns):
+                raise ValueError(f"run {run_id}: {len(columns)} column names for a block of shape {block.shape}")
             table = {"run_id": _repeated_string(run_id, len(block))}
             block = np.asfortranarray(block, dtype=float)
             table.update({c: _float_array(block[:, i]) for i, c in enumerate(columns)})

@@ -191,11 +191,11 @@ def test_run_index_equals_what_pandas_builds_from_the_same_summaries(tmp_path):
     store.prepare("x", {"runs": [{"run_id": "b"}, {"run_id": "a"}]})
     rows = {
         "a": {"run_id": "a", "status": "ok", "delta": 0, "steps": 3, "e_max": 1e-300, "flag": True,
-              "cell": [1.0, 2.0], "error": "", "tail": None},
+              "cell": [1.0, 2.0], "error": "", "tail": None, "label": "2024-01-01"},
         "b": {"run_id": "b", "status": "failed", "delta": -0.25, "steps": None, "e_max": None, "flag": None,
-              "cell": [1, 2], "error": "line 1\nline \"2\"", "extra": 7, "tail": None},
+              "cell": [1, 2], "error": "line 1\nline \"2\"", "extra": 7, "tail": None, "label": None},
         "c": {"run_id": "c", "status": "ok", "delta": 0.5, "steps": 4, "e_max": 2.5, "flag": False,
-              "cell": None, "error": "é", "tail": None},  # a run of an earlier version of the study
+              "cell": None, "error": "é", "tail": None, "label": "x"},  # a run of an earlier study version
     }
     for rid, row in rows.items():
         store.write_run(rid, row)
@@ -204,11 +204,32 @@ def test_run_index_equals_what_pandas_builds_from_the_same_summaries(tmp_path):
     got = pd.read_parquet(store.runs_path)
     want = pd.DataFrame([{**rows[r], "timeseries": None} for r in ("b", "a", "c")])
     want["in_study"] = [True, True, False]
-    want = want[[c for c in got.columns]]  # same columns ...
     assert set(want.columns) == set(got.columns) and list(got.columns)[-1] == "in_study"
+    want = want[list(got.columns)]
     import pyarrow as pa
 
     pd.testing.assert_frame_equal(got, pa.Table.from_pandas(want, preserve_index=False).to_pandas())
+    # the stored types, as DuckDB or pyarrow see them: counts stay integers with a null, date-like
+    # text stays text, an all-null column has no type of its own
+    types = {f.name: f.type for f in pq.read_schema(store.runs_path)}
+    assert types["steps"] == pa.int64() and types["delta"] == pa.float64() and types["flag"] == pa.bool_()
+    assert types["label"] == types["error"] == types["status"] == pa.string()
+    assert types["tail"] == pa.null() and pa.types.is_list(types["cell"])
+
+
+def test_the_command_line_runs_blas_on_one_thread():
+    # srfm's matrices are tiny; OpenBLAS's idle threads would spin on the cores the runs need.
+    # Both BLAS libraries (numpy's and scipy's) are limited, scipy's loaded after the CLI
+    script = textwrap.dedent("""
+        import srfm_cli.cli  # noqa: F401
+        import numpy, scipy.linalg  # noqa: F401
+        from threadpoolctl import threadpool_info
+        print(sorted((i["internal_api"], i["num_threads"]) for i in threadpool_info() if i["user_api"] == "blas"))
+    """)
+    env = {k: v for k, v in os.environ.items() if not k.endswith("_NUM_THREADS")}
+    out = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, check=True, env=env)
+    libraries = eval(out.stdout)
+    assert libraries and all(n == 1 for _, n in libraries), libraries
 
 
 def test_a_study_run_does_not_load_pandas(tmp_path):
