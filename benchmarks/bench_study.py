@@ -11,6 +11,10 @@ best and the median wall time of each are printed with their ratio.
 - mc: a Monte Carlo study of 400 runs: 100 seeded deltas x impact mass 1.0 / 2.5, NMPC and
   SMC without the fast part, otherwise defaults; its statuses are printed too.
 
+- ceiling: the main job's runs in this one process with the compiled code loaded, on one
+  thread and on two (alternating): what two cores give the runs' own work, without start-up,
+  store or progress bar; the shell figures above cannot beat it.
+
 Last, the engine's overhead per run with ``--jobs 1``: the main job's wall time minus the
 runs' own simulate() time, per run (start-up included), and the cost of writing a run's files.
 """
@@ -84,7 +88,7 @@ def show(label: str, walls: dict[int, list[float]]) -> None:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--reps", type=int, default=3)
-    ap.add_argument("--only", default="main,short,mc")
+    ap.add_argument("--only", default="main,short,mc,ceiling")
     args = ap.parse_args()
     only = set(args.only.split(","))
     with tempfile.TemporaryDirectory() as tmp:
@@ -112,7 +116,31 @@ def main() -> None:
             runs = pd.read_parquet(res / f"bench_{name}" / "runs.parquet")
             switched = int(runs.method_switch_t.notna().sum()) if "method_switch_t" in runs else 0
             print(f"  statuses {runs.status.value_counts().to_dict()}; runs that switched to Radau: {switched}")
+        if "ceiling" in only:
+            _ceiling(args.reps)
     _write_cost()
+
+
+def _ceiling(reps: int) -> None:
+    """The main job's simulate() calls on 1 and on 2 threads of this process, best and median."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    from threadpoolctl import threadpool_limits
+
+    from srfm_cli.simulate import simulate
+    from srfm_cli.study import load_study
+
+    configs = [r.config for r in load_study(ROOT / "studies" / "uncertainty.toml").runs]
+    simulate(configs[0])  # the compiled code loaded
+    walls: dict[int, list[float]] = {1: [], 2: []}
+    with threadpool_limits(limits=1, user_api="blas"):
+        for rep in range(reps):
+            for jobs in (1, 2) if rep % 2 == 0 else (2, 1):
+                t = time.perf_counter()
+                with ThreadPoolExecutor(max_workers=jobs) as pool:
+                    list(pool.map(simulate, configs))
+                walls[jobs].append(time.perf_counter() - t)
+    show("ceiling: the main job's runs in one process, code loaded", walls)
 
 
 def _write_cost() -> None:
