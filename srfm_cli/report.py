@@ -473,10 +473,16 @@ def _log(ax, axis: str = "y") -> None:
 
 
 def _thin_ticks(ax, positions, labels, rotation=90):
-    """At most MAX_TICKS labelled ticks, evenly spread (always the first and the last)."""
-    n = len(positions)
-    keep = np.unique(np.linspace(0, n - 1, min(n, MAX_TICKS)).round().astype(int)) if n else []
+    """At most MAX_TICKS labelled ticks at a constant step from the first (every k-th value:
+    a grid of 21 deltas gets every other one, not labels that bunch where a rounded linspace
+    lands on neighbours)."""
+    keep = _tick_indices(len(positions))
     ax.set_xticks([positions[i] for i in keep], [labels[i] for i in keep], rotation=rotation, fontsize=7)
+
+
+def _tick_indices(n: int) -> list[int]:
+    step = max(1, math.ceil((n - 1) / (MAX_TICKS - 1))) if n > 1 else 1
+    return list(range(0, n, step))
 
 
 def _mark_impact(ax, run):

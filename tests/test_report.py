@@ -269,3 +269,16 @@ def test_animate_writes_a_gif_and_refuses_bad_input(swept):
     assert bad.exit_code == 2 and "no run 'nope' in this study folder" in bad.stderr
     wrong = CliRunner().invoke(app, ["animate", str(swept), rid, "--out", str(swept / "x.avi")])
     assert wrong.exit_code == 2 and "expected a .gif or .mp4 file name" in wrong.stderr
+
+
+def test_tick_labels_keep_a_constant_step_and_at_most_twelve():
+    # the paper's 21-point delta grid: every other value (-0.2, -0.16, ... 0.2), never two
+    # neighbours labelled where the others are two apart
+    from srfm_cli.report import MAX_TICKS, _tick_indices
+
+    assert _tick_indices(21) == list(range(0, 21, 2))
+    for n in range(0, 60):
+        keep = _tick_indices(n)
+        assert len(keep) <= MAX_TICKS and keep == list(range(0, n, keep[1] - keep[0] if len(keep) > 1 else 1))
+        assert (keep[:1] == [0]) == (n > 0)
+    assert _tick_indices(12) == list(range(12))  # up to twelve values: every one
