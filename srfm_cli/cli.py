@@ -135,9 +135,11 @@ def poles(
 
     For every controller (and sweep cell) of the study: the closed loop linearised at rest at
     the design pose before the capture (the initial pose) and after it (the desired pose at the
-    impact instant, robot plus object), its largest real part, and the frequency and damping
+    impact instant, robot plus object), its verdict (stable, unstable, or marginal: within the
+    eigenvalues' error estimate of zero), its largest real part, and the frequency and damping
     ratio of each flexible pair (beam modes: below 1.5 times the highest locked-joint beam
-    frequency). Runs nothing. Example: srfm poles studies/uncertainty.toml
+    frequency). A sampled law (control_period > 0) is judged by its map over one period. Runs
+    nothing. Example: srfm poles studies/uncertainty.toml
     """
     from .analysis import closed_loop_poles
 
@@ -163,10 +165,11 @@ def poles(
         except SrfmError as exc:
             typer.echo(f"  cannot linearise: {exc}")
             continue
+        if c.control_period > 0:
+            typer.echo(f"  sampled loop (zero-order hold, control period {c.control_period * 1e3:g} ms): the eigenvalues "
+                       "are those of the map over one period, shown as ln(mu) / Tc")
         for ps in sets:
-            slowest = max(ps.modes, key=lambda m: m.eigenvalue.real)
-            typer.echo(f"  {ps.point}: {ps.verdict}, largest real part {ps.max_real:.3g} 1/s ({slowest.dominant}; "
-                       f"|Re| < {ps.tolerance:.1g} is within the Jacobian's error)")
+            typer.echo(f"  {ps.point}: {_pole_verdict(ps)}")
             for note in ps.notes:
                 typer.echo(f"    note: {note}")
             if ps.smc_gain is not None:
@@ -175,8 +178,20 @@ def poles(
                            f"-k/eps_b = {-ps.smc_gain / c.boundary_layer:.4g} 1/s")
             shown = ps.modes if every else ps.flexible_pairs()
             label = "eigenvalues" if every else "flexible pairs"
-            typer.echo(f"    {label} (frequency rad/s / damping ratio): " + ", ".join(
-                f"{m.frequency:.4g}/{m.damping_ratio:.3f}" + (f" {m.dominant}" if every else "") for m in shown))
+            typer.echo(f"    {label} (frequency rad/s / damping ratio): " + (", ".join(
+                f"{m.frequency:.4g}/{m.damping_ratio:.3f}" + (f" {m.dominant}" if every else "") for m in shown)
+                or "none"))
+
+
+def _pole_verdict(ps) -> str:
+    """The verdict line of one linearisation: the largest real part with its error estimate, and
+    for a slow growth its e-folding time (a real instability, however slow)."""
+    m = ps.slowest
+    text = (f"{ps.verdict}, largest real part {ps.max_real:.3g} +- {ps.tolerance:.1g} 1/s ({m.dominant}; the error "
+            "estimated from difference steps 10x apart)")
+    if ps.verdict == "unstable" and ps.max_real < 0.1:
+        text += f"; it grows slowly, by e in {1.0 / ps.max_real:.3g} s"
+    return text
 
 
 ResultsOpt = Annotated[

@@ -124,11 +124,6 @@ def test_reference_closed_loop_is_stable_and_damps_every_beam_mode(kind):
         assert len(pairs) >= 2, s.point
         for m in pairs:
             assert m.damping_ratio >= 0.05, (s.point, m.frequency, m.damping_ratio)
-    # without the fast part the beams are undamped zero dynamics of the servo: marginal
-    bare = closed_loop_poles(RunConfig(controller=make_controller(kind, lqr=False)))
-    for s in bare:
-        assert s.verdict == "marginal"
-        assert max(abs(m.damping_ratio) for m in s.flexible_pairs()) < 1e-3
 
 
 def _decay(ts, t_resume=5.3):

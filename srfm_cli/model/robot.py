@@ -16,6 +16,7 @@ from .modes import beam_basis, beam_gram, cantilever_roots, modal_stiffness, mod
 RIGID_NAMES = ("xb", "yb", "theta0", "theta1", "theta2")
 TASK_NAMES = ("xb", "yb", "theta0", "xe", "ye")
 INPUT_NAMES = ("Fx", "Fy", "tau_b", "tau_1", "tau_2")
+SHIFT_NAMES = tuple(f"s_{name}" for name in TASK_NAMES)  # the reference shift s of the task state
 
 
 def coordinate_names(modes: int) -> tuple[str, ...]:
