@@ -105,8 +105,17 @@ def _rows_table(rows: list[dict]) -> pa.Table:
     text = [k for k, v in values.items() if v and all(isinstance(x, str) for x in v)]
     schema = pa.schema([(k, pa.string()) for k in text])
     data = "\n".join(json.dumps(row) for row in rows).encode() + b"\n"
-    return pj.read_json(io.BytesIO(data), read_options=pj.ReadOptions(block_size=min(len(data) + 1, 2**30)),
-                        parse_options=pj.ParseOptions(explicit_schema=schema))
+    table = pj.read_json(io.BytesIO(data), read_options=pj.ReadOptions(block_size=min(len(data) + 1, 2**30)),
+                         parse_options=pj.ParseOptions(explicit_schema=schema))
+    return table.select(list(keys))  # the reader puts the explicitly typed columns first
+
+
+def _same_file(fh, path: Path) -> bool:
+    """Whether the open file ``fh`` is still the file at ``path`` (not removed or replaced)."""
+    try:
+        return os.fstat(fh.fileno()).st_ino == os.stat(path).st_ino
+    except OSError:
+        return False
 
 
 def _json_safe(v):
@@ -145,26 +154,39 @@ class StudyStore:
         root = self.folder.parent
         if root.exists() and not root.is_dir():
             raise StoreError(f"{root}: the results root is a file, not a folder (give --results a folder)")
+        path = self.folder / LOCK_FILE
+        fh = None
         try:
-            self.folder.mkdir(parents=True, exist_ok=True)
-            fh = open(self.folder / LOCK_FILE, "a+")  # noqa: SIM115 - held for the context
-        except OSError as exc:
-            raise StoreError(f"{self.folder}: cannot write the study folder ({exc.strerror or exc})") from None
-        try:
-            try:
-                fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
-            except OSError:
-                fh.seek(0)
-                holder = fh.read().strip() or "another process"
-                raise StoreError(f"{self.folder}: another `srfm run` of this study is writing it ({holder}); "
-                                 "wait for it to finish (its runs will then be kept)") from None
+            for _ in range(10):
+                try:
+                    self.folder.mkdir(parents=True, exist_ok=True)
+                    fh = open(path, "a+")  # noqa: SIM115 - held for the context
+                except OSError as exc:
+                    raise StoreError(f"{self.folder}: cannot write the study folder ({exc.strerror or exc})") from None
+                try:
+                    fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
+                except OSError:
+                    fh.seek(0)
+                    holder = fh.read().strip() or "another process"
+                    raise StoreError(f"{self.folder}: another `srfm run` of this study is writing it ({holder}); "
+                                     "wait for it to finish (its runs will then be kept)") from None
+                if _same_file(fh, path):
+                    break
+                fh.close()  # the holder removed the file between our open and our lock: take the new one
+                fh = None
+            if fh is None:
+                raise StoreError(f"{self.folder}: cannot take the study folder's lock {path}")
             fh.seek(0)
             fh.truncate()
             fh.write(f"pid {os.getpid()}, since {datetime.now().isoformat(timespec='seconds')}\n")
             fh.flush()
             yield self
         finally:
-            fh.close()  # releases the lock
+            if fh is not None:
+                with contextlib.suppress(OSError):
+                    if _same_file(fh, path):
+                        path.unlink()  # no lock file names a process that has ended
+                fh.close()  # releases the lock
 
     def prepare(self, study_text: str, resolved: dict) -> None:
         """Create the folder, keep the study file as given and its resolved form; drop stray temp files."""
@@ -251,8 +273,7 @@ class StudyStore:
     # ------------------------------------------------------------------ reading
     def runs_columns(self) -> list[str]:
         """Column names of the run index (reads only its schema)."""
-        if not self.runs_path.exists():
-            raise StoreError(f"{self.folder}: not a study folder (no {RUNS_FILE}); run `srfm run STUDY.toml` first")
+        self._require_index()
         try:
             return pq.read_schema(self.runs_path).names
         except Exception as exc:  # noqa: BLE001
@@ -260,8 +281,7 @@ class StudyStore:
 
     def runs(self, columns: list[str] | None = None) -> pd.DataFrame:
         """The run index (only ``columns`` if given)."""
-        if not self.runs_path.exists():
-            raise StoreError(f"{self.folder}: not a study folder (no {RUNS_FILE}); run `srfm run STUDY.toml` first")
+        self._require_index()
         try:
             schema = pq.read_schema(self.runs_path)
             cols = None if columns is None else [c for c in columns if c in schema.names]
@@ -281,12 +301,22 @@ class StudyStore:
             raise StoreError(f"{path}: unreadable time series ({exc})") from None
         return {c: table.column(c).to_numpy() for c in columns}
 
+    def _require_index(self) -> None:
+        if not self.runs_path.exists():
+            raise StoreError(f"{self.folder}: not a study folder (no {RUNS_FILE}); run `srfm run STUDY.toml` first")
+
+    def _require_study(self) -> None:
+        """A study folder has its run index, or at least the summaries of a first run under way."""
+        if not (self.folder / SUMMARY_DIR).is_dir():
+            self._require_index()
+
     def run_row(self, run_id: str) -> dict:
         """One run's row of the index, from its summary file."""
         path = self.summary_path(run_id)
         try:
             return json.loads(path.read_text())
         except FileNotFoundError:
+            self._require_study()
             raise StoreError(f"{self.folder}: no run {run_id!r} in this study folder") from None
         except (OSError, ValueError) as exc:
             raise StoreError(f"{path}: unreadable run summary ({exc})") from None

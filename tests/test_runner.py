@@ -204,8 +204,8 @@ def test_run_index_equals_what_pandas_builds_from_the_same_summaries(tmp_path):
     got = pd.read_parquet(store.runs_path)
     want = pd.DataFrame([{**rows[r], "timeseries": None} for r in ("b", "a", "c")])
     want["in_study"] = [True, True, False]
-    assert set(want.columns) == set(got.columns) and list(got.columns)[-1] == "in_study"
-    want = want[list(got.columns)]
+    # the columns in the order of the rows' keys (the reader would put the text columns first)
+    assert list(got.columns) == list(want.columns), list(got.columns)
     import pyarrow as pa
 
     pd.testing.assert_frame_equal(got, pa.Table.from_pandas(want, preserve_index=False).to_pandas())
@@ -215,6 +215,18 @@ def test_run_index_equals_what_pandas_builds_from_the_same_summaries(tmp_path):
     assert types["steps"] == pa.int64() and types["delta"] == pa.float64() and types["flag"] == pa.bool_()
     assert types["label"] == types["error"] == types["status"] == pa.string()
     assert types["tail"] == pa.null() and pa.types.is_list(types["cell"])
+
+
+def test_the_run_index_keeps_the_study_sweep_order_and_no_lock_is_left(tmp_path):
+    # a text-valued sweep key after a numeric one: the index (and so the report's cells) keep the
+    # study's [sweep] order; the writer's lock file goes with the writer
+    extra = "\n[sweep]\n'impact.mass' = [1.0, 2.0]\n'scenario.method' = ['auto', 'radau']\n"
+    study = load_study(tiny_study(tmp_path, extra))
+    run_study(study, tmp_path / "r", jobs=1, progress=False)
+    folder = tmp_path / "r" / "tiny"
+    columns = list(pq.read_schema(folder / "runs.parquet").names)
+    assert columns.index("impact.mass") < columns.index("scenario.method"), columns
+    assert not (folder / ".lock").exists()
 
 
 def test_the_command_line_runs_blas_on_one_thread():
