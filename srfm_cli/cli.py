@@ -45,9 +45,15 @@ def main(
     """srfm: study files in, a Parquet results store and reports out."""
 
 
+# the study-file keys that srfm simulate sets by its options
+_SIMULATE_OPTIONS = {"scenario.t_end": "--t-end", "uncertainty.delta": "--delta", "impact.t": "impact.t (5 s; see --t-end)",
+                     "impact.duration": "impact.duration (0.3 s; see --t-end)"}
+
+
 @app.command()
 def simulate(
-    controller: Annotated[str, typer.Argument(help="Controller kind: nmpc_lqr, smc_lqr, pd or none.")] = "nmpc_lqr",
+    controller: Annotated[str, typer.Argument(help=(
+        "Controller kind, as a study's [controllers.NAME] kind (an unknown kind lists the known ones)."))] = "nmpc_lqr",
     slow_model: Annotated[str, typer.Option(help="Slow model the law inverts: coupled or rigid.")] = "coupled",
     lqr: Annotated[bool, typer.Option("--lqr/--no-lqr", help="Fast part on or off.")] = True,
     fast: Annotated[str, typer.Option(help=(
@@ -70,6 +76,7 @@ def simulate(
     from .params import ScenarioParams
     from .simulate import RunConfig
     from .simulate import simulate as run_one
+    from .study import run_problems
 
     stored = None
     try:
@@ -86,6 +93,8 @@ def simulate(
                 params.update(slow_model=slow_model, lqr=lqr, fast=fast)
             ctrl = make_controller(controller, **params)
             cfg = RunConfig(controller=ctrl, delta=delta, scenario=ScenarioParams(t_end=t_end, method=method))
+            for key, message in run_problems(cfg):  # what a study file with these values is refused for
+                _fail(f"{_SIMULATE_OPTIONS.get(key, key)}: {message}")
     except SrfmError as exc:
         _fail(exc)
     _ensure_compiled()
@@ -109,11 +118,13 @@ def simulate(
     m = result.metrics
     if not m or "e_xb_max" not in m:
         raise typer.Exit(1 if result.status != "ok" else 0)
-    typer.echo("errors after the blackout (slow task state vs desired):")
+    typer.echo("errors after the blackout (slow task state vs desired) and tip deflections, in the report's units "
+               "(lengths mm, angles deg; the store holds m and rad):")
     typer.echo(f"  {'channel':<17}{'max':>11}{'median':>11}{'last 5 s max':>14}")
-    rows = [("e_xb [m]", "e_xb", 1), ("e_yb [m]", "e_yb", 1), ("e_theta0 [deg]", "e_theta0", 180 / math.pi),
-            ("e_xe [m]", "e_xe", 1), ("e_ye [m]", "e_ye", 1), ("e_xe_actual [m]", "e_xe_actual", 1),
-            ("e_ye_actual [m]", "e_ye_actual", 1), ("u1_tip [m]", "u1_tip", 1), ("u2_tip [m]", "u2_tip", 1)]
+    mm, deg = 1e3, 180 / math.pi
+    rows = [("e_xb [mm]", "e_xb", mm), ("e_yb [mm]", "e_yb", mm), ("e_theta0 [deg]", "e_theta0", deg),
+            ("e_xe [mm]", "e_xe", mm), ("e_ye [mm]", "e_ye", mm), ("e_xe_actual [mm]", "e_xe_actual", mm),
+            ("e_ye_actual [mm]", "e_ye_actual", mm), ("u1_tip [mm]", "u1_tip", mm), ("u2_tip [mm]", "u2_tip", mm)]
     for label, key, f in rows:
         typer.echo(f"  {label:<17}{m[key + '_max'] * f:>11.3e}{m[key + '_median'] * f:>11.3e}"
                    f"{m[key + '_tail_max'] * f:>14.3e}")

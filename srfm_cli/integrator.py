@@ -35,7 +35,8 @@ ST_STIFF = 6
 
 STATUS_TEXT = {
     ST_OK: "ok",
-    ST_LAW_SINGULAR: "the control law's task-space model is singular (arm near the straight-arm singularity)",
+    ST_LAW_SINGULAR: ("the control law's task-space model is singular (a straight or folded arm, |sin theta2| < 0.01, "
+                      "or a singular inertia)"),
     ST_INERTIA: "the mass matrix lost positive definiteness (non-finite state)",
     ST_BUDGET: "the integrator ran out of its step budget (scenario.max_steps)",
     ST_UNDERFLOW: "the integrator's step size fell below round-off",
@@ -402,7 +403,7 @@ def rk_segment(pp, cp, pn, active, control_period, sample_origin, fresh, u_hold,
                 counters[2] += 1
                 rejected = True
                 continue
-            return ST_DIVERGED if _bad(ynew, bound) else ST_INERTIA, t, y, ri
+            return ST_DIVERGED if _bad(ynew, bound) else st, t, y, ri
         e5 = 0.0
         e3 = 0.0
         for i in range(nerr):

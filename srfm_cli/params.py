@@ -16,6 +16,28 @@ METHODS = ("auto", "dop853", "dopri5", "radau")
 _MASS_FIELDS = ("mb", "mL1", "mL2", "mH", "mE")
 _INERTIA_FIELDS = ("Ib", "IH", "IE")
 _POSITIVE_FIELDS = (*_MASS_FIELDS, *_INERTIA_FIELDS, "Lb", "L1", "L2", "EI1", "EI2")
+# The range in which the model's numbers mean something (SI units): a value outside it is
+# refused at load rather than left to break the mass matrix or the designs mid-run. Table 1
+# sits in the middle of every range (10 kg, 10 kg m^2, 2 m, 50 N m^2).
+RANGES = {
+    "mass": (1e-9, 1e9, "kg"),
+    "inertia": (1e-12, 1e9, "kg m^2"),
+    "length": (1e-3, 1e3, "m"),
+    "stiffness": (1e-6, 1e12, "N m^2"),
+}
+_RANGE_OF = {**dict.fromkeys(_MASS_FIELDS, "mass"), **dict.fromkeys(_INERTIA_FIELDS, "inertia"),
+             "Lb": "length", "L1": "length", "L2": "length", "EI1": "stiffness", "EI2": "stiffness"}
+MAX_RECORDS = 1_000_000  # samples of one run's stored time series (t_end / record_dt + 1)
+MAX_SPEED = 1e3  # the captured object's speed [m/s] and angular rate [rad/s]
+
+
+def in_range(name: str, value: float, what: str) -> float:
+    """``value`` if it lies in the model's range for a quantity of kind ``what`` (see RANGES)."""
+    lo, hi, unit = RANGES[what]
+    if not lo <= value <= hi:
+        raise ParameterError(f"{name}: expected {what} in [{lo:g}, {hi:g}] {unit} (the model's numerical range), "
+                             f"got {value!r}")
+    return value
 
 
 def require(obj, names, ok, expected: str) -> None:
@@ -77,7 +99,7 @@ class RobotParams:
             v = _finite(name, getattr(self, name))
             if v <= 0.0:
                 raise ParameterError(f"{name}: expected a positive number, got {v!r}")
-            object.__setattr__(self, name, v)
+            object.__setattr__(self, name, in_range(name, v, _RANGE_OF[name]))
         if isinstance(self.modes, bool) or not isinstance(self.modes, int) or not 1 <= self.modes <= 3:
             raise ParameterError(f"modes: expected an integer 1, 2 or 3, got {self.modes!r}")
         object.__setattr__(self, "alpha", _finite("alpha", self.alpha))
@@ -138,10 +160,16 @@ class ImpactParams:
             raise ParameterError(f"mass: expected a positive number [kg], got {self.mass!r}")
         if self.inertia < 0.0:
             raise ParameterError(f"inertia: expected a non-negative number [kg m^2], got {self.inertia!r}")
+        for name, value, what in (("mass", self.mass, "mass"), ("inertia", self.inertia, "inertia")):
+            if value > RANGES[what][1]:  # any small object is a valid one: it adds to the payload
+                in_range(name, value, what)
         v = tuple(self.velocity)
         if len(v) != 2:
             raise ParameterError(f"velocity: expected two numbers [m/s], got {self.velocity!r}")
         object.__setattr__(self, "velocity", tuple(_finite("velocity", x) for x in v))
+        for name, speed in (("velocity", math.hypot(*self.velocity)), ("angular_velocity", abs(self.angular_velocity))):
+            if speed > MAX_SPEED:
+                raise ParameterError(f"{name}: expected a speed of at most {MAX_SPEED:g} [m/s, rad/s], got {speed:g}")
 
 
 @dataclass(frozen=True)
@@ -215,6 +243,14 @@ class ScenarioParams:
             raise ParameterError(f"move: expected [start, end] with end >= start [s], got {self.move!r}")
         if isinstance(self.max_steps, bool) or not isinstance(self.max_steps, int) or self.max_steps < 1:
             raise ParameterError(f"max_steps: expected a positive integer, got {self.max_steps!r}")
+        records = self.t_end / self.record_dt + 1.0
+        if records > MAX_RECORDS:
+            raise ParameterError(f"record_dt: expected at most {MAX_RECORDS:,} records (t_end / record_dt + 1), got "
+                                 f"{records:.3g} (t_end {self.t_end:g} s, record_dt {self.record_dt:g} s)")
+        for name in ("base", "end_effector", "goal_end_effector", "goal_base"):
+            v = getattr(self, name)
+            if v is not None and max(abs(x) for x in v) > 1e6:
+                raise ParameterError(f"{name}: expected positions within 1e6 m of the origin, got {v!r}")
 
     def start_task(self) -> tuple[float, ...]:
         """p_s at t = 0: [xb, yb, theta0, xe, ye] [m, m, rad, m, m]."""

@@ -22,13 +22,14 @@ from numba import njit
 from . import integrator as ig
 from .controllers import Controller, Design
 from .controllers import layout as L
+from .controllers.laws import SINGULAR_SIN
 from .controllers.layout import size as controller_size
 from .controllers.nmpc_lqr import NmpcLqr
 from .errors import KinematicsError, SrfmError
 from .metrics import channel_metrics, energy_residual
 from .model import kernel as k
 from .model.impact import object_momentum, post_impact_robot, velocity_jump
-from .model.robot import INPUT_NAMES, TASK_NAMES, Model, coordinate_names, initial_state, inverse_kinematics
+from .model.robot import INPUT_NAMES, SHIFT_NAMES, TASK_NAMES, Model, coordinate_names, initial_state, inverse_kinematics
 from .model.taskspace import rigid_kinematics
 from .params import ImpactParams, RobotParams, ScenarioParams
 from .radau import radau_segment
@@ -161,9 +162,6 @@ def _derive(pp_pre, pp_post, t_switch, traj, t, Y):
     return out
 
 
-SHIFT_NAMES = tuple(f"s_{name}" for name in TASK_NAMES)
-
-
 def _columns(t, Y, U, derived, modes) -> dict[str, np.ndarray]:
     """The recorded time series, one array per stored column."""
     names = coordinate_names(modes)
@@ -197,11 +195,16 @@ def _columns(t, Y, U, derived, modes) -> dict[str, np.ndarray]:
     return cols
 
 
+STATIC_SIN = 2.0 * SINGULAR_SIN  # |sin(theta2)| a study's start, goal and path keep: 1.15 deg from straight or folded
+VALID_DEFLECTION = 0.1  # tip deflection / link length beyond which the small-deflection model is flagged
+
+
 def static_problems(robot: RobotParams, scenario: ScenarioParams, impact: ImpactParams) -> list[tuple[str, str]]:
     """What a run of this set-up could only fail on, found without running it, as (dotted key,
     message) pairs: an initial or goal end-effector out of the arm's reach or at a straight (or
     folded) arm, where the task Jacobian is singular and the elbow branch undefined; a desired
-    path (the straight task-space segment of the quintic) that leaves the reach; an impact at or
+    path (the straight task-space segment of the quintic) that leaves the reach or comes within
+    1.15 deg of a straight or folded arm (|sin theta2| < 0.02); an impact at or
     after t_end, or a blackout that lasts to t_end (every metric is taken after it)."""
     out: list[tuple[str, str]] = []
     start, goal = np.array(scenario.start_task()), np.array(scenario.goal_task())
@@ -211,10 +214,10 @@ def static_problems(robot: RobotParams, scenario: ScenarioParams, impact: Impact
             qr = inverse_kinematics(robot, task, elbow=scenario.elbow)
         except KinematicsError as exc:
             return str(exc)
-        if abs(np.sin(qr[4])) < 1e-6:
+        if abs(np.sin(qr[4])) < STATIC_SIN:
             return (f"end-effector ({task[3]:.4g}, {task[4]:.4g}) m needs a straight or folded arm (theta2 = "
-                    f"{np.degrees(qr[4]):.3g} deg): the task Jacobian is singular there and the elbow branch "
-                    f"{scenario.elbow!r} undefined")
+                    f"{np.degrees(qr[4]):.4g} deg, |sin theta2| = {abs(np.sin(qr[4])):.2g} < {STATIC_SIN:g}): the "
+                    "task Jacobian is singular there (its inverse grows like 1 / sin theta2)")
         return ""
 
     for key, task in (("scenario.end_effector", start), ("scenario.goal_end_effector", goal)):
@@ -402,9 +405,13 @@ def _simulate(config: RunConfig, wall0: float) -> RunResult:
             status, reason = code, f"t = {t_reached:.4f} s: {ig.STATUS_TEXT[code]}"
             break
     if status == ig.ST_OK and ri == nrec - 1 and abs(rec_t[-1] - sc.t_end) < 1e-9:
-        # the final instant closes the record; the input is the law evaluated there
+        # the final instant closes the record; the input is the law evaluated there, or under a
+        # zero-order hold the sample held since the last sample instant
         Y[ri] = y
-        _, U[ri], _ = ig.rhs_vector(sc.t_end, y, segments[-1].plant.p, cp, pn, active, False, np.zeros(5))
+        if active and ctrl.control_period > 0.0:
+            U[ri] = u_hold
+        else:
+            _, U[ri], _ = ig.rhs_vector(sc.t_end, y, segments[-1].plant.p, cp, pn, active, False, np.zeros(5))
         ri += 1
     filled = np.all(np.isfinite(Y), axis=1)
     filled[ri:] = False
@@ -412,6 +419,8 @@ def _simulate(config: RunConfig, wall0: float) -> RunResult:
     Yf, Uf = Y[filled], U[filled]
     derived = _derive(plant_pre.p, plant_post.p, imp.t if captured else np.inf, traj, t, Yf)
     cols = _columns(t, Yf, Uf, derived, config.robot.modes)
+    if status == ig.ST_OK:
+        status, reason = _deflection_check(cols, config.robot, notes)
     # one float block, column-major: the store hands each column to pyarrow as it is
     block = np.empty((len(t), len(cols)), order="F")
     for i, values in enumerate(cols.values()):
@@ -430,6 +439,26 @@ def _simulate(config: RunConfig, wall0: float) -> RunResult:
         "t_reached": float(t_reached if status != ig.ST_OK else sc.t_end),
     }
     return RunResult(_status_of(status), reason, tuple(cols), block, metrics, stats, "; ".join(notes))
+
+
+def _deflection_check(cols: dict[str, np.ndarray], robot: RobotParams, notes: list[str]) -> tuple[int, str]:
+    """The small-deflection (assumed-mode) model's range: a tip deflection beyond the link's
+    length ends the run as diverged (the numbers mean nothing); beyond ``VALID_DEFLECTION`` of it
+    the run is flagged in ``notes`` (its figures are qualitative there). Returns (status, reason)."""
+    t = cols["t"]
+    for link, length in ((1, robot.L1), (2, robot.L2)):
+        u = np.abs(cols[f"u{link}_tip"])
+        if not len(u):
+            continue
+        i = int(np.argmax(u))
+        if u[i] > length:
+            return ig.ST_DIVERGED, (f"t = {t[i]:.4f} s: the tip deflection of link {link} reached {u[i]:.3g} m, more "
+                                    f"than the link's length ({length:g} m): far outside the small-deflection model")
+        if u[i] > VALID_DEFLECTION * length:
+            notes.append(f"model validity: the tip deflection of link {link} reached {u[i]:.3g} m at t = {t[i]:.2f} s, "
+                         f"{u[i] / length:.0%} of its length, beyond the small-deflection model's range "
+                         f"({VALID_DEFLECTION:.0%}): the results past it are qualitative")
+    return ig.ST_OK, ""
 
 
 def _audit(cols: dict[str, np.ndarray], starts, segments, n) -> dict:

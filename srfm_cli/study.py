@@ -324,6 +324,28 @@ def config_from_resolved(resolved: dict) -> RunConfig:
         raise StudyError(f"the stored configuration cannot be rebuilt by this version of srfm ({exc})") from None
 
 
+def run_problems(config: RunConfig) -> list[tuple[str, str]]:
+    """What a run of ``config`` could only fail on, as (dotted key, message) pairs: the static
+    problems of its set-up and a plant (the robot scaled by 1 + delta) outside the model's range.
+    The one validation of a study's runs and of ``srfm simulate``."""
+    out = static_problems(config.robot, config.scenario, config.impact)
+    problem = _plant_problem(config.robot, config.delta)
+    if problem:
+        out.append(("uncertainty.delta", problem))
+    return out
+
+
+def _plant_problem(robot: RobotParams, delta: float) -> str:
+    """Why the plant ``robot.scaled(delta)`` cannot be built ("" if it can)."""
+    if not delta > -1.0:
+        return f"expected values > -1 (masses scale by 1 + delta), got {delta:g}"
+    try:
+        robot.scaled(delta)
+    except ParameterError as exc:
+        return f"delta = {delta:g} takes the plant out of the model's range: {exc}"
+    return ""
+
+
 def run_id_of(resolved: dict) -> str:
     """Stable id: the first 16 hex digits of the SHA-256 of the canonical JSON of the configuration."""
     text = json.dumps(resolved, sort_keys=True, separators=(",", ":"))
@@ -398,6 +420,11 @@ def load_study(path: str | Path) -> Study:
                 checked.add((rb, sc, im))
             for delta in deltas:
                 config = RunConfig(robot=rb, delta=delta, impact=im, scenario=sc, controller=ctrl)
+                if (rb, delta) not in checked:
+                    problem = _plant_problem(rb, delta)
+                    if problem:
+                        raise ctx.error("uncertainty.delta", problem)
+                    checked.add((rb, delta))
                 resolved = {
                     "controller_name": cname,
                     "controller": ctrl.params(),

@@ -38,8 +38,15 @@ def test_simulate_prints_the_run_and_exits_by_its_status():
     assert all(len(v) == 3 and all(re.fullmatch(r"\d\.\d{3}e[+-]\d\d", x) for x in v) for v in rows.values())
     assert "physics audit: energy balance" in r.output
     # a run that does not finish ok exits 1 and says why
-    bad = cli.invoke(app, ["simulate", "nmpc_lqr", "--fast", "paper", "--method", "dop853", "--t-end", "2"])
+    bad = cli.invoke(app, ["simulate", "nmpc_lqr", "--fast", "paper", "--method", "dop853", "--t-end", "6"])
     assert bad.exit_code == 1 and "status: stiff - t = " in bad.stdout
+    # what a study file is refused for, srfm simulate refuses too: exit 2, one line naming the option
+    for argv, text in ((["--t-end", "4"], "impact.t (5 s; see --t-end): expected an impact before scenario.t_end = 4 s"),
+                       (["--t-end", "5.2"], "impact.duration (0.3 s; see --t-end): the blackout lasts to t = 5.3 s"),
+                       (["--delta", "-1.5"], "--delta: expected values > -1 (masses scale by 1 + delta), got -1.5")):
+        refused = cli.invoke(app, ["simulate", "smc_lqr", *argv])
+        assert refused.exit_code == 2 and refused.stderr.strip().startswith(f"srfm: {text}"), (argv, refused.stderr)
+        assert len(refused.stderr.strip().splitlines()) == 1 and not refused.stdout
     # bad input: one line, exit 2
     wrong = cli.invoke(app, ["simulate", "nmpc_lqr", "--slow-model", "exact"])
     assert wrong.exit_code == 2 and wrong.stderr.strip() == "srfm: slow_model: expected 'coupled' or 'rigid', got 'exact'"
@@ -77,3 +84,20 @@ def test_report_of_several_folders(tmp_path):
     for name in ("one", "two"):
         assert f"{root / name}: report in {root / name / 'report' / 'report.md'}" in r.output
         assert len(pd.read_csv(root / name / "report" / "tables" / "summary.csv"))
+
+
+def test_a_folder_that_is_no_study_is_named_as_such(tmp_path):
+    # animate and simulate --run on a folder without a study: "not a study folder", not "no run"
+    for argv in (["animate", str(tmp_path / "nope"), "0123456789abcdef"],
+                 ["simulate", "--run", str(tmp_path / "nope"), "0123456789abcdef"]):
+        r = cli.invoke(app, argv)
+        assert r.exit_code == 2 and "not a study folder" in r.stderr and "no run '" not in r.stderr, (argv, r.stderr)
+
+
+def test_simulate_names_the_known_kinds_without_listing_them_in_its_help():
+    # the kinds come from the registry: an unknown one is refused with the list of known ones
+    from srfm_cli.controllers import REGISTRY
+
+    r = cli.invoke(app, ["simulate", "no_such_kind"])
+    assert r.exit_code == 2 and all(kind in r.stderr for kind in REGISTRY), r.stderr
+    assert "nmpc_lqr, smc_lqr, pd or none" not in cli.invoke(app, ["simulate", "--help"]).output

@@ -12,6 +12,7 @@ from srfm_cli.controllers import Design, make_controller
 from srfm_cli.controllers import layout as L
 from srfm_cli.controllers.composite import reference_weights, uncontrollable_modes
 from srfm_cli.controllers.laws import smc_switching_gain
+from srfm_cli.errors import ParameterError
 from srfm_cli.model.robot import Model, inverse_kinematics
 from srfm_cli.model.split import reference_design_model, slow_model
 from srfm_cli.params import RobotParams, ScenarioParams
@@ -96,18 +97,36 @@ def test_weights_count_every_beam_mode_by_its_energy():
     assert x @ Q @ x == pytest.approx(1.0, rel=1e-12)
 
 
-def test_pbh_test_finds_a_mode_the_input_cannot_reach():
+def _without_mode(A, B, pair):
+    """B with the beams' input rows stripped of their component along one beam mode pair (its left
+    eigenvectors): that pair alone is then unreachable from the input, the others untouched."""
+    lam, V = np.linalg.eig(A[:8, :8])
+    W = np.linalg.inv(V)
+    order = np.argsort(np.abs(lam))  # the pairs by frequency: (0, 1), (2, 3), ...
+    modal = W @ B[:8]
+    modal[order[2 * pair : 2 * pair + 2]] = 0.0
+    B2 = B.copy()
+    B2[:8] = (V @ modal).real
+    return B2, np.sort(np.abs(lam))[2 * pair]
+
+
+@pytest.mark.parametrize("pair", [0, 2])
+def test_pbh_test_finds_the_one_mode_the_input_cannot_reach(pair):
+    # a constructed loss of controllability: one beam mode pair decoupled from the input by its
+    # left eigenvectors, the other three still reachable; the PBH test must name that mode alone
+    from srfm_cli.controllers.composite import reference_lqr
+
     model = Model(RobotParams())
     q = _table2(model)
     A, B = reference_design_model(model, q)
     Q, R = reference_weights(model, q, 5e-3, 2e-3, 1e-2, 1e-2, 0.2)
     assert uncontrollable_modes(A, B, Q, R) == []
-    # decouple the modes from the input: every beam eigenvalue is then uncontrollable
-    B2 = B.copy()
-    B2[4:8] = 0.0
+    B2, frequency = _without_mode(A, B, pair)
     lost = uncontrollable_modes(A, B2, Q, R)
-    expected = np.sort(np.abs(np.linalg.eigvals(A[:8, :8])))[::2]
-    np.testing.assert_allclose(np.sort(np.abs(lost)), expected, rtol=1e-9)
+    assert len(lost) == 1 and abs(lost[0]) == pytest.approx(frequency, rel=1e-9), (lost, frequency)
+    # undamped (the default damping ratio 0), no gain can stabilise it: the error names the mode
+    with pytest.raises(ParameterError, match=rf"beam mode\(s\) at {abs(lost[0]):.4g} rad/s .*not damped"):
+        reference_lqr(A, B2, Q, R)
 
 
 @pytest.mark.parametrize("kind", ["nmpc_lqr", "smc_lqr"])

@@ -56,8 +56,9 @@ class Controller:
             v = getattr(self, f.name)
             if isinstance(v, list):
                 object.__setattr__(self, f.name, tuple(v))
-        if not (math.isfinite(self.control_period) and self.control_period >= 0.0):
-            raise ParameterError(f"control_period: expected a non-negative time [s], got {self.control_period!r}")
+        if not (math.isfinite(self.control_period) and (self.control_period == 0.0 or self.control_period >= 1e-6)):
+            raise ParameterError(f"control_period: expected 0 (continuous) or a hold period of at least 1e-6 s, "
+                                 f"got {self.control_period!r}")
         self._validate()
 
     def _validate(self) -> None:
@@ -86,7 +87,14 @@ class Controller:
         cp[L.CP_EPS] = design.model.eps
         cp[L.CP_TRAJ : L.CP_TRAJ + 12] = design.trajectory
         cp[L.CP_SAT : L.CP_SAT + 5] = _limits(self.saturation)
-        self._fill(cp, design, notes if notes is not None else [])
+        try:
+            self._fill(cp, design, notes if notes is not None else [])
+        except (np.linalg.LinAlgError, OverflowError, ZeroDivisionError, FloatingPointError) as exc:
+            # a design from parameters at the edge of floating point: the run fails with the reason
+            raise ParameterError(f"{self.kind}: the controller's design failed numerically "
+                                 f"({type(exc).__name__}: {exc})") from None
+        if np.any(np.isnan(cp)):  # (inf is "no limit" in the saturation slots)
+            raise ParameterError(f"{self.kind}: the controller's design gave undefined (NaN) parameters")
         return cp
 
     def input(self, design: Design, t: float, q, qd, z=None) -> np.ndarray:

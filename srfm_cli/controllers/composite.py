@@ -56,7 +56,9 @@ def _lqr(A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: np.ndarray) -> tuple[np
     except (ValueError, np.linalg.LinAlgError) as exc:
         raise ParameterError(f"fast part: the LQR design failed ({exc})") from None
     K = np.linalg.solve(R, B.T @ P)
-    if not (np.all(np.isfinite(K)) and np.max(np.linalg.eigvals(A - B @ K).real) < 0):
+    closed = np.linalg.eigvals(A - B @ K) if np.all(np.isfinite(K)) else np.array([np.nan])
+    # stabilising beyond round-off: an unreachable undamped mode stays at Re ~ 1e-15 x |lambda|
+    if not np.max(closed.real) < -1e-9 * max(1.0, float(np.max(np.abs(closed)))):
         raise ParameterError("fast part: the LQR design failed (no stabilising solution of the Riccati equation)")
     return K, P
 
@@ -130,10 +132,26 @@ def _reference_design(robot, q: bytes, tolerances: tuple) -> tuple[np.ndarray, t
     qv = np.frombuffer(q, dtype=float)
     A, B = reference_design_model(model, qv)
     Q, R = reference_weights(model, qv, *tolerances)
-    lost = uncontrollable_modes(A, B, Q, R)
-    K, _ = _lqr(A, B, Q, R)
+    K, lost = reference_lqr(A, B, Q, R)
     K.setflags(write=False)
     return K, tuple(lost)
+
+
+def reference_lqr(A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: np.ndarray) -> tuple[np.ndarray, list[complex]]:
+    """(K, uncontrollable beam eigenvalues) of the reference-shift LQR. A beam mode the shift
+    cannot move (PBH test) is left as it is; undamped, it leaves the Riccati equation without a
+    stabilising solution, and the error names it."""
+    lost = uncontrollable_modes(A, B, Q, R)
+    try:
+        K, _ = _lqr(A, B, Q, R)
+    except ParameterError:
+        if not lost:
+            raise
+        modes = ", ".join(f"{abs(lam):.4g} rad/s (real part {lam.real:.2g} 1/s)" for lam in lost)
+        raise ParameterError(f"fast part: the LQR design failed: the beam mode(s) at {modes} cannot be moved by the "
+                             "reference shift (PBH test) and are not damped, so no stabilising gain exists; give the "
+                             "beams structural damping (robot.damping_ratio > 0) or design at another pose") from None
+    return K, lost
 
 
 @dataclass(frozen=True)
@@ -185,8 +203,8 @@ class Composite(Controller):
         require(self, ("lqr_q_deflection", "lqr_q_rate", "lqr_r_base", "lqr_r_joint"), lambda v: v > 0,
                 "a positive weight")
         require(self, ("ref_deflection", "ref_base", "ref_attitude_deg", "ref_end_effector", "ref_accel"),
-                lambda v: v > 0 and math.isfinite(v), "a positive tolerance")
-        require(self, ("lqr_update",), lambda v: v >= 0, "a non-negative period [s]")
+                lambda v: 1e-9 <= v <= 1e3, "a tolerance in [1e-9, 1e3] [m, deg, m/s^2]")
+        require(self, ("lqr_update",), lambda v: v == 0 or 1e-3 <= v, "0 (no update) or a period of at least 1e-3 s")
         self._validate_slow()
 
     def _validate_slow(self) -> None:

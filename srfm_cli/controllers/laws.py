@@ -2,8 +2,8 @@
 single dispatch :func:`control_law` that the integrator calls.
 
 Adding a slow law: write its compiled function here or in its own module, give it an id in
-:mod:`layout`, add one branch to :func:`slow_input`, and a Python controller class that packs
-its parameters (see :mod:`srfm_cli.controllers.nmpc_lqr`).
+:mod:`layout`, add one branch to :func:`control_law_hc`, and a Python controller class that
+packs its parameters (see :mod:`srfm_cli.controllers.nmpc_lqr`).
 """
 
 from __future__ import annotations
@@ -25,6 +25,8 @@ from ..model.taskspace import (
 )
 from ..trajectory import quintic
 from . import layout as L
+
+SINGULAR_SIN = 1e-2  # |sin(theta2)| below which the task-space laws stop: within 0.57 deg of a straight or folded arm
 
 
 @njit_noref
@@ -252,6 +254,11 @@ def control_law_hc(cp, p_nom, t, q, qd, z, u, dz, H, c, f, have_full, w, lw):
         else:
             rigid_block(p_nom, q, qd, Hr, cr)
     if not slow_task_model(p_nom, q, qd, coupled, H, c, f, have_full, w, lw, kind == L.SLOW_NMPC):
+        u[:] = 0.0
+        return False
+    # the arm's block of J_R has the determinant L1 L2 sin(theta2): near a straight or folded arm
+    # the task-space model is singular in all but name (its inverse grows like 1 / sin(theta2))
+    if abs(JR[3, 3] * JR[4, 4] - JR[3, 4] * JR[4, 3]) < SINGULAR_SIN * p_nom[k.P_L1] * p_nom[k.P_L2]:
         u[:] = 0.0
         return False
     quintic(cp[L.CP_TRAJ : L.CP_TRAJ + 12], t, pd, pd_dot, pd_ddot)
