@@ -31,6 +31,8 @@ from .params import ImpactParams, RobotParams, ScenarioParams
 from .simulate import RunConfig, static_problems
 
 NAME_RE = re.compile(r"^[A-Za-z0-9_-]+$")
+MAX_VALUES = 1_000_000  # values of one delta grid or draw
+MAX_RUNS = 10_000_000  # runs of one study
 TOP_LEVEL = ("study", "robot", "scenario", "impact", "uncertainty", "controllers", "sweep")
 
 # how TOML values map onto each section's fields: "number", "int", "bool", "str", "pair"
@@ -208,16 +210,18 @@ def _deltas(ctx: _Ctx, doc: dict) -> list[float]:
             start = _convert(ctx, f"{key}.start", spec["start"], "number")
             stop = _convert(ctx, f"{key}.stop", spec["stop"], "number")
             num = _convert(ctx, f"{key}.num", spec["num"], "int")
-            if num < 1:
-                raise ctx.error(f"{key}.num", f"expected a positive integer, got {num}")
+            if not 1 <= num <= MAX_VALUES:
+                raise ctx.error(f"{key}.num", f"expected an integer in [1, {MAX_VALUES:,}], got {num}")
             values = [round(float(v), 12) for v in np.linspace(start, stop, num)]
         elif keys == rand:
             n = _convert(ctx, f"{key}.samples", spec["samples"], "int")
             lo = _convert(ctx, f"{key}.low", spec["low"], "number")
             hi = _convert(ctx, f"{key}.high", spec["high"], "number")
             seed = _convert(ctx, f"{key}.seed", spec["seed"], "int")
-            if n < 1:
-                raise ctx.error(f"{key}.samples", f"expected a positive integer, got {n}")
+            if not 1 <= n <= MAX_VALUES:
+                raise ctx.error(f"{key}.samples", f"expected an integer in [1, {MAX_VALUES:,}], got {n}")
+            if seed < 0:
+                raise ctx.error(f"{key}.seed", f"expected a non-negative integer, got {seed}")
             if not lo <= hi:
                 raise ctx.error(key, f"expected low <= high, got low = {lo}, high = {hi}")
             values = [float(v) for v in np.random.default_rng(seed).uniform(lo, hi, n)]
@@ -244,6 +248,8 @@ def _controllers(ctx: _Ctx, doc: dict) -> dict[str, dict]:
         if not isinstance(spec, dict):
             raise ctx.error(key, f"expected a table, got {_describe(spec)}")
         kind = spec.get("kind")
+        if kind is not None and not isinstance(kind, str):
+            raise ctx.error(f"{key}.kind", f"expected a string, one of {', '.join(sorted(REGISTRY))}; got {_describe(kind)}")
         if kind is None:
             raise ctx.error(f"{key}.kind", f"missing (expected one of {', '.join(sorted(REGISTRY))})")
         if kind not in REGISTRY:
@@ -387,6 +393,12 @@ def load_study(path: str | Path) -> Study:
     controllers = _controllers(ctx, doc)
     sweep = _sweep(ctx, doc, controllers)
 
+    total = 0
+    for cname in controllers:
+        keys = [k for k in sweep if not k.startswith("controllers.") or k.split(".")[1] == cname]
+        total += len(deltas) * math.prod(len(sweep[k]) for k in keys)
+    if total > MAX_RUNS:
+        raise ctx.error("sweep", f"the study expands to {total:,} runs, more than {MAX_RUNS:,}: split it into studies")
     runs = []
     seen = {}
     checked: set = set()

@@ -42,6 +42,13 @@ CORPUS = [
     ("[controllers.c]\nkind = \"nmpc_lqr\"\nlqr_update = 1e-300\n", "controllers.c.lqr_update: expected 0 (no update)"),
     ("[controllers.c]\nkind = \"smc_lqr\"\ncontrol_period = 1e-300\n", "controllers.c.control_period: expected 0"),
     ("[controllers.c]\nkind = \"no_such\"\n", "controllers.c.kind: expected one of"),
+    ("[controllers.c]\nkind = []\n", "controllers.c.kind: expected a string"),
+    ("[uncertainty]\ndelta = {samples = 3, low = -0.2, high = 0.2, seed = -1}\n",
+     "uncertainty.delta.seed: expected a non-negative integer"),
+    ("[uncertainty]\ndelta = {start = -0.2, stop = 0.2, num = 9223372036854775807}\n",
+     "uncertainty.delta.num: expected an integer in [1, 1,000,000]"),
+    ("[uncertainty]\ndelta = {start = -0.2, stop = 0.2, num = 1000000}\n[sweep]\n'impact.mass' = "
+     + str([1.0 + i for i in range(11)]) + "\n", "sweep: the study expands to 11,000,000 runs, more than 10,000,000"),
 ]
 
 
