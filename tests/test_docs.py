@@ -154,3 +154,26 @@ def test_no_page_sends_the_reader_outside_the_project():
         for link in re.findall(r"\]\(([^)#]+)", text):
             if not link.startswith("http"):
                 assert (path.parent / link).exists(), (path.name, link)
+
+
+def test_the_readme_query_counts_only_the_current_study(tmp_path, monkeypatch):
+    # the README's DuckDB example on a store holding a run of an earlier version of the study
+    # (in_study false) and a failed run: neither enters the aggregate
+    import ast
+
+    import duckdb
+
+    from srfm_cli.store import StudyStore
+
+    store = StudyStore(tmp_path / "results" / "uncertainty")
+    store.prepare("x", {"runs": [{"run_id": "a"}, {"run_id": "b"}]})
+    rows = {"a": ("ok", 1.0), "b": ("failed", 100.0), "old": ("ok", 1000.0)}
+    for rid, (status, value) in rows.items():
+        store.write_run(rid, {"run_id": rid, "controller": "c", "status": status, "e_xe_median": value,
+                              "u1_tip_tail_max": value})
+    store.rebuild_index()
+    code = re.search(r"```python\n(.*?)```", (ROOT / "README.md").read_text(), re.S).group(1)
+    query = re.search(r'duckdb\.sql\((.*)\)', code.replace('"\n           "', ""), re.S).group(1)
+    monkeypatch.chdir(tmp_path)
+    got = duckdb.sql(ast.literal_eval(query)).fetchall()  # the README's query string, as written
+    assert got == [("c", 1.0, 1.0)], got
