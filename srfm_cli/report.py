@@ -24,11 +24,13 @@ import html
 import json
 import math
 import os
+import textwrap
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
+from matplotlib.ticker import Formatter, LogLocator, MaxNLocator, NullLocator
 
 from .errors import StoreError
 from .metrics import tail_mask
@@ -378,7 +380,8 @@ def _nominal_run(runs: pd.DataFrame, variant: str, cell: str | None = None):
 
 def paper_table(runs: pd.DataFrame, summary: pd.DataFrame) -> pd.DataFrame:
     """The paper's reported magnitudes beside the measured ones of the runs nearest delta = 0 of
-    each NMPC/SMC pair (first cell): median |x| after the blackout and max over the tail."""
+    each NMPC/SMC pair, in the first cell (which :func:`paper_table_title` names): median |x|
+    after the blackout and max over the tail."""
     rows = []
     cell = _cells(runs)[0]
     pairs = controller_pairs(runs[runs.cell == cell])
@@ -405,6 +408,13 @@ def paper_table(runs: pd.DataFrame, summary: pd.DataFrame) -> pd.DataFrame:
             row["note"] = ""
             rows.append(row)
     return pd.DataFrame(rows)
+
+
+def paper_table_title(runs: pd.DataFrame) -> str:
+    """The heading of :func:`paper_table`, naming the cell its runs are taken from."""
+    cells = _cells(runs)
+    head = "The paper's reported magnitudes beside the runs nearest delta = 0"
+    return head + (f", in the cell {cells[0]} (the first of {len(cells)} cells)" if cells[0] else "")
 
 
 def comparison_digest(comp: pd.DataFrame) -> pd.DataFrame:
@@ -448,28 +458,71 @@ def _save(fig, folder: Path, name: str) -> list[Path]:
     return out
 
 
-def _decade(v, _pos=None) -> str:
+def _plain_label(v: float, digits: int) -> str:
+    """``v`` to ``digits`` significant digits as plain text: 0.02, 350, 3.5e-4, 1e-6."""
     if not v > 0:
         return ""
     e = math.floor(math.log10(v) + 1e-9)
-    m = v / 10.0**e
     if -2 <= e <= 3:
-        return f"{v:g}"
-    return f"1e{e}" if abs(m - 1.0) < 1e-6 else f"{m:.0f}e{e}"
+        return f"{round(v, digits - 1 - e):g}"
+    m = round(v / 10.0**e, digits - 1)
+    if m >= 10.0:
+        m, e = m / 10.0, e + 1
+    return f"{m:g}e{e}"
+
+
+class LogTicks(LogLocator):
+    """Log-axis ticks chosen from the view: decades over three decades or more; 1, 2 and 5 per
+    decade over one to three; 1, 2, 3, 5, 7 over half a decade to one; below, every integer
+    multiple where three of them are in view, else about four evenly spaced round values."""
+
+    def __init__(self):
+        super().__init__(base=10.0, numticks=8)
+
+    def tick_values(self, vmin, vmax):
+        lo, hi = sorted((vmin, vmax))
+        if not (lo > 0 and np.isfinite(hi)):
+            return super().tick_values(vmin, vmax)
+        span = math.log10(hi / lo)
+        if span >= 0.5:  # every such span holds two of these (their largest gap is a factor 3)
+            self.set_params(subs=(1.0,) if span >= 3 else (1.0, 2.0, 5.0) if span >= 1 else (1.0, 2.0, 3.0, 5.0, 7.0))
+            return super().tick_values(vmin, vmax)
+        e = math.floor(math.log10(lo))
+        multiples = np.outer([10.0**e, 10.0 ** (e + 1)], np.arange(1.0, 10.0)).ravel()
+        if np.count_nonzero((multiples >= lo) & (multiples <= hi)) >= 3:
+            return multiples
+        return MaxNLocator(nbins=4, steps=[1, 2, 2.5, 5, 10], min_n_ticks=3).tick_values(lo, hi)
+
+
+class LogLabels(Formatter):
+    """Plain tick labels (1e-6, 0.02, 3.5e-4; no mathtext) with the fewest significant digits
+    that give each tick in view its own value exactly, so no two labels read alike."""
+
+    MAX_DIGITS = 6
+
+    def __init__(self):
+        self.digits = 1
+
+    def set_locs(self, locs):
+        super().set_locs(locs)
+        lo, hi = sorted(self.axis.get_view_interval()) if self.axis is not None else (0.0, math.inf)
+        shown = [v for v in locs if v > 0 and lo * (1 - 1e-9) <= v <= hi * (1 + 1e-9)]
+        self.digits = next((d for d in range(1, self.MAX_DIGITS) if all(
+            math.isclose(float(_plain_label(v, d)), v, rel_tol=1e-6) for v in shown)), self.MAX_DIGITS)
+
+    def __call__(self, v, pos=None) -> str:
+        return _plain_label(v, self.digits)
 
 
 def _log(ax, axis: str = "y") -> None:
-    """A log axis without minor ticks and with plain labels (1e-6): matplotlib's mathtext labels
-    and minor ticks took most of the time of drawing a report's many panels."""
-    from matplotlib.ticker import FuncFormatter, LogLocator, NullLocator
-
+    """A log axis without minor ticks, with ticks chosen from the view (at least two where the
+    view allows) and plain labels (1e-6): matplotlib's mathtext labels and minor ticks took most
+    of the time of drawing a report's many panels."""
     getattr(ax, f"set_{axis}scale")("log")
     a = getattr(ax, f"{axis}axis")
-    lo, hi = (ax.dataLim.y0, ax.dataLim.y1) if axis == "y" else (ax.dataLim.x0, ax.dataLim.x1)
-    few = lo > 0 and np.isfinite(hi) and hi / lo < 1e3  # under three decades: 1, 2, 5 per decade
-    a.set_major_locator(LogLocator(base=10.0, subs=(1.0, 2.0, 5.0) if few else (1.0,), numticks=8))
+    a.set_major_locator(LogTicks())
     a.set_minor_locator(NullLocator())
-    a.set_major_formatter(FuncFormatter(_decade))
+    a.set_major_formatter(LogLabels())
 
 
 def _thin_ticks(ax, positions, labels, rotation=90):
@@ -643,53 +696,107 @@ def distribution_tasks(runs: pd.DataFrame, scan: Scan, summary: pd.DataFrame, fo
     return tasks
 
 
+BOX_PANELS = 12  # cells (panels) per boxplot figure at most; more cells, more figures
+PAGE_WIDTH = 30.0  # [in] the widest grid of panels
+
+
+def _wrapped(text: str, width_in: float, fontsize: float) -> str:
+    """``text`` broken into lines that fit ``width_in`` inches at ``fontsize`` points (a glyph
+    taken as 0.6 em wide on average, which DejaVu Sans's lower case stays under)."""
+    per_line = max(20, int(width_in * 72 / (0.6 * fontsize)))
+    return "\n".join(textwrap.fill(line, per_line) for line in text.split("\n"))
+
+
+def panel_grid(n: int, panel_w: float, panel_h: float) -> tuple[int, int]:
+    """(rows, columns) for ``n`` panels of ``panel_w`` x ``panel_h`` inches: the grid about as
+    tall as wide, at most PAGE_WIDTH wide."""
+    ncol = max(1, min(n, int(PAGE_WIDTH // panel_w), math.ceil(math.sqrt(n * panel_h / panel_w))))
+    return math.ceil(n / ncol), ncol
+
+
+def _pages(items: list, per_page: int) -> list[list]:
+    """``items`` in the fewest pages of at most ``per_page``, the pages of about equal size."""
+    count = max(1, math.ceil(len(items) / per_page))
+    size = max(1, math.ceil(len(items) / count))
+    return [items[i:i + size] for i in range(0, len(items), size)] or [[]]
+
+
+def _page_stem(stem: str, k: int) -> str:
+    return stem if k == 0 else f"{stem}_part{k + 1:02d}"
+
+
 def boxplot_figure(ch: Channel, cells, variants, order, kinds, boxes, folder: Path) -> list[Path]:
     """One channel after the blackout: a panel per cell, the controllers side by side at each
-    delta group (Figs. 6-12)."""
+    delta group (Figs. 6-12); the panels in a grid about as tall as wide, at most BOX_PANELS to
+    a figure (``fig07_box_e_xb``, then ``fig07_box_e_xb_part02``, ...)."""
     plt = _setup_matplotlib()
-    nv = len(variants)
-    per_group = max(1, nv)
+    n = FIG_NUMBER.get(ch.column)
+    stem = f"fig{n:02d}_box_{ch.column}" if n else f"fig{9 if 'xe' in ch.column else 10:02d}b_box_{ch.column}"
+    heading = (f"{ch.label} after the blackout, per delta (plant masses and inertias x (1 + delta))"
+               + (f" - Fig. {n} analogue" if n else "") + "\nbox: quartiles of the pooled samples, black line: "
+               f"median, whiskers: 1.5 IQR, dots: outliers (at most {OUTLIERS} drawn)")
+    pages = _pages(list(cells), BOX_PANELS)
+    files, first = [], 1
+    for k, page in enumerate(pages):
+        fig = _box_page(plt, ch, page, variants, order, kinds, boxes)
+        where = f"\ncells {first}-{first + len(page) - 1} of {len(cells)}, figure {k + 1} of {len(pages)}" \
+            if len(pages) > 1 else ""
+        fig.suptitle(_wrapped(heading + where, fig.get_figwidth() - 0.4, 9), fontsize=9)
+        files += _save(fig, folder, _page_stem(stem, k))
+        plt.close(fig)
+        first += len(page)
+    return files
+
+
+def _box_page(plt, ch: Channel, cells, variants, order, kinds, boxes):
+    """The boxplot panels of ``cells`` in a grid, one legend for the figure."""
+    per_group = max(1, len(variants))
+    panel_w = min(14.0, max(4.5, 0.35 * len(order) * per_group + 1.2))
+    nrow, ncol = panel_grid(len(cells), panel_w, 3.2)
+    fig, axes = plt.subplots(nrow, ncol, figsize=(panel_w * ncol + 2.5, 3.2 * nrow + 1.4), squeeze=False, sharey=True,
+                             layout="constrained")
+    handles = {}
+    for ax, cell in zip(axes.flat, cells, strict=False):
+        handles.update(_box_panel(ax, cell, variants, order, kinds, boxes))
+        ax.set_ylabel(f"|{ch.column}| [{ch.unit}]")
+        ax.set_title(_wrapped(cell or "all runs", panel_w - 0.8, 9), fontsize=9, loc="left")
+    for ax in axes.flat[len(cells):]:
+        ax.set_visible(False)
+    if handles:
+        fig.legend(handles.values(), handles.keys(), fontsize=6, loc="outside right upper")
+    return fig
+
+
+def _box_panel(ax, cell: str, variants, order, kinds, boxes) -> dict:
+    """One cell's boxes, the variants side by side at each delta group; returns a legend handle
+    per variant drawn."""
+    per_group = max(1, len(variants))
     width = 0.8 / per_group
     ng = len(order)
-    fig_w = min(16.0, max(6.0, 0.35 * ng * per_group + 2.5))
-    fig, axes = plt.subplots(len(cells), 1, figsize=(fig_w, 3.2 * len(cells) + 1.0), squeeze=False, sharey=True,
-                             layout="constrained")
-    for ax, cell in zip(axes[:, 0], cells, strict=True):
-        handles = {}
-        for j, v in enumerate(variants):
-            stats, pos = [], []
-            for i, g in enumerate(order):
-                st = boxes.get((cell, v, g))
-                if st is not None:
-                    stats.append(st)
-                    pos.append(i + (j - (per_group - 1) / 2) * width)
-            if not stats:
-                continue
-            col = _kind_color(kinds.get(v, ""))
-            b = ax.bxp(stats, positions=pos, widths=width * 0.85, patch_artist=True, showfliers=True,
-                       boxprops={"facecolor": col, "alpha": 0.75, "linewidth": 0.6},
-                       medianprops={"color": "k", "linewidth": 1.0},
-                       flierprops={"marker": ".", "markersize": 2.5, "markerfacecolor": col, "markeredgecolor": "none"})
-            handles[v] = b["boxes"][0]
-        _log(ax)
-        if ng > 1:
-            _thin_ticks(ax, list(range(ng)), order)
-            ax.set_xlabel("delta" + (" (bins of equal counts)" if order and order[0].startswith("[") else ""))
-        else:
-            ax.set_xticks([])
-        ax.set_xlim(-0.6, ng - 0.4)
-        ax.set_ylabel(f"|{ch.column}| [{ch.unit}]")
-        ax.set_title(cell or "all runs", fontsize=9, loc="left")
-        if handles:
-            ax.legend(handles.values(), handles.keys(), fontsize=6, loc="upper left", bbox_to_anchor=(1.0, 1.0))
-    n = FIG_NUMBER.get(ch.column)
-    fig.suptitle(f"{ch.label} after the blackout, per delta (plant masses and inertias x (1 + delta))"
-                 + (f" - Fig. {n} analogue" if n else "") + "\nbox: quartiles of the pooled samples, black line: "
-                 f"median, whiskers: 1.5 IQR, dots: outliers (at most {OUTLIERS} drawn)", fontsize=9)
-    stem = f"fig{n:02d}_box_{ch.column}" if n else f"fig{9 if 'xe' in ch.column else 10:02d}b_box_{ch.column}"
-    files = _save(fig, folder, stem)
-    plt.close(fig)
-    return files
+    handles = {}
+    for j, v in enumerate(variants):
+        stats, pos = [], []
+        for i, g in enumerate(order):
+            st = boxes.get((cell, v, g))
+            if st is not None:
+                stats.append(st)
+                pos.append(i + (j - (per_group - 1) / 2) * width)
+        if not stats:
+            continue
+        col = _kind_color(kinds.get(v, ""))
+        b = ax.bxp(stats, positions=pos, widths=width * 0.85, patch_artist=True, showfliers=True,
+                   boxprops={"facecolor": col, "alpha": 0.75, "linewidth": 0.6},
+                   medianprops={"color": "k", "linewidth": 1.0},
+                   flierprops={"marker": ".", "markersize": 2.5, "markerfacecolor": col, "markeredgecolor": "none"})
+        handles[v] = b["boxes"][0]
+    _log(ax)
+    if ng > 1:
+        _thin_ticks(ax, list(range(ng)), order)
+        ax.set_xlabel("delta" + (" (bins of equal counts)" if order and order[0].startswith("[") else ""))
+    else:
+        ax.set_xticks([])
+    ax.set_xlim(-0.6, ng - 0.4)
+    return handles
 
 
 def _running_median(x: np.ndarray, y: np.ndarray, window: int) -> tuple[np.ndarray, np.ndarray]:
@@ -766,17 +873,75 @@ def _slug(text: str) -> str:
     return "".join(c if c.isalnum() else "_" for c in text.split(" (")[0]).strip("_")
 
 
+def _vector(text) -> np.ndarray | None:
+    """A list-valued setting from its label ("[-0.4, 0.4]"), else None."""
+    if not (isinstance(text, str) and text.startswith("[") and text.endswith("]")):
+        return None
+    try:
+        return np.array([float(x) for x in text[1:-1].split(",")])
+    except ValueError:
+        return None
+
+
+def sweep_order(values) -> list:
+    """The distinct swept values in the order they are drawn: numbers ascending; vectors (a
+    list-valued setting such as impact.velocity, labelled "[-0.4, 0.4]") by their norm, then
+    component by component; any other text in the order found."""
+    distinct = list(dict.fromkeys(values))
+    if pd.to_numeric(pd.Series(distinct, dtype=object), errors="coerce").notna().all():
+        return sorted(distinct, key=float)
+    vectors = [_vector(v) for v in distinct]
+    if all(v is not None for v in vectors):
+        keyed = sorted(zip(distinct, vectors, strict=True), key=lambda p: (float(np.linalg.norm(p[1])), tuple(p[1])))
+        return [label for label, _ in keyed]
+    return distinct
+
+
+def _count_text(n: pd.Series) -> str:
+    return f"{n.min()}" if n.min() == n.max() else f"{n.min()}-{n.max()}"
+
+
+def sweep_spread(agg) -> tuple[pd.Series, pd.Series, str]:
+    """The spread drawn about a controller's medians at each swept value, and what it spans:
+    with four runs or more at a value, the interquartile range of the runs' medians (over
+    delta); with fewer, the median over the runs of each run's interquartile range over time."""
+    n = agg.size()
+    if n.max() >= 4:
+        return agg["median"].quantile(0.25), agg["median"].quantile(0.75), \
+            f"interquartile range over delta ({_count_text(n)} runs)"
+    what = "one run" if n.max() == 1 else f"median of {_count_text(n)} runs"
+    return agg["q1"].median(), agg["q3"].median(), f"interquartile range over time ({what})"
+
+
+SWEEP_ROWS = 4  # panel rows (combinations of the other cell keys) per sweep figure; more rows, more figures
+
+
 def sweep_figure(label: str, d: pd.DataFrame, others: list[str], stem: str, folder: Path) -> list[Path]:
-    """Each channel's median against the swept value, one line per controller, the band the
-    interquartile range over the group's runs (over delta), or of the samples of a single run;
-    the other cell keys as panel rows (at most four combinations, else the first held)."""
+    """Each channel's median against the swept value, one line per controller (markers and bars
+    on a categorical axis where the values are not numbers), with the spread of
+    :func:`sweep_spread`; the combinations of the other cell keys as panel rows, at most
+    SWEEP_ROWS to a figure (``stem``, then ``stem_part02``, ...), every one drawn."""
     plt = _setup_matplotlib()
     combos = list(dict.fromkeys(tuple(r) for r in d[others].astype(str).itertuples(index=False))) if others else [()]
-    if len(combos) > 4:
-        combos = combos[:1]
+    pages = _pages(combos, SWEEP_ROWS)
+    files, first = [], 1
+    for k, page in enumerate(pages):
+        fig = _sweep_page(plt, label, d, others, page)
+        if len(pages) > 1:
+            fig.suptitle(fig.get_suptitle() + f"\npanel rows {first}-{first + len(page) - 1} of {len(combos)} "
+                         f"(combinations of {', '.join(others)}), figure {k + 1} of {len(pages)}", fontsize=10)
+        files += _save(fig, folder, _page_stem(stem, k))
+        plt.close(fig)
+        first += len(page)
+    return files
+
+
+def _sweep_page(plt, label: str, d: pd.DataFrame, others: list[str], combos: list[tuple]):
     numeric = pd.to_numeric(d["_x"], errors="coerce").notna().all()
+    order = [] if numeric else sweep_order(d["_x"].astype(str))
     fig, axes = plt.subplots(len(combos), len(CHANNELS), figsize=(2.6 * len(CHANNELS), 2.4 * len(combos) + 1.0),
                              squeeze=False, sharex=True, layout="constrained")
+    controllers = list(dict.fromkeys(d["controller"]))
     for i, combo in enumerate(combos):
         sel = d
         for k, v in zip(others, combo, strict=True):
@@ -786,21 +951,25 @@ def sweep_figure(label: str, d: pd.DataFrame, others: list[str], stem: str, fold
             sub = sel[sel.channel == ch.column]
             for controller, g in sub.groupby("controller", sort=False):
                 col = _kind_color(g["kind"].iloc[0])
-                xs = g["_x"].astype(float) if numeric else g["_x"].astype(str)
-                agg = g.assign(_xs=xs).groupby("_xs", sort=True)
+                agg = g.assign(_xs=g["_x"].astype(float) if numeric else g["_x"].astype(str)).groupby("_xs")
                 med = agg["median"].median()
-                many = agg.size().max() >= 4
-                lo = agg["median"].quantile(0.25) if many else agg["q1"].median()
-                hi = agg["median"].quantile(0.75) if many else agg["q3"].median()
-                xv = med.index.to_numpy() if numeric else np.arange(len(med))
-                ax.plot(xv, np.maximum(med.to_numpy(), FLOOR), color=col, marker="o", ms=3, lw=1, label=controller)
-                ax.fill_between(xv, np.maximum(lo.to_numpy(), FLOOR), np.maximum(hi.to_numpy(), FLOOR), color=col,
-                                alpha=0.2, lw=0)
-                if not numeric:
-                    _thin_ticks(ax, list(xv), list(med.index), rotation=45)
+                lo, hi, spans = sweep_spread(agg)
+                if numeric:
+                    xv = med.index.to_numpy()
+                    ax.plot(xv, np.maximum(med.to_numpy(), FLOOR), color=col, marker="o", ms=3, lw=1, label=controller)
+                    ax.fill_between(xv, np.maximum(lo.to_numpy(), FLOOR), np.maximum(hi.to_numpy(), FLOOR), color=col,
+                                    alpha=0.2, lw=0, label=f"{controller}: {spans}")
+                else:  # categories: no line between them, the controllers side by side at each
+                    at = [order.index(x) for x in med.index]
+                    xv = np.array(at) + 0.12 * (controllers.index(controller) - (len(controllers) - 1) / 2)
+                    y, ylo, yhi = (np.maximum(x.reindex(med.index).to_numpy(), FLOOR) for x in (med, lo, hi))
+                    ax.errorbar(xv, y, yerr=[y - np.minimum(ylo, y), np.maximum(yhi, y) - y], color=col, marker="o",
+                                ms=3, ls="none", elinewidth=0.8, capsize=2, label=f"{controller} (bar: {spans})")
             _log(ax)
-            if numeric and (pd.Series(d["_x"]).astype(float) > 0).all() and \
-                    d["_x"].astype(float).max() / max(d["_x"].astype(float).min(), 1e-300) > 20:
+            if not numeric:
+                _thin_ticks(ax, list(range(len(order))), list(order), rotation=45)
+                ax.set_xlim(-0.5, len(order) - 0.5)
+            elif (d["_x"].astype(float) > 0).all() and d["_x"].astype(float).max() / d["_x"].astype(float).min() > 20:
                 _log(ax, "x")
             if i == 0:
                 ax.set_title(f"{ch.label} [{ch.unit}]", fontsize=7)
@@ -810,10 +979,10 @@ def sweep_figure(label: str, d: pd.DataFrame, others: list[str], stem: str, fold
         axes[i, -1].legend(fontsize=6, loc="upper left", bbox_to_anchor=(1.02, 1.0))
     for ax in axes[-1]:
         ax.set_xlabel(label, fontsize=7)
-    fig.suptitle(f"Median error after the blackout against {label} (band: interquartile range)", fontsize=10)
-    files = _save(fig, folder, stem)
-    plt.close(fig)
-    return files
+    spread = "band" if numeric else "bar"
+    fig.suptitle(f"Median error after the blackout against {label} ({spread}: interquartile range, over what the "
+                 "legend says)", fontsize=10)
+    return fig
 
 
 def tradeoff_figure(r: pd.DataFrame, ctrl_keys: list[str], folder: Path) -> list[Path]:
@@ -857,7 +1026,8 @@ def motion_tasks(store_folder: Path, runs: pd.DataFrame, folder: Path) -> list:
 def strobe_figure(store_folder: Path, chosen: list, folder: Path, exaggerate: float = 1.0) -> list[Path]:
     """The robot drawn at a few instants (start, impact, end of the blackout, middle, end) for
     the run of each controller nearest delta = 0: the base as a box, each link along its
-    deflected shape, hub, payload, the object before and after the capture."""
+    deflected shape, hub, payload, the object before and after the capture; one time label per
+    place (instants drawn on top of each other share it) and the object in the legend."""
     from . import motion
 
     plt = _setup_matplotlib()
@@ -865,17 +1035,57 @@ def strobe_figure(store_folder: Path, chosen: list, folder: Path, exaggerate: fl
     ncol = min(3, len(chosen))
     nrow = math.ceil(len(chosen) / ncol)
     fig, axes = plt.subplots(nrow, ncol, figsize=(5.0 * ncol, 4.8 * nrow), squeeze=False, layout="constrained")
+    scenes = []
     for ax, r in zip(axes.flat, chosen, strict=False):
         scene = motion.Scene.from_store(store, r.run_id, exaggerate=exaggerate)
         motion.draw_strobe(ax, scene)
+        _legend_with_object(ax, scene)
         ax.set_title(r.variant + f" (delta = {r.delta:g})", fontsize=9)
+        scenes.append(scene)
     for ax in axes.flat[len(chosen):]:
         ax.set_visible(False)
     fig.suptitle("The motion: the robot at the instants marked (darker: later)"
                  + (f"; deflections x {exaggerate:g}" if exaggerate != 1 else "; deflections to scale"), fontsize=10)
+    fig.canvas.draw()  # the layout settled: the time labels are placed where they will be drawn
+    for ax, scene in zip(axes.flat, scenes, strict=False):
+        time_labels(ax, scene)
     files = _save(fig, folder, "fig16_motion")
     plt.close(fig)
     return files
+
+
+def _legend_with_object(ax, scene) -> None:
+    """The strobe's legend with an entry for the object (its circle far out is where it starts)."""
+    from matplotlib.lines import Line2D
+
+    handles, labels = ax.get_legend_handles_labels()
+    if scene.capture_point is not None:
+        handles.append(Line2D([], [], ls="none", marker="o", ms=7, color="tab:red", mfc="none"))
+        labels.append("object: flying in from its start, carried from the capture")
+    ax.legend(handles, labels, fontsize=6, loc="lower left")
+
+
+def time_labels(ax, scene) -> list:
+    """The strobe's time labels at the payload, one per place: an instant whose label would
+    overlap one already placed joins it ("5.0, 5.3 s"). Replaces the labels of
+    ``motion.draw_strobe``; call it once the figure's layout is settled (after a draw)."""
+    for text in list(ax.texts):
+        text.remove()
+    renderer = ax.figure.canvas.get_renderer()
+    placed: list[tuple] = []  # (annotation, times)
+    for i in scene.instants():
+        t = float(scene.t[i])
+        ann = ax.annotate(f"{t:.1f} s", scene.pose(i).payload, fontsize=6, xytext=(4, -8), textcoords="offset points")
+        ann.set_in_layout(False)
+        box = ann.get_window_extent(renderer)
+        hit = next((p for p in placed if p[0].get_window_extent(renderer).overlaps(box)), None)
+        if hit is None:
+            placed.append((ann, [t]))
+            continue
+        ann.remove()
+        hit[1].append(t)
+        hit[0].set_text(", ".join(f"{x:.1f}" for x in hit[1]) + " s")
+    return [a for a, _ in placed]
 
 
 def _run_task(f, args, formats: list[str]) -> list[Path]:
@@ -1013,7 +1223,7 @@ def write_report(study_folder: str | Path, progress: bool = False, jobs: int = 0
     content["failed"].append(("table", "failed_runs", failed))
     content["runs"].append(("links", [("per run and channel (summary)", "tables/summary.csv", "tables/summary.parquet"),
                                       ("inputs per run", "tables/inputs.csv", "tables/inputs.parquet")]))
-    table_titles = {"paper": "The paper's reported magnitudes beside the runs nearest delta = 0",
+    table_titles = {"paper": paper_table_title(runs),
                     "comparison": "Paired comparison: SMC / NMPC ratio of the median errors per channel (95% "
                                   "bootstrap interval over runs paired by delta)",
                     "aggregate": "Median |error| per controller, delta group and cell",

@@ -282,3 +282,210 @@ def test_tick_labels_keep_a_constant_step_and_at_most_twelve():
         assert len(keep) <= MAX_TICKS and keep == list(range(0, n, keep[1] - keep[0] if len(keep) > 1 else 1))
         assert (keep[:1] == [0]) == (n > 0)
     assert _tick_indices(12) == list(range(12))  # up to twelve values: every one
+
+
+# ---------------------------------------------------------------- how the figures are drawn
+@pytest.fixture
+def drawn(monkeypatch):
+    """The figures the report draws, by file stem, kept open instead of written."""
+    import srfm_cli.report as report
+
+    figs = {}
+
+    def keep(fig, folder, name):
+        figs[name] = fig
+        return [folder / f"{name}.png"]
+
+    monkeypatch.setattr(report, "_save", keep)
+    return figs
+
+
+def _draw(fig):
+    """Draw a figure (closed ones too: pyplot's close leaves them a canvas that cannot draw);
+    returns the renderer."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+
+    if not isinstance(fig.canvas, FigureCanvasAgg):
+        FigureCanvasAgg(fig)
+    fig.canvas.draw()
+    return fig.canvas.get_renderer()
+
+
+def _shown_ticks(axis):
+    """(position, label) of the labelled ticks inside the axis limits (of a figure drawn)."""
+    lo, hi = sorted(axis.get_view_interval())
+    locs = axis.get_majorticklocs()
+    labels = axis.get_major_formatter().format_ticks(locs)  # what is drawn (hidden on inner panels of shared axes)
+    return [(loc, text) for loc, text in zip(locs, labels, strict=True) if lo * (1 - 1e-9) <= loc <= hi * (1 + 1e-9)
+            and text]
+
+
+@pytest.mark.parametrize("axis", ["x", "y"])
+@pytest.mark.parametrize(("lo", "hi", "view"), [
+    (3e-4, 5e-4, None),  # under a decade: linear fallback steps labelled 3e-4, 4e-4, 4e-4, 4e-4, 5e-4
+    (3.1e-4, 3.4e-4, None),  # a few per cent: no integer multiple of a power of ten inside
+    (0.09, 0.17, None),
+    (2e-5, 8e-5, None),
+    (1e-9, 1e-2, None),  # several decades
+    (3e-4, 5e-4, (1e-9, 1e-1)),  # the view wider than this panel's data (axes shared with another panel)
+])
+def test_log_axis_labels_are_distinct_true_and_at_least_two(lo, hi, view, axis):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from srfm_cli.report import _log
+
+    fig, ax = plt.subplots(figsize=(3.0, 2.4))
+    x = np.geomspace(lo, hi, 20)
+    ax.plot(x, x)
+    _log(ax, axis)
+    if view:
+        getattr(ax, f"set_{axis}lim")(*view)
+    _draw(fig)
+    shown = _shown_ticks(getattr(ax, f"{axis}axis"))
+    plt.close(fig)
+    labels = [text for _, text in shown]
+    assert len(labels) >= 2 and len(set(labels)) == len(labels), labels
+    for loc, text in shown:  # each label reads its tick's value
+        assert float(text) == pytest.approx(loc, rel=1e-6), (text, loc)
+
+
+def _sweep_rows(velocities, masses, controllers, deltas) -> pd.DataFrame:
+    """What sweep_tasks hands to sweep_figure: per run and channel the median and quartiles of
+    |x|, the swept value in _x and the other cell key; run medians grow with delta."""
+    from srfm_cli.report import CHANNELS
+
+    rows = []
+    for m in masses:
+        for k, v in enumerate(velocities):
+            for c in controllers:
+                for d in deltas:
+                    med = 1e-3 * (1 + k) * (1 + m) * (1 + d)
+                    rows += [{"controller": c, "kind": c, "_x": v, "impact.mass": m, "channel": ch.column,
+                              "median": med, "q1": 0.5 * med, "q3": 2.0 * med} for ch in CHANNELS]
+    return pd.DataFrame(rows)
+
+
+def test_sweep_of_a_list_valued_key_draws_every_cell_as_categories_in_norm_order(drawn, tmp_path):
+    from srfm_cli.report import CHANNELS, sweep_figure
+
+    velocities = ["[-0.4, 0.4]", "[-0.8, 0.8]", "[0, 0]"]  # as the study lists them
+    masses = [1.0, 2.5, 4.0, 5.0, 6.0]
+    d = _sweep_rows(velocities, masses, ["nmpc_lqr", "smc_lqr"], [0.0])
+    sweep_figure("impact.velocity", d, ["impact.mass"], "fig14_1_sweep_impact_velocity", tmp_path)
+    rows = [ax.get_ylabel() for fig in drawn.values() for ax in fig.axes if ax.get_subplotspec().colspan.start == 0]
+    # every combination of the other cell key is a panel row, none left out, at most four rows a figure
+    assert sorted(rows) == sorted(f"impact.mass = {m}" for m in masses)
+    assert all(len(fig.axes) <= 4 * len(CHANNELS) for fig in drawn.values())
+    for fig in drawn.values():
+        _draw(fig)
+        for ax in fig.axes:
+            # ordered by the vector's norm (0, 0.57, 1.13), not as text
+            assert [t for _, t in _shown_ticks(ax.xaxis)] == ["[0, 0]", "[-0.4, 0.4]", "[-0.8, 0.8]"]
+            for line in ax.get_lines():  # markers only: no line joins one category to the next
+                assert line.get_linestyle() == "None" or len(line.get_xdata()) < 2, line
+    legend = [t.get_text() for t in next(iter(drawn.values())).axes[len(CHANNELS) - 1].get_legend().get_texts()]
+    assert legend == [f"{c} (bar: interquartile range over time (one run))" for c in ("nmpc_lqr", "smc_lqr")]
+
+
+def test_sweep_band_is_the_spread_it_says(drawn, tmp_path):
+    # five runs (deltas) per value: the band is the interquartile range of their medians; one
+    # run per value: the run's own quartiles over time
+    from srfm_cli.report import sweep_figure
+
+    deltas = [-0.2, -0.1, 0.0, 0.1, 0.2]
+    d = pd.concat([_sweep_rows([1.0, 2.0], [1.0], ["nmpc_lqr"], deltas),
+                   _sweep_rows([1.0, 2.0], [1.0], ["smc_lqr"], [0.0])], ignore_index=True)
+    d["_x"] = d["_x"].astype(float)
+    sweep_figure("impact.t", d, [], "fig14_1_sweep_impact_t", tmp_path)
+    ax = drawn["fig14_1_sweep_impact_t"].axes[0]
+    bands = {c.get_label(): c for c in ax.collections}
+    assert set(bands) == {"nmpc_lqr: interquartile range over delta (5 runs)",
+                          "smc_lqr: interquartile range over time (one run)"}
+    nmpc = bands["nmpc_lqr: interquartile range over delta (5 runs)"].get_paths()[0].vertices
+    sel = d[(d.channel == "e_xb") & (d.controller == "nmpc_lqr") & (d._x == 1.0)]
+    at = nmpc[np.isclose(nmpc[:, 0], 1.0), 1]
+    np.testing.assert_allclose([at.min(), at.max()], np.quantile(sel["median"], [0.25, 0.75]), rtol=1e-12)
+    smc = bands["smc_lqr: interquartile range over time (one run)"].get_paths()[0].vertices
+    one = d[(d.channel == "e_xb") & (d.controller == "smc_lqr") & (d._x == 1.0)].iloc[0]
+    at = smc[np.isclose(smc[:, 0], 1.0), 1]
+    np.testing.assert_allclose([at.min(), at.max()], [one.q1, one.q3], rtol=1e-12)
+
+
+def test_paper_table_names_the_cell_it_is_taken_from(store):
+    # two cells: divergence bound 1000 (every run ok) and 0.3 (every run diverges)
+    md = (store / "report" / "report.md").read_text()
+    head = next(line for line in md.splitlines() if line.startswith("### The paper's reported magnitudes"))
+    assert head.endswith("in the cell scenario.divergence_bound = 1000 (the first of 2 cells)"), head
+    page = (store / "report" / "index.html").read_text()
+    assert re.search(r"<h3>The paper&#x27;s reported magnitudes[^<]*in the cell scenario.divergence_bound = 1000 "
+                     r"\(the first of 2 cells\)</h3>", page)
+    # and its numbers are that cell's: the NMPC run nearest delta = 0 with the bound 1000
+    paper = pd.read_csv(store / "report" / "tables" / "paper.csv")
+    summary = pd.read_csv(store / "report" / "tables" / "summary.csv")
+    row = paper[paper.channel == "e_xb"].iloc[0]
+    nmpc = row.pair.split(" / ")[0]
+    cell = summary[(summary.variant == nmpc) & (summary["scenario.divergence_bound"] == 1000.0)
+                   & (summary.channel == "e_xb")]
+    nominal = cell.loc[cell.delta.abs().idxmin()]
+    assert nominal.delta == 0.0 and row["NMPC median"] == pytest.approx(nominal["median"], rel=1e-9)
+
+
+def _inside(box, fig_box) -> bool:
+    return box.x0 >= fig_box.x0 - 0.5 and box.x1 <= fig_box.x1 + 0.5 and box.y0 >= fig_box.y0 - 0.5 \
+        and box.y1 <= fig_box.y1 + 0.5
+
+
+@pytest.mark.parametrize("groups", [1, 21])
+def test_boxplots_of_many_cells_keep_a_sane_shape_and_whole_titles(drawn, tmp_path, groups):
+    from matplotlib import cbook
+
+    from srfm_cli.report import BY_NAME, boxplot_figure
+
+    rng = np.random.default_rng(0)
+    cells = [f"impact.velocity = [{-0.4 * i:g}, {0.4 * i:g}], impact.mass = {m:g}" for i in range(3)
+             for m in (1, 2.5, 4, 5.5, 7)]  # 15 cells
+    variants = ["nmpc_lqr", "smc_lqr", "pd"]
+    order = [f"{d:g}" for d in np.linspace(-0.2, 0.2, groups)]
+    boxes = {(c, v, g): cbook.boxplot_stats(rng.lognormal(-7, 1, 200))[0] for c in cells for v in variants
+             for g in order}
+    boxplot_figure(BY_NAME["u1_tip"], cells, variants, order, {v: v for v in variants}, boxes, tmp_path)
+    titled = []
+    for fig in drawn.values():
+        renderer = _draw(fig)
+        w, h = fig.get_size_inches() * 100  # pixels as saved (dpi 100)
+        assert max(w / h, h / w) <= 3.0, (w, h)
+        assert _inside(fig._suptitle.get_window_extent(renderer), fig.bbox)
+        for ax in fig.axes:
+            if ax.get_visible():
+                assert _inside(ax.title.get_window_extent(renderer), fig.bbox) and \
+                    _inside(ax._left_title.get_window_extent(renderer), fig.bbox)
+                titled.append(ax.get_title(loc="left").replace("\n", " "))
+    assert sorted(titled) == sorted(cells)  # every cell drawn once
+
+
+def test_strobe_labels_do_not_overlap_and_the_object_is_in_the_legend(drawn, swept, tmp_path):
+    from srfm_cli.motion import Scene
+    from srfm_cli.report import _load_runs, motion_tasks
+
+    store = StudyStore(swept)
+    runs, _, _ = _load_runs(store)
+    [(draw, args)] = motion_tasks(swept, runs, tmp_path)
+    draw(*args)
+    fig = drawn["fig16_motion"]
+    renderer = _draw(fig)
+    panels = [ax for ax in fig.axes if ax.get_visible()]
+    assert len(panels) == len(args[1])
+    for ax, r in zip(panels, args[1], strict=True):
+        boxes = [t.get_window_extent(renderer) for t in ax.texts]
+        for i, a in enumerate(boxes):
+            assert not any(a.overlaps(b) for b in boxes[i + 1:]), [t.get_text() for t in ax.texts]
+        scene = Scene.from_store(store, r.run_id)
+        said = ", ".join(t.get_text() for t in ax.texts)
+        assert all(f"{scene.t[i]:.1f}" in said for i in scene.instants())  # every instant still labelled
+        legend = ax.get_legend()
+        names = [t.get_text() for t in legend.get_texts()]
+        obj = [h for h, n in zip(legend.legend_handles, names, strict=True) if n.startswith("object")]
+        assert len(obj) == 1 and obj[0].get_marker() == "o" and obj[0].get_markerfacecolor() == "none"
