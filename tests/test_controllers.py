@@ -76,39 +76,56 @@ def test_lqr_gain_solves_riccati_and_stabilises_fast_subsystem():
     assert np.max(np.linalg.eigvals(A - B @ K).real) < 0
 
 
-def test_scalar_lqr_textbook_case():
-    # x' = u, Q = q, R = r: P = sqrt(q r), K = sqrt(q / r), through srfm's own LQR
+@pytest.mark.parametrize(("a", "q", "r"), [(0.0, 4.0, 1.0), (1.0, 1.0, 1.0), (-2.0, 3.0, 0.5)])
+def test_scalar_lqr_has_the_closed_form_riccati_solution(a, q, r):
+    # x' = a x + u, cost q x^2 + r u^2: the scalar Riccati equation 2 a P - P^2 / r + q = 0 has the
+    # stabilising root P = r (a + sqrt(a^2 + q / r)), K = P / r, closed-loop pole -sqrt(a^2 + q / r)
+    # (a = q = r = 1: P = 1 + sqrt(2); a = 0, q = 4: P = 2), through srfm's own LQR
     from srfm_cli.controllers.composite import _lqr
 
-    K, P = _lqr(np.array([[0.0]]), np.array([[1.0]]), np.array([[4.0]]), np.array([[1.0]]))
-    assert K[0, 0] == pytest.approx(2.0, rel=1e-12) and P[0, 0] == pytest.approx(2.0, rel=1e-12)
+    K, P = _lqr(np.array([[a]]), np.array([[1.0]]), np.array([[q]]), np.array([[r]]))
+    root = np.sqrt(a * a + q / r)
+    assert P[0, 0] == pytest.approx(r * (a + root), rel=1e-12)
+    assert K[0, 0] == pytest.approx((a + root), rel=1e-12)
+    assert a - K[0, 0] == pytest.approx(-root, rel=1e-12)
+    if (a, q, r) == (1.0, 1.0, 1.0):
+        assert P[0, 0] == pytest.approx(1.0 + np.sqrt(2.0), rel=1e-12)
 
 
 @pytest.mark.parametrize("fast", ["paper", "reference"])
-def test_fast_part_gains_equal_python_controls_lqr(fast):
-    # srfm solves the Riccati equation with scipy directly (python-control's import costs
-    # seconds per process); the gains equal python-control's lqr on the same (A, B, Q, R)
+def test_fast_part_gains_are_the_lqr_solution(fast):
+    # What makes K the LQR gain, checked on the matrices themselves: P symmetric positive
+    # definite, the continuous Riccati residual A^T P + P A - P B R^-1 B^T P + Q ~ 0 relative to
+    # ||Q||, K = R^-1 B^T P and A - B K Hurwitz. The reference part with tolerances 8 decades
+    # apart (base 1e-6 m, end-effector 1.1e-2 m). Measured residuals 6e-14 (paper) and 6e-15
+    # (reference, cond(P) ~ 1e8) of max |Q|; the bound 1e-10. python-control's lqr (which calls
+    # the same scipy solver: a check of the call, not of the solution) gives the same gains.
     import math
 
     import control
 
-    from srfm_cli.controllers.composite import reference_weights
+    from srfm_cli.controllers.composite import _lqr, reference_weights
     from srfm_cli.model.split import reference_design_model
 
     model = Model(RobotParams())
     q = np.zeros(9)
     q[3], q[4] = 0.358, -0.388
     design = Design(model, q, pack_quintic(np.zeros(5), np.zeros(5), 0, 1))
-    ctrl = make_controller("nmpc_lqr", fast=fast)
     if fast == "paper":
+        ctrl = make_controller("nmpc_lqr", fast=fast)
         A, B = fast_subsystem(model, q)
         Q, R = lqr_weights(4, ctrl.lqr_q_deflection, ctrl.lqr_q_rate, ctrl.lqr_r_base, ctrl.lqr_r_joint)
-        K, _ = lqr_gain(design, Q, R)
+        K, P = lqr_gain(design, Q, R)
     else:
         A, B = reference_design_model(model, q)
-        Q, R = reference_weights(model, q, ctrl.ref_deflection, ctrl.ref_base, math.radians(ctrl.ref_attitude_deg),
-                                 ctrl.ref_end_effector, ctrl.ref_accel)
-        K, _ = ctrl.reference_gain(design)
+        Q, R = reference_weights(model, q, 2e-2, 1e-6, math.radians(1e-4), 1.1e-2, 0.2)
+        K, P = _lqr(A, B, Q, R)
+    assert np.max(np.abs(P - P.T)) <= 1e-12 * np.max(np.abs(P))
+    np.linalg.cholesky(0.5 * (P + P.T))  # raises unless positive definite
+    residual = A.T @ P + P @ A - P @ B @ np.linalg.solve(R, B.T @ P) + Q
+    assert np.max(np.abs(residual)) < 1e-10 * np.max(np.abs(Q)), np.max(np.abs(residual)) / np.max(np.abs(Q))
+    np.testing.assert_allclose(K, np.linalg.solve(R, B.T @ P), rtol=1e-10, atol=1e-12 * np.max(np.abs(K)))
+    assert np.max(np.linalg.eigvals(A - B @ K).real) < 0
     Kc, _, _ = control.lqr(A, B, Q, R)
     np.testing.assert_allclose(K, Kc, rtol=1e-8, atol=1e-10 * np.max(np.abs(Kc)))
 

@@ -6,6 +6,7 @@ import math
 import numpy as np
 import pytest
 from scipy.linalg import solve_continuous_are
+from scipy.optimize import brentq
 
 from srfm_cli.analysis import closed_loop_poles
 from srfm_cli.controllers import Design, make_controller
@@ -86,15 +87,68 @@ def test_reference_gain_solves_the_riccati_equation():
     assert R[0, 0] == pytest.approx(1.0 / ctrl.ref_accel**2)
 
 
-def test_weights_count_every_beam_mode_by_its_energy():
-    # x^T Q x for a pure first mode of link 1 at tip deflection tol (amplitude tol / 2, the
-    # cantilever tip value being 2) is exactly one unit of strain energy
-    model = Model(RobotParams())
+def _clamped_free_curvatures(n, xi):
+    """(beta_j, phi_j(1), d^2 phi_j / d xi^2 at xi) of the analytic clamped-free modes
+    phi(xi) = cosh(b xi) - cos(b xi) - s (sinh(b xi) - sin(b xi)), s = (cosh b + cos b) / (sinh b + sin b),
+    b the roots of 1 + cosh b cos b = 0 (brentq, one per bracket)."""
+    brackets = ((1.0, 3.0), (4.0, 6.0), (7.0, 9.0))[:n]
+    beta = np.array([brentq(lambda b: 1.0 + np.cosh(b) * np.cos(b), lo, hi, xtol=1e-15) for lo, hi in brackets])
+    s = (np.cosh(beta) + np.cos(beta)) / (np.sinh(beta) + np.sin(beta))
+    tip = np.cosh(beta) - np.cos(beta) - s * (np.sinh(beta) - np.sin(beta))
+    z = beta[:, None] * xi[None, :]
+    curv = beta[:, None] ** 2 * (np.cosh(z) + np.cos(z) - s[:, None] * (np.sinh(z) + np.sin(z)))
+    return beta, tip, curv
+
+
+def _strain_energy(robot, dF):
+    """Strain energy [J] of both beams at modal amplitudes dF = [d1_1..d1_N, d2_1..d2_N], by
+    64-point Gauss-Legendre quadrature of 1/2 EI / L^3 int_0^1 (sum_j d_j phi_j'')^2 d xi."""
+    x, wq = np.polynomial.legendre.leggauss(64)
+    xi, wq = 0.5 * (x + 1.0), 0.5 * wq
+    _, _, curv = _clamped_free_curvatures(robot.modes, xi)
+    energy = 0.0
+    for d, ei, length in ((dF[: robot.modes], robot.EI1, robot.L1), (dF[robot.modes :], robot.EI2, robot.L2)):
+        energy += 0.5 * ei / length**3 * np.sum(wq * (d @ curv) ** 2)
+    return energy
+
+
+@pytest.mark.parametrize("modes", [1, 2, 3])
+def test_weights_count_the_beams_strain_energy_in_units_of_the_tolerance_energy(rng, modes):
+    # x^T Q x at rest with the beams deflected is their strain energy over E_tol, both by
+    # quadrature of the analytic cantilever modes (roots 1.8751, 4.6941, 7.8548), not from
+    # srfm's modal stiffness; E_tol: link 1's first mode at tip deflection tol. Two links of
+    # different EI and length so that each link's own stiffness must enter. Agreement to
+    # round-off: measured 2e-14 for N = 3 (cosh - cos cancels at b = 7.85, cosh ~ 1.3e3)
+    robot = RobotParams(modes=modes, EI1=50.0, EI2=80.0, L1=2.2, L2=1.9)
+    model = Model(robot)
     q = _table2(model)
-    Q, _ = reference_weights(model, q, 5e-3, 1e-3, 1e-2, 1e-2, 0.2)
-    x = np.zeros(18)  # [q_F (4), q_F' (4), s (5), s' (5)]
-    x[0] = 5e-3 / 2.0
-    assert x @ Q @ x == pytest.approx(1.0, rel=1e-12)
+    tol = 5e-3
+    Q, _ = reference_weights(model, q, tol, 1e-3, 1e-2, 1e-2, 0.2)
+    beta, tip, _ = _clamped_free_curvatures(modes, np.array([1.0]))
+    np.testing.assert_allclose(beta, [1.8751040687, 4.6940911330, 7.8547574382][:modes], rtol=1e-10)
+    np.testing.assert_allclose(np.abs(tip), 2.0, rtol=1e-12)
+    nf = 2 * modes
+    unit = np.zeros(nf)
+    unit[0] = tol / tip[0]
+    e_tol = _strain_energy(robot, unit)
+
+    def weight(dF):
+        x = np.zeros(2 * nf + 10)  # [q_F, q_F', s, s']
+        x[:nf] = dF
+        return x @ Q @ x
+
+    for _ in range(5):
+        dF = rng.uniform(-0.05, 0.05, nf)
+        assert weight(dF) == pytest.approx(_strain_energy(robot, dF) / e_tol, rel=1e-11)
+    # every mode weighed alike: states of equal strain energy get equal weight, here link 1's first
+    # mode at tip deflection tol (one unit) against each other mode of either link at that energy
+    assert weight(unit) == pytest.approx(1.0, rel=1e-12)
+    for j in range(1, nf):
+        other = np.zeros(nf)
+        other[j] = 1.0
+        other *= np.sqrt(e_tol / _strain_energy(robot, other))
+        assert _strain_energy(robot, other) == pytest.approx(e_tol, rel=1e-12)
+        assert weight(other) == pytest.approx(1.0, rel=1e-11), j
 
 
 def _without_mode(A, B, pair):
@@ -184,7 +238,19 @@ def test_the_servo_tracks_the_shifted_reference(default_runs):
     for name in ("xb", "yb", "theta0", "xe", "ye"):
         e, s = ts.loc[after, f"e_{name}"].to_numpy(), ts.loc[after, f"s_{name}"].to_numpy()
         assert np.max(np.abs(e - s)) < 1e-3 * np.max(np.abs(s)), name
-    np.testing.assert_allclose(ts["e_xe"], ts["xe_rigid"] - ts["xe_d"], atol=1e-15)
+    # the stored end-effector error is the slow (rigid) end-effector, from closed-form forward
+    # kinematics of the stored joint angles (alpha = 0), against the quintic from the Table 2
+    # point to the goal over scenario.move (round-off of coordinates ~4 m: 1e-12)
+    robot, sc = RobotParams(), ScenarioParams()
+    a1 = ts.theta0 + ts.theta1
+    a2 = a1 + ts.theta2
+    xe = ts.xb + robot.Lb * np.cos(ts.theta0) + robot.L1 * np.cos(a1) + robot.L2 * np.cos(a2)
+    ye = ts.yb + robot.Lb * np.sin(ts.theta0) + robot.L1 * np.sin(a1) + robot.L2 * np.sin(a2)
+    x = np.clip((ts.t - sc.move[0]) / (sc.move[1] - sc.move[0]), 0.0, 1.0)
+    blend = 10.0 * x**3 - 15.0 * x**4 + 6.0 * x**5
+    (x0, y0), (x1, y1) = sc.end_effector, sc.goal_end_effector
+    np.testing.assert_allclose(ts["e_xe"], xe - (x0 + (x1 - x0) * blend), rtol=0, atol=1e-12)
+    np.testing.assert_allclose(ts["e_ye"], ye - (y0 + (y1 - y0) * blend), rtol=0, atol=1e-12)
     assert r.metrics["s_xe_max"] == pytest.approx(np.max(np.abs(ts.loc[ts.t >= 5.3 - 1e-9, "s_xe"])))
     assert set(SHIFT_NAMES) <= set(ts.columns)
     bare = simulate(RunConfig(controller=make_controller("smc_lqr", lqr=False), scenario=ScenarioParams(t_end=2.0)))

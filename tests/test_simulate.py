@@ -248,21 +248,38 @@ def test_shared_dynamics_evaluation_equals_the_direct_plant(rng, kind, captured,
         np.testing.assert_allclose(shared, direct, rtol=1e-9, atol=1e-9 * np.max(np.abs(direct)))
 
 
-def test_tail_window_never_reaches_before_the_blackout():
-    # 3 s of controlled motion after the blackout, a 5 s tail: the window is the whole
-    # post-blackout record (before the fix it reached back over the impact, whose transient
-    # made the tail max exceed the post-blackout max)
-    sc = ScenarioParams(t_end=6.0, move=(0.0, 6.0), tail=5.0)
-    r = run("nmpc_lqr", scenario=sc, impact=ImpactParams(t=2.7, duration=0.3))
-    assert r.status == "ok", r.reason
-    ts = r.timeseries
-    after = ts[ts.t >= 3.0 - 1e-9]
-    for ch in ("e_xb", "e_theta0", "e_xe_actual", "u1_tip", "u2_tip"):
-        x = np.abs(after[ch].to_numpy())
-        assert r.metrics[f"{ch}_tail_max"] == r.metrics[f"{ch}_max"] == x.max(), ch
-        assert r.metrics[f"{ch}_tail_rms"] == pytest.approx(np.sqrt(np.mean(x**2)), rel=1e-12), ch
-    # pre-impact samples are far larger for the deflection: a window that reached them would show it
-    assert np.abs(ts.loc[ts.t < 2.7, "u1_tip"]).max() > 0.0
+def test_tail_window_is_the_last_seconds_after_the_blackout():
+    # Computed-torque PD (no fast part, modal damping 0.5) on a 3 s move deflects the beams; a
+    # light object at rest is captured at 4 s (0.1 s blackout), which barely excites them.
+    # Measured: |u1_tip| 0.233 m before the resume within the last 5 s (1-4.1 s) against 0.153 m
+    # after it; |e_xb| 1.8e-3 m after the resume against 3.7e-6 m in the last 1 s (the PD's double
+    # pole at -10 1/s). So with a 5 s tail a window reaching back before the resume would read
+    # the larger deflection, and with a 1 s tail a window that were the whole post-blackout record
+    # the larger error. The expected values come from the stored series over
+    # t >= max(t_resume, t_end - tail), and the rms (to round-off) tells any sample too many or
+    # too few, e.g. the blackout's own samples.
+    imp = ImpactParams(t=4.0, duration=0.1, mass=0.01, inertia=0.0, velocity=(0.0, 0.0), angular_velocity=0.0)
+    t_resume, t_end = imp.t + imp.duration, 6.0
+    robot = RobotParams(damping_ratio=0.5)
+    for tail in (5.0, 1.0):
+        sc = ScenarioParams(t_end=t_end, move=(0.0, 3.0), tail=tail)
+        r = simulate(RunConfig(robot=robot, controller=make_controller("pd"), scenario=sc, impact=imp))
+        assert r.status == "ok", r.reason
+        ts = r.timeseries
+        t = ts.t.to_numpy()
+        after = t >= t_resume - 1e-9
+        window = after & (t >= t_end - tail - 1e-9)
+        for ch in ("e_xb", "e_theta0", "e_xe", "e_xe_actual", "u1_tip", "u2_tip"):
+            x = np.abs(ts[ch].to_numpy())
+            assert r.metrics[f"{ch}_tail_max"] == x[window].max(), (tail, ch)
+            assert r.metrics[f"{ch}_tail_rms"] == pytest.approx(np.sqrt(np.mean(x[window] ** 2)), rel=1e-12), (tail, ch)
+            assert r.metrics[f"{ch}_max"] == x[after].max(), (tail, ch)
+        if tail == 5.0:  # the case tells a window that reaches before the resume
+            u1 = np.abs(ts["u1_tip"].to_numpy())
+            assert u1[(t >= t_end - tail - 1e-9) & ~after].max() > 1.3 * u1[after].max()
+        else:  # and one that ignores the tail's length
+            e = np.abs(ts["e_xb"].to_numpy())
+            assert e[window].max() < 0.01 * e[after].max()
 
 
 @pytest.mark.parametrize("method", ["dop853", "radau"])
@@ -295,23 +312,55 @@ def test_underflow_is_its_own_status():
         args = (model.p, np.zeros(200), model.p, False, 0.0, 0.0, True, np.zeros(5), y, 1e13, 1e13 + 100.0, rec_t,
                 Y, U, 1, 1e-6, 1e-8, 1e-3, 100, 1e3, np.zeros(3, np.int64))
         if method == "dop853":
-            code, *_ = ig.rk_segment(*args, *ig.TABLEAUS["dop853"])
+            code, t_reached, y_out, ri = ig.rk_segment(*args, *ig.TABLEAUS["dop853"])
         else:
             from srfm_cli.radau import radau_segment
 
-            code, *_ = radau_segment(*args)
-        assert code == ig.ST_UNDERFLOW, method
-    assert "underflow" in ig.STATUS_TEXT[ig.ST_UNDERFLOW] or "step" in ig.STATUS_TEXT[ig.ST_UNDERFLOW]
+            code, t_reached, y_out, ri = radau_segment(*args)
+        # it stops before its first step, not after a step of nothing, nor on the step budget
+        assert code == ig.ST_UNDERFLOW, (method, code)
+        assert t_reached == 1e13 and ri == 1 and np.array_equal(y_out, y), method
+    assert ig.STATUS_TEXT[ig.ST_UNDERFLOW] == "the integrator's step size fell below round-off"
 
 
-def test_first_failure_is_kept():
-    # status codes are small integers: 1 (law singular) | 2 (inertia) would read as 3 (budget)
+@pytest.mark.parametrize("method", [
+    "dop853",
+    pytest.param("radau", marks=pytest.mark.xfail(strict=True, reason=(
+        "radau_segment reads the law's failure in a Newton iteration as non-convergence and halves the step "
+        "to underflow"))),
+])
+def test_a_singular_law_is_reported_as_the_first_failure(method):
+    # NMPC without the fast part tracks (to 1e-7 m) a radial path to a goal 1e-6 m inside the
+    # reach L1 + L2: the law stops when |sin theta2| falls below 0.01, the first thing that goes
+    # wrong. The failed step is retried shorter down to 1e-10 s, so the run ends where the arm
+    # crosses that bound: the desired path does at t* (brentq on the inverse kinematics), the
+    # run measured 1.4e-4 s later (its 7e-8 m tracking error times d theta2 / dr ~ 1 / theta2);
+    # a status that a later evaluation overwrote would be some other text or a later time
+    from scipy.optimize import brentq
+
     from srfm_cli import integrator as ig
+    from srfm_cli.model.robot import inverse_kinematics
 
-    assert ig.ST_LAW_SINGULAR | ig.ST_INERTIA == ig.ST_BUDGET
+    robot, sc0 = RobotParams(), ScenarioParams()
+    th0 = np.deg2rad(sc0.theta0_deg)
+    o2 = np.array(sc0.base) + robot.Lb * np.array([np.cos(th0), np.sin(th0)])
+    radial = (np.array(sc0.end_effector) - o2) / np.linalg.norm(np.array(sc0.end_effector) - o2)
+    goal = o2 + (robot.L1 + robot.L2 - 1e-6) * radial
+    sc = ScenarioParams(t_end=3.0, move=(0.0, 2.0), goal_end_effector=tuple(goal), method=method)
+    r = run("nmpc_lqr", scenario=sc, impact=ImpactParams(enabled=False), lqr=False)
+    t_stop = r.stats["t_reached"]
+    assert r.status == "diverged"
+    assert r.reason == f"t = {t_stop:.4f} s: {ig.STATUS_TEXT[ig.ST_LAW_SINGULAR]}", r.reason
+    traj = pack_quintic(sc.start_task(), sc.goal_task(), *sc.move)
+    t_star = brentq(lambda t: abs(np.sin(inverse_kinematics(robot, evaluate(traj, [t])[0][0])[4])) - 0.01,
+                    0.5, 2.0, xtol=1e-12)
+    assert abs(t_stop - t_star) < 1e-3, (t_stop, t_star)
+    assert np.all(np.abs(np.sin(r.timeseries["theta2"])) > 0.01)  # every recorded sample is before it
+    # a failed evaluation returns before the plant and leaves its stage derivative as it was, so a
+    # run cannot show a law failure followed by an inertia failure in one step: the rule that
+    # combines them is checked on its own (codes are small integers: 1 | 2 would read as 3, budget)
     assert ig.first_failure(ig.ST_LAW_SINGULAR, ig.ST_INERTIA) == ig.ST_LAW_SINGULAR
     assert ig.first_failure(ig.ST_OK, ig.ST_INERTIA) == ig.ST_INERTIA
-    assert ig.first_failure(ig.ST_OK, ig.ST_OK) == ig.ST_OK
 
 
 def test_an_unexpected_exception_is_status_error_with_its_traceback(monkeypatch):
@@ -350,33 +399,82 @@ def test_pd_and_dopri5_and_the_elbow_down_branch_run_the_paper_scenario():
     assert down.timeseries["theta2"].iloc[0] == pytest.approx(np.deg2rad(22.247), abs=1e-5)
 
 
-def test_damping_balances_in_the_audit_and_damps_the_free_beams():
-    # zeta = 0.02 with no control: the energy lost is the dissipated work (the audit balances it)
-    free = run("none", scenario=ScenarioParams(t_end=8.0), impact=ImpactParams(t=1.0))
-    damped = run("none", scenario=ScenarioParams(t_end=8.0), impact=ImpactParams(t=1.0))
-    from srfm_cli.simulate import RunConfig as RC
+def _peak_decay_rate(t, u):
+    """Slope [1/s] of a straight-line fit of log |u| at its local maxima (the log decrement per
+    unit time of a free vibration)."""
+    a = np.abs(u)
+    peak = (a[1:-1] > a[:-2]) & (a[1:-1] >= a[2:])
+    return np.polyfit(t[1:-1][peak], np.log(a[1:-1][peak]), 1)[0]
 
-    damped = simulate(RC(robot=RobotParams(damping_ratio=0.02), controller=make_controller("none"),
-                         scenario=ScenarioParams(t_end=8.0), impact=ImpactParams(t=1.0)))
-    assert damped.status == "ok" and damped.metrics["audit_energy"] < 1e-6
-    ts = damped.timeseries
-    assert ts["dissipated"].iloc[-1] > 1e-3 * ts["energy"].iloc[-1]  # it did dissipate
-    E = ts["energy"].to_numpy()
-    post = ts.t >= 1.0
-    assert E[post][-1] < E[post][0]  # and the energy fell by it
-    assert free.metrics["u1_tip_tail_max"] > damped.metrics["u1_tip_tail_max"]
+
+def test_modal_damping_decays_a_clamped_beam_at_zeta_omega():
+    # Computed-torque PD on the coupled model holds the rigid coordinates to round-off once a
+    # 1 s move has ended (measured rigid rates ~1e-8 after 1.5 s): link 1 is then a cantilever
+    # clamped at the joint, and with the hub, payload and link 2 vanishing (1e-9, 1e-6 kg) it is
+    # the bare clamped-free beam, whose first mode (w1 = 1.8751^2 sqrt(EI / (m L^3)) = 6.2155
+    # rad/s) with modal damping ratio zeta decays as exp(-zeta w1 t): 0.12431 1/s at zeta = 0.02.
+    # Measured from the peaks of u1 over 2-12 s: 0.124310 1/s (4e-6 relative; a 1e-5 kg link 2
+    # on link 1's tip lowers it by 7e-5, 1e-4 kg by 8e-4: the bound 1e-3 admits that much and
+    # no zeta or frequency off by more), and |rate| < 7e-6 1/s undamped. Link 2's frequency is
+    # twice link 1's (EI2 = 1e-4 N m^2) so that link 1 does not drive it at resonance.
+    sc = ScenarioParams(t_end=12.0, move=(0.0, 1.0), goal_end_effector=(4.2, 1.4), record_dt=0.002)
+    rates = {}
+    for zeta in (0.0, 0.02):
+        robot = RobotParams(mH=1e-9, IH=1e-12, mE=1e-9, IE=1e-12, mL2=1e-6, EI2=1e-4, damping_ratio=zeta)
+        r = simulate(RunConfig(robot=robot, controller=make_controller("pd"), scenario=sc,
+                               impact=ImpactParams(enabled=False)))
+        assert r.status == "ok", r.reason
+        ts = r.timeseries
+        # the energy lost is the dissipated work (the audit balances input work and dissipation)
+        assert r.metrics["audit_energy"] < 1e-6
+        assert (ts["dissipated"].iloc[-1] > 0.0) == (zeta > 0.0)
+        late = ts.t >= 2.0
+        rates[zeta] = _peak_decay_rate(ts.t[late].to_numpy(), ts.u1_tip[late].to_numpy())
+    w1 = 1.8751040687**2 * np.sqrt(50.0 / (2.0 * 2.0**3))
+    assert abs(rates[0.0]) < 1e-4, rates
+    assert rates[0.02] == pytest.approx(-0.02 * w1, rel=1e-3), rates
+
+
+def _rigid_end_effector(robot, xb, yb, th0, th1, th2):
+    """Closed-form end-effector of the rigid arm: joint o2 at Lb from the base centre at the mount
+    angle alpha in the base frame, theta1 measured from that mount line, theta2 from link 1."""
+    a0 = th0 + robot.alpha
+    a1 = a0 + th1
+    a2 = a1 + th2
+    return (xb + robot.Lb * np.cos(a0) + robot.L1 * np.cos(a1) + robot.L2 * np.cos(a2),
+            yb + robot.Lb * np.sin(a0) + robot.L1 * np.sin(a1) + robot.L2 * np.sin(a2))
+
+
+def _quintic(t, t0, t1, start, goal):
+    """start + (goal - start) (10 s^3 - 15 s^4 + 6 s^5), s = (t - t0) / (t1 - t0) clipped to [0, 1]."""
+    s = np.clip((np.asarray(t) - t0) / (t1 - t0), 0.0, 1.0)
+    return start + (goal - start) * s**3 * (10.0 - 15.0 * s + 6.0 * s**2)
 
 
 def test_mount_angle_and_a_moving_base_goal():
+    # NMPC alone (no fast part, whose reference shift would move the base by its own tolerance)
+    robot = RobotParams(alpha=np.deg2rad(5.0))
     sc = ScenarioParams(t_end=8.0, move=(0.0, 6.0), goal_base=(0.3, -0.1), goal_theta0_deg=15.0)
-    r = simulate(RunConfig(robot=RobotParams(alpha=np.deg2rad(5.0)), controller=make_controller("nmpc_lqr"),
-                           scenario=sc, impact=ImpactParams(t=3.0)))
+    r = simulate(RunConfig(robot=robot, controller=make_controller("nmpc_lqr", lqr=False), scenario=sc,
+                           impact=ImpactParams(t=3.0)))
     assert r.status == "ok", r.reason
     ts = r.timeseries
-    end = ts.iloc[-1]
-    assert end["xb_d"] == pytest.approx(0.3) and end["yb_d"] == pytest.approx(-0.1)
-    assert end["theta0_d"] == pytest.approx(np.deg2rad(15.0))
-    # the joint o2 sits at alpha in the base frame: the slow end-effector from the closed form
-    th = ts.theta0.to_numpy() + np.deg2rad(5.0)
-    xe = (ts.xb + 0.5 * np.cos(th) + 2.0 * np.cos(th + ts.theta1) + 2.0 * np.cos(th + ts.theta1 + ts.theta2))
-    np.testing.assert_allclose(ts.xe_rigid, xe, atol=1e-12)
+    t = ts.t.to_numpy()
+    q = {c: ts[c].to_numpy() for c in ("xb", "yb", "theta0", "theta1", "theta2")}
+    xe, ye = _rigid_end_effector(robot, *q.values())
+    # the initial joint angles (inverse kinematics with alpha) put the end-effector at the Table 2
+    # point, the base at its pose; the stored slow end-effector is the closed form throughout
+    assert (q["xb"][0], q["yb"][0]) == sc.base and q["theta0"][0] == pytest.approx(np.deg2rad(sc.theta0_deg))
+    np.testing.assert_allclose([xe[0], ye[0]], sc.end_effector, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(ts.xe_rigid, xe, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(ts.ye_rigid, ye, rtol=0, atol=1e-12)
+    # the desired base path is the quintic from the initial pose to the goal over 0-6 s
+    goal = (0.3, -0.1, np.deg2rad(15.0))
+    for col, a, b in zip(("xb_d", "yb_d", "theta0_d"), (*sc.base, np.deg2rad(sc.theta0_deg)), goal, strict=True):
+        np.testing.assert_allclose(ts[col], _quintic(t, 0.0, 6.0, a, b), rtol=0, atol=1e-14, err_msg=col)
+    # the stored base pose reaches the goal and stays there once the path has ended: within NMPC's
+    # own floor after the capture (measured over 6-8 s: 1.8e-6 m, 2.4e-6 m, 2.5e-6 rad; the paper
+    # scenario's 1.9e-6 m, 2.5e-6 m), bounded at 1e-5
+    late = t >= 6.0
+    for c, g in zip(("xb", "yb", "theta0"), goal, strict=True):
+        assert np.max(np.abs(q[c][late] - g)) < 1e-5, (c, np.max(np.abs(q[c][late] - g)))
