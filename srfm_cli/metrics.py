@@ -27,7 +27,8 @@ def channel_metrics(t: np.ndarray, columns: dict[str, np.ndarray], t_from: float
       behaviour);
     - ``<s>_max``, ``_median``, ``_tail_max`` of |s| for the reference shift's channels;
     - ``<u>_peak``, ``<u>_rms`` of every input and the control effort
-      ``effort`` = int sum u_i^2 dt [N^2 s + (N m)^2 s].
+      ``effort`` = int sum u_i^2 dt [N^2 s + (N m)^2 s]; the same over the whole run (from t = 0,
+      the capture's approach included) as ``<u>_peak_all``, ``<u>_rms_all``, ``effort_all``.
     """
     out: dict[str, float] = {}
     m = t >= t_from - 1e-12
@@ -42,13 +43,19 @@ def channel_metrics(t: np.ndarray, columns: dict[str, np.ndarray], t_from: float
         stats = _abs_stats(np.ascontiguousarray(columns[name]), m, mt)
         for key, v in zip(("max", "rms", "median", "final", "tail_max", "tail_rms"), stats, strict=True):
             out[f"{name}_{key}"] = v
-    effort = 0.0
+    effort = effort_all = 0.0
     tt = np.ascontiguousarray(t)
+    whole = np.ones(len(t), dtype=np.bool_)
     for name in INPUTS:
-        peak, rms, part = _input_stats(tt, np.ascontiguousarray(columns[name]), m)
+        u = np.ascontiguousarray(columns[name])
+        peak, rms, part = _input_stats(tt, u, m)
         out[f"{name}_peak"], out[f"{name}_rms"] = peak, rms
         effort += part
+        peak, rms, part = _input_stats(tt, u, whole)
+        out[f"{name}_peak_all"], out[f"{name}_rms_all"] = peak, rms
+        effort_all += part
     out["effort"] = effort
+    out["effort_all"] = effort_all
     return out
 
 

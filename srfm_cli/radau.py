@@ -30,6 +30,7 @@ from .integrator import (
     _bad,
     coordinates,
     fd_jacobian,
+    first_failure,
     hold_start,
     initial_step,
     record_between_steps,
@@ -89,7 +90,8 @@ def _collocation(t, y, h, Z, scale, tol, nerr, LR, pr, LC, pc, pp, cp, pn, activ
                  W, F, yt, fr, fc, u, w, lw, tau, qdd, counters):
     """Simplified Newton iterations for the collocation system (scipy's
     solve_collocation_system). Z [3 x ny] holds the initial guess and returns the solution.
-    Returns (converged, iterations, rate; rate < 0 when undefined)."""
+    Returns (converged, iterations, rate; rate < 0 when undefined, the status of the first
+    right-hand side that failed, ST_OK if none did)."""
     ny = y.shape[0]
     mr = MU_REAL / h
     mc = MU_COMPLEX / h
@@ -100,16 +102,15 @@ def _collocation(t, y, h, Z, scale, tol, nerr, LR, pr, LC, pc, pp, cp, pn, activ
     rate = -1.0
     converged = False
     it = 0
+    failed = ST_OK
     for it in range(NEWTON_MAXITER):
-        bad = False
         for i in range(3):
             for c in range(ny):
                 yt[c] = y[c] + Z[i, c]
             st = rhs_ws(t + h * RC[i], yt, pp, cp, pn, active, hold, u_hold, F[i], u, w, lw, tau, qdd)
             counters[0] += 1
-            if st != ST_OK:
-                bad = True
-        if bad:
+            failed = first_failure(failed, st)
+        if failed != ST_OK:
             break
         for c in range(ny):
             fr[c] = RTI[0, 0] * F[0, c] + RTI[0, 1] * F[1, c] + RTI[0, 2] * F[2, c] - mr * W[0, c]
@@ -141,7 +142,7 @@ def _collocation(t, y, h, Z, scale, tol, nerr, LR, pr, LC, pc, pp, cp, pn, activ
             converged = True
             break
         dw_old = dw
-    return converged, it + 1, rate
+    return converged, it + 1, rate, failed
 
 
 @njit_noref
@@ -228,6 +229,7 @@ def radau_segment(pp, cp, pn, active, control_period, sample_origin, fresh, u_ho
             h_old = -1.0
             err_old = -1.0
         accepted = False
+        step_failure = ST_OK  # the first right-hand side that failed in this step's attempts
         rejected = False
         n_iter = 0
         rate = -1.0
@@ -237,7 +239,8 @@ def radau_segment(pp, cp, pn, active, control_period, sample_origin, fresh, u_ho
         t_new = t
         while not accepted:
             if h < 1e-14 * max(1.0, abs(t)):
-                return ST_UNDERFLOW, t, y, ri
+                # a step that shrank to round-off because its right-hand side failed reports that
+                return (step_failure if step_failure != ST_OK else ST_UNDERFLOW), t, y, ri
             steps += 1
             if steps > max_steps:
                 return ST_BUDGET, t, y, ri
@@ -261,9 +264,10 @@ def radau_segment(pp, cp, pn, active, control_period, sample_origin, fresh, u_ho
                 for i in range(3):
                     for c in range(ny):
                         Z[i, c] = Z0[i, c]
-                converged, n_iter, rate = _collocation(
+                converged, n_iter, rate, failed = _collocation(
                     t, y, hh, Z, scale, newton_tol, nerr, LR, pr, LC, pc, pp, cp, pn, active, hold, u_hold,
                     W, F, yt, fr, fc, u, w, lw, tau, qdd, counters)
+                step_failure = first_failure(step_failure, failed)
                 if not converged:
                     if current_jac:
                         break

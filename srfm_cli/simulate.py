@@ -419,8 +419,9 @@ def _simulate(config: RunConfig, wall0: float) -> RunResult:
     Yf, Uf = Y[filled], U[filled]
     derived = _derive(plant_pre.p, plant_post.p, imp.t if captured else np.inf, traj, t, Yf)
     cols = _columns(t, Yf, Uf, derived, config.robot.modes)
+    beyond, why = _deflection_check(cols, config.robot, notes)
     if status == ig.ST_OK:
-        status, reason = _deflection_check(cols, config.robot, notes)
+        status, reason = beyond, why
     # one float block, column-major: the store hands each column to pyarrow as it is
     block = np.empty((len(t), len(cols)), order="F")
     for i, values in enumerate(cols.values()):
@@ -442,9 +443,10 @@ def _simulate(config: RunConfig, wall0: float) -> RunResult:
 
 
 def _deflection_check(cols: dict[str, np.ndarray], robot: RobotParams, notes: list[str]) -> tuple[int, str]:
-    """The small-deflection (assumed-mode) model's range: a tip deflection beyond the link's
-    length ends the run as diverged (the numbers mean nothing); beyond ``VALID_DEFLECTION`` of it
-    the run is flagged in ``notes`` (its figures are qualitative there). Returns (status, reason)."""
+    """The small-deflection (assumed-mode) model's range: a tip deflection beyond
+    ``VALID_DEFLECTION`` of the link's length flags the run in ``notes`` (its figures are
+    qualitative there); beyond the length itself the numbers mean nothing, and the status to
+    give the run is diverged. Returns (status, reason)."""
     t = cols["t"]
     for link, length in ((1, robot.L1), (2, robot.L2)):
         u = np.abs(cols[f"u{link}_tip"])
@@ -452,6 +454,7 @@ def _deflection_check(cols: dict[str, np.ndarray], robot: RobotParams, notes: li
             continue
         i = int(np.argmax(u))
         if u[i] > length:
+            notes.append(f"model validity: the tip deflection of link {link} passed the link's length")
             return ig.ST_DIVERGED, (f"t = {t[i]:.4f} s: the tip deflection of link {link} reached {u[i]:.3g} m, more "
                                     f"than the link's length ({length:g} m): far outside the small-deflection model")
         if u[i] > VALID_DEFLECTION * length:

@@ -77,7 +77,7 @@ def test_reference_gain_solves_the_riccati_equation():
     assert lost == []
     A, B = reference_design_model(model, q)
     Q, R = reference_weights(model, q, ctrl.ref_deflection, ctrl.ref_base, math.radians(ctrl.ref_attitude_deg),
-                             ctrl.ref_end_effector, ctrl.ref_accel)
+                             ctrl.ref_end_effector, ctrl.ref_accel, ctrl.ref_tip)
     P = solve_continuous_are(A, B, Q, R)  # scipy, independently of the gain's own call path
     np.testing.assert_allclose(K, np.linalg.solve(R, B.T @ P), rtol=1e-7, atol=1e-9 * np.max(np.abs(K)))
     residual = A.T @ P + P @ A - P @ B @ np.linalg.solve(R, B.T @ P) + Q
@@ -186,17 +186,18 @@ def test_pbh_test_finds_the_one_mode_the_input_cannot_reach(pair):
 @pytest.mark.parametrize("kind", ["nmpc_lqr", "smc_lqr"])
 def test_reference_closed_loop_is_stable_and_damps_every_beam_mode(kind):
     # the closed loop linearised at the Table 2 pose (before the capture) and at the capture
-    # pose (robot plus object), delta = 0, defaults. Measured: largest real part -0.44 1/s
-    # before and -0.24 1/s after (the slow shift/first-mode pair); flexible pairs 16.2 rad/s
-    # (zeta 0.24) and 31.0 rad/s (0.10) before, 15.3 (0.25) and 26.2 (0.12) after
+    # pose (robot plus object), delta = 0, defaults. Measured: largest real part -0.233 1/s
+    # before and -0.436 1/s after; flexible pairs 8.6 (zeta 0.43), 15.9 (0.015) and 31.0 rad/s
+    # (0.034) before, 6.2 (0.64), 15.1 (0.029) and 26.1 (0.032) after: holding the actual tip
+    # leaves the 15-16 rad/s mode lightly damped, but it decays as fast as the slowest pair
     sets = closed_loop_poles(RunConfig(controller=make_controller(kind)))
     assert [s.point for s in sets] == ["before capture", "after capture"]
     for s in sets:
         assert s.verdict == "stable" and s.max_real < -0.2, (s.point, s.max_real)
         pairs = s.flexible_pairs()
-        assert len(pairs) >= 2, s.point
+        assert len(pairs) >= 3, s.point
         for m in pairs:
-            assert m.damping_ratio >= 0.05, (s.point, m.frequency, m.damping_ratio)
+            assert m.damping_ratio >= 0.01 and -m.eigenvalue.real >= 0.2, (s.point, m.frequency, m.damping_ratio)
 
 
 def _decay(ts, t_resume=5.3):
@@ -235,9 +236,11 @@ def test_the_servo_tracks_the_shifted_reference(default_runs):
     r = default_runs[("nmpc_lqr", 0.0)]
     ts = r.timeseries
     after = ts.t >= 5.5
+    # (the base and attitude shifts are ~1e-8 under their 1e-6 m and 1e-4 deg tolerances: there
+    # e - s is bounded by the servo's own floor, measured below 2e-6 m and 5e-8 rad)
     for name in ("xb", "yb", "theta0", "xe", "ye"):
         e, s = ts.loc[after, f"e_{name}"].to_numpy(), ts.loc[after, f"s_{name}"].to_numpy()
-        assert np.max(np.abs(e - s)) < 1e-3 * np.max(np.abs(s)), name
+        assert np.max(np.abs(e - s)) < max(1e-3 * np.max(np.abs(s)), 5e-6), name
     # the stored end-effector error is the slow (rigid) end-effector, from closed-form forward
     # kinematics of the stored joint angles (alpha = 0), against the quintic from the Table 2
     # point to the goal over scenario.move (round-off of coordinates ~4 m: 1e-12)
@@ -305,9 +308,17 @@ def test_the_servo_bandwidth_leaves_the_designed_poles_in_place(kind):
         model = Model(rb)
         A, B = reference_design_model(model, q)
         Q, R = reference_weights(model, q, ctrl.ref_deflection, ctrl.ref_base, math.radians(ctrl.ref_attitude_deg),
-                                 ctrl.ref_end_effector, ctrl.ref_accel)
+                                 ctrl.ref_end_effector, ctrl.ref_accel, ctrl.ref_tip)
         K, _ = _lqr(A, B, Q, R)
         designed = np.linalg.eigvals(A - B @ K)
-        assert np.max(np.abs(designed)) < 45.0
-        for lam in designed:
+        # the base and attitude shifts are double integrators with Bryson weights 1/tol^2 and
+        # 1/accel^2, nearly decoupled from the beams: poles at sqrt(accel / tol) with zeta = 0.707
+        # (447 rad/s for 1e-6 m, 339 rad/s for 1e-4 deg), above every servo; they shift nothing
+        # measurable (~1e-8 m), and the servo leaves them where it cannot follow
+        fast = np.sqrt(ctrl.ref_accel / np.array([ctrl.ref_base, math.radians(ctrl.ref_attitude_deg)]))
+        for w in fast:
+            assert np.sum(np.isclose(np.abs(designed), w, rtol=1e-4)) >= 2, (w, np.sort(np.abs(designed)))
+        slow = designed[np.abs(designed) < 100.0]
+        assert len(slow) == len(designed) - 6 and np.max(np.abs(slow)) < 45.0
+        for lam in slow:
             assert np.min(np.abs(ps.eigenvalues - lam)) <= 2e-3 * abs(lam), (ps.point, lam)

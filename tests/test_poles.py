@@ -20,12 +20,12 @@ def test_stiff_rigid_loops_get_the_verdict_of_their_eigenvalues():
     # tolerance proportional to ||J|| (1e-8 ||J|| = 0.5-100 1/s) read both loops as "marginal".
     # The eigenvalues do not move with the difference step: the paper's NMPC-LQR as written
     # grows at +0.115 1/s (its deflection grows to 180 mm in a run), the rigid NMPC with the
-    # reference shift decays at -0.444 1/s.
+    # default reference shift decays at -0.231 1/s.
     paper = _poles("nmpc_lqr", slow_model="rigid", fast="paper")[0]
     shift = _poles("nmpc_lqr", slow_model="rigid")[0]
     assert np.max(np.abs(paper.eigenvalues)) > 1e5  # a stiff loop
     assert paper.verdict == "unstable" and paper.max_real == pytest.approx(0.1154, abs=2e-3)
-    assert shift.verdict == "stable" and shift.max_real == pytest.approx(-0.444, abs=5e-3)
+    assert shift.verdict == "stable" and shift.max_real == pytest.approx(-0.231, abs=5e-3)
     for ps in (paper, shift):
         assert ps.tolerance < 1e-5 * abs(ps.max_real), (ps.point, ps.tolerance)
 
@@ -56,14 +56,19 @@ def test_undamped_zero_dynamics_are_marginal_and_pairs_are_complex():
 
 @pytest.mark.parametrize("kind", ["smc_lqr", "nmpc_lqr"])
 def test_a_sampled_loop_is_judged_by_its_map_over_one_period(kind):
-    # a zero-order hold of 8 ms keeps both composites stable, 10 ms destabilises them before the
-    # capture (measured: SMC +17.6 1/s, NMPC +40.8 1/s): the runs without a capture agree
-    fate = {}
-    for period in (0.008, 0.010):
+    # a zero-order hold of 8 ms keeps both default composites stable at the initial pose, 10 ms
+    # does not (measured before the capture: SMC +0.73 1/s, NMPC +23 1/s). Runs that hold that
+    # pose (no motion, no capture) settle it: round-off (1e-16 m) dies out under a stable loop and
+    # grows under an unstable one (SMC: to 1e-13 m in 20 s; NMPC: diverged within 2 s)
+    still = ScenarioParams(t_end=20.0, goal_end_effector=ScenarioParams().end_effector, move=(0.0, 0.0))
+    for period, verdict in ((0.008, "stable"), (0.010, "unstable")):
         before = _poles(kind, control_period=period)[0]
-        run = simulate(RunConfig(controller=make_controller(kind, control_period=period),
-                                 scenario=ScenarioParams(t_end=4.0), impact=ImpactParams(enabled=False)))
-        fate[period] = (before.verdict, run.status)
-    assert fate == {0.008: ("stable", "ok"), 0.010: ("unstable", "diverged")}, fate
+        assert before.verdict == verdict, (period, before.max_real, before.tolerance)
+        run = simulate(RunConfig(controller=make_controller(kind, control_period=period), scenario=still,
+                                 impact=ImpactParams(enabled=False)))
+        t, u = run.timeseries.t.to_numpy(), np.abs(run.timeseries.u1_tip.to_numpy())
+        first, last = u[t < 5.0].max(), u[t > t[-1] - 5.0].max()
+        grows = run.status == "diverged" or last > 100.0 * first
+        assert grows == (verdict == "unstable") and (grows or last < first), (period, run.status, first, last)
     # the continuous loop's verdict does not apply to the sampled one
     assert _poles(kind)[0].verdict == "stable"

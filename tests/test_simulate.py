@@ -325,9 +325,7 @@ def test_underflow_is_its_own_status():
 
 @pytest.mark.parametrize("method", [
     "dop853",
-    pytest.param("radau", marks=pytest.mark.xfail(strict=True, reason=(
-        "radau_segment reads the law's failure in a Newton iteration as non-convergence and halves the step "
-        "to underflow"))),
+    "radau",
 ])
 def test_a_singular_law_is_reported_as_the_first_failure(method):
     # NMPC without the fast part tracks (to 1e-7 m) a radial path to a goal 1e-6 m inside the

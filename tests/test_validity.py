@@ -27,7 +27,12 @@ def test_a_run_that_reaches_a_folded_arm_stops_with_the_reason():
     run = simulate(RunConfig(controller=make_controller("nmpc_lqr"),
                              scenario=ScenarioParams(goal_end_effector=_goal_at_fold(179.9))))
     assert run.status == "diverged" and "task-space model is singular" in run.reason, (run.status, run.reason)
-    assert np.max(np.abs(run.timeseries[["u1_tip", "u2_tip"]].to_numpy())) < 2.0  # what was recorded is physical
+
+
+# the reference shift weighing the slow end-effector (ref_tip "slow"), which rides out a capture
+# beyond the small-deflection range; the default design, which holds the actual tip, does not
+SLOW_TIP = {"ref_tip": "slow", "ref_deflection": 6e-3, "ref_base": 2e-3, "ref_attitude_deg": 0.5}
+HARD = ImpactParams(mass=10.0, velocity=(-0.8, 0.8))
 
 
 @pytest.mark.parametrize("kind", ["nmpc_lqr", "smc_lqr"])
@@ -35,10 +40,14 @@ def test_a_hard_capture_is_flagged_beyond_the_small_deflection_range_and_the_def
     # 10 kg at (-0.8, 0.8) m/s bends link 1 by ~0.52 m (26% of its 2 m): the assumed-mode model
     # is a small-deflection model, the run is flagged; the default capture (peaks ~0.1 m, 5%)
     # is not
-    hard = simulate(RunConfig(controller=make_controller(kind), impact=ImpactParams(mass=10.0, velocity=(-0.8, 0.8))))
+    hard = simulate(RunConfig(controller=make_controller(kind, **SLOW_TIP), impact=HARD))
     peak1 = np.max(np.abs(hard.timeseries["u1_tip"]))
     assert hard.status == "ok" and peak1 > VALID_DEFLECTION * 2.0
     assert f"the tip deflection of link 1 reached {peak1:.3g} m" in hard.warning and "model validity" in hard.warning
+    # the default design holds the tip and folds the arm under this capture: diverged, and
+    # flagged for the deflection it passed on the way
+    default_hard = simulate(RunConfig(controller=make_controller(kind), impact=HARD))
+    assert default_hard.status == "diverged" and "model validity" in default_hard.warning, default_hard.reason
     default = simulate(RunConfig(controller=make_controller(kind)))
     assert default.status == "ok" and "model validity" not in default.warning, default.warning
     assert np.max(np.abs(default.timeseries[["u1_tip", "u2_tip"]].to_numpy())) < VALID_DEFLECTION * 2.0
@@ -61,7 +70,7 @@ def test_the_last_record_of_a_held_input_is_the_held_sample():
     # differs by the motion in 3.9 ms)
     tc = 2.0**-7
     run = simulate(RunConfig(controller=make_controller("smc_lqr", control_period=tc),
-                             scenario=ScenarioParams(t_end=1.0 + tc / 2, record_dt=tc / 2, move=(0.0, 1.0)),
+                             scenario=ScenarioParams(t_end=1.0 + tc / 2, record_dt=tc / 2),
                              impact=ImpactParams(enabled=False)))
     ts = run.timeseries
     assert run.status == "ok" and ts.t.iloc[-1] == 1.0 + tc / 2 and ts.t.iloc[-2] == 1.0

@@ -32,6 +32,7 @@ from .base import Controller, Design
 
 SLOW_MODELS = {"rigid": L.MODEL_RIGID, "coupled": L.MODEL_COUPLED}
 FAST_PARTS = {"paper": L.FAST_PAPER, "reference": L.FAST_REFERENCE}
+TIPS = ("actual", "slow")  # what the reference shift's end-effector tolerance weighs
 
 
 def lqr_weights(nf: int, q_deflection: float, q_rate: float, r_base: float, r_joint: float):
@@ -70,7 +71,7 @@ def lqr_gain(design: Design, Q: np.ndarray, R: np.ndarray) -> tuple[np.ndarray, 
 
 
 def reference_weights(model, q, deflection: float, base: float, attitude: float, end_effector: float,
-                      accel: float) -> tuple[np.ndarray, np.ndarray]:
+                      accel: float, tip: str = "slow") -> tuple[np.ndarray, np.ndarray]:
     """Bryson's-rule weights (Q, R) of the reference-shift LQR, from physical tolerances.
 
     deflection : float  Tip deflection [m] whose energy counts as one unit: the beams are weighed
@@ -80,6 +81,10 @@ def reference_weights(model, q, deflection: float, base: float, attitude: float,
         a damping ratio of 0.01-0.03)
     base, attitude, end_effector : float  Shift tolerances [m, rad, m] of (xb, yb), theta0, (xe, ye)
     accel : float  Tolerance of the shift acceleration v [m/s^2, rad/s^2]
+    tip : "slow" or "actual"  What the end-effector tolerance weighs: the shift of the slow
+        end-effector s_ee, or the actual end-effector's departure from the desired one,
+        s_ee + J_eF q_F (the slow end-effector tracks p_d + s; the beams add J_eF q_F), so that
+        the joints damp the beams while the tip is held
 
     The shift rates s' carry no weight.
     """
@@ -87,13 +92,20 @@ def reference_weights(model, q, deflection: float, base: float, attitude: float,
     N = model.modes
     H = model.mass_matrix(np.r_[np.asarray(q, float)[:5], np.zeros(nf)])
     Kff = model.K_FF
-    tip = mode_shapes(np.array([1.0]), N)[0, 0]  # first cantilever mode at the tip (2.0)
-    energy = 0.5 * Kff[0, 0] * (deflection / tip) ** 2
+    tip_value = mode_shapes(np.array([1.0]), N)[0, 0]  # first cantilever mode at the tip (2.0)
+    energy = 0.5 * Kff[0, 0] * (deflection / tip_value) ** 2
     Q = np.zeros((2 * nf + 10, 2 * nf + 10))
     Q[:nf, :nf] = Kff / (2.0 * energy)
     Q[nf : 2 * nf, nf : 2 * nf] = H[5:, 5:] / (2.0 * energy)
     tol = np.array([base, base, attitude, end_effector, end_effector])
     Q[2 * nf : 2 * nf + 5, 2 * nf : 2 * nf + 5] = np.diag(1.0 / tol**2)
+    if tip == "actual":  # the end-effector rows weigh y = s_ee + J_eF q_F instead of s_ee
+        JF = model.task_jacobian(np.r_[np.asarray(q, float)[:5], np.zeros(nf)])[0][3:5, 5:]
+        C = np.zeros((2, 2 * nf + 10))
+        C[:, :nf] = JF
+        C[:, 2 * nf + 3 : 2 * nf + 5] = np.eye(2)
+        Q[2 * nf + 3 : 2 * nf + 5, 2 * nf + 3 : 2 * nf + 5] = 0.0
+        Q += C.T @ C / end_effector**2
     R = np.eye(5) / accel**2
     return Q, R
 
@@ -169,6 +181,9 @@ class Composite(Controller):
     ref_base, ref_attitude_deg, ref_end_effector : float  ``"reference"``: tolerances of the shift
         of the base position [m], the attitude [deg] and the end-effector [m]
     ref_accel : float  ``"reference"``: tolerance of the shift acceleration [m/s^2, rad/s^2]
+    ref_tip : "actual" (default) or "slow"  ``"reference"``: what ``ref_end_effector`` weighs, the
+        actual end-effector's departure from the desired one (slow position plus the beams'
+        contribution) or the shift of the slow end-effector alone
     lqr_update : float  Period [s] at which the fast part's gain is recomputed at the current
         configuration along the motion; 0 (default): only at the start and when control
         resumes after the blackout. Zero-order-hold samples restart at each update.
@@ -181,16 +196,21 @@ class Composite(Controller):
     lqr_q_rate: float = 100.0
     lqr_r_base: float = 0.1
     lqr_r_joint: float = 1.0
-    # Bryson tolerances of the reference shift. The decay of the deflection is set by the
-    # post-capture beam mode near 0.84 rad/s (locked joints), which the shift damps to about
-    # sigma = 0.25 1/s whatever the weights; the ratio of the deflection's last-5-s max to its
-    # post-blackout peak is smallest (0.09-0.10 over delta in [-0.2, 0.2]) where the
-    # end-effector tolerance is about twice the deflection's (studies/tradeoff.toml sweeps it).
-    ref_deflection: float = 6.0e-3
-    ref_base: float = 2.0e-3
-    ref_attitude_deg: float = 0.5
-    ref_end_effector: float = 1.1e-2
+    # Bryson tolerances of the reference shift, chosen over delta in {-0.2, 0, 0.2} for both
+    # composites (docs/model.md): the end-effector tolerance weighs the actual tip (the joints
+    # damp the beams while the tip is held); the base and attitude tolerances cost nothing in
+    # damping down to 1e-7 m and 1e-5 deg, and at 1e-6 m and 1e-4 deg NMPC reaches its own floor
+    # (~2e-8 m, ~2e-6 deg). Holding the tip tighter bends the beams more after the capture: the
+    # tip and deflection tolerances sit where the actual end-effector's last-5-s max (1.4-1.6 mm)
+    # and the deflection's peak (187-190 mm, under 10% of the links) are both moderate, inside
+    # the stable region (the design model leaves out the servo: a deflection tolerance above
+    # ~3x the tip's diverges).
+    ref_deflection: float = 2.3e-2
+    ref_base: float = 1.0e-6
+    ref_attitude_deg: float = 1.0e-4
+    ref_end_effector: float = 1.6e-2
     ref_accel: float = 0.2
+    ref_tip: str = "actual"
     lqr_update: float = 0.0
 
     def _validate(self) -> None:
@@ -198,6 +218,8 @@ class Composite(Controller):
             raise ParameterError(f"slow_model: expected 'coupled' or 'rigid', got {self.slow_model!r}")
         if not isinstance(self.lqr, bool):
             raise ParameterError(f"lqr: expected true or false, got {self.lqr!r}")
+        if self.ref_tip not in TIPS:
+            raise ParameterError(f"ref_tip: expected 'actual' or 'slow', got {self.ref_tip!r}")
         if self.fast not in FAST_PARTS:
             raise ParameterError(f"fast: expected 'reference' or 'paper', got {self.fast!r}")
         require(self, ("lqr_q_deflection", "lqr_q_rate", "lqr_r_base", "lqr_r_joint"), lambda v: v > 0,
@@ -228,7 +250,7 @@ class Composite(Controller):
         v = -K [q_F, q_F', s, s'], K of shape 5 x (2 nf + 10)."""
         q = np.ascontiguousarray(design.q, dtype=float)
         tolerances = (self.ref_deflection, self.ref_base, math.radians(self.ref_attitude_deg), self.ref_end_effector,
-                      self.ref_accel)
+                      self.ref_accel, self.ref_tip)
         K, lost = _reference_design(design.model.robot, q.tobytes(), tolerances)
         return K, list(lost)
 
