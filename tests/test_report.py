@@ -163,7 +163,9 @@ def swept(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("swept")
     text = tiny_study(tmp).read_text().replace("delta = [-0.1, 0.0, 0.1]",
                                                "delta = { samples = 12, low = -0.2, high = 0.2, seed = 3 }")
-    text = text.replace("lqr = false", "lqr = true", 1)  # nmpc with its fast part
+    # nmpc with its fast part, weighing the slow end-effector: the default (the actual tip) folds the
+    # arm on this 2 s move
+    text = text.replace("lqr = false", "lqr = true\nref_tip = \"slow\"", 1)
     text += "\n[sweep]\n'impact.mass' = [1.0, 2.5]\n'controllers.nmpc.ref_end_effector' = [0.006, 0.02]\n"
     path = tmp / "swept.toml"
     path.write_text(text)
@@ -288,7 +290,7 @@ def test_tick_labels_keep_a_constant_step_and_at_most_twelve():
 @pytest.fixture
 def drawn(monkeypatch):
     """The figures the report draws, by file stem, kept open instead of written."""
-    import srfm_cli.report as report
+    from srfm_cli.report import distributions, motion_figures, sweeps, timeseries
 
     figs = {}
 
@@ -296,7 +298,8 @@ def drawn(monkeypatch):
         figs[name] = fig
         return [folder / f"{name}.png"]
 
-    monkeypatch.setattr(report, "_save", keep)
+    for module in (timeseries, distributions, sweeps, motion_figures):  # each figure module's own _save
+        monkeypatch.setattr(module, "_save", keep)
     return figs
 
 

@@ -1,0 +1,220 @@
+"""The numbers the report computes from the runs and the scan: per-run summary, aggregates per
+group, peak inputs, worst cases, the paired NMPC/SMC comparison, the comparison with the paper,
+and the running median and spreads the figures draw."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from .grouping import BY_NAME, CHANNELS, INPUTS, Scan, _cells, _value_label, rerun_command
+
+# what the paper reports without uncertainty (orders of magnitude, after the impact): docs/reproducing.md
+PAPER = {
+    "e_xb": (1e-6, 1e-3), "e_yb": (1e-6, 1e-3), "e_theta0": (1e-4, 0.02),
+    "e_xe": (1e-5, 1e-3), "e_ye": (1e-5, 1e-3), "u1_tip": (1.0, 5.0), "u2_tip": (0.5, 3.0),
+}
+
+
+def summary_table(runs: pd.DataFrame, scan: Scan, sweep_keys: list[str]) -> pd.DataFrame:
+    """Per run (controller, delta, sweep values) and channel: median, quartiles, max, RMS and
+    tail max of |x| after the blackout (CSV and Parquet only: one row per run and channel)."""
+    if scan.per_run.empty:
+        return pd.DataFrame()
+    stats = scan.per_run.copy()
+    stats["unit"] = stats["channel"].map(lambda c: BY_NAME[c].unit)
+    meta = runs.set_index("run_id")[["controller", "variant", "cell", "delta", *sweep_keys]]
+    out = stats.join(meta, on="run_id")
+    order = {c.column: i for i, c in enumerate(CHANNELS)}
+    out["_o"] = out["channel"].map(order)
+    out = out.sort_values(["controller", *sweep_keys, "delta", "_o"], kind="stable")
+    return out[["run_id", "controller", "variant", "cell", *sweep_keys, "delta", "channel", "unit", "median", "q1", "q3", "max",
+                "rms", "tail_max"]]
+
+
+def aggregate_table(runs: pd.DataFrame, summary: pd.DataFrame) -> pd.DataFrame:
+    """Per cell, variant and delta group: the median over the group's runs of each channel's
+    median |x| after the blackout, the number of runs (the Markdown and HTML table)."""
+    if summary.empty:
+        return pd.DataFrame()
+    s = summary.join(runs.set_index("run_id")[["dgroup", "dgroup_pos"]], on="run_id")
+    piv = s.pivot_table(index=["cell", "variant", "dgroup_pos", "dgroup"], columns="channel", values="median",
+                        aggfunc="median", sort=False)
+    n = s[s.channel == CHANNELS[0].column].groupby(["cell", "variant", "dgroup_pos", "dgroup"], sort=False).size()
+    piv = piv.reindex(columns=[c.column for c in CHANNELS if c.column in piv.columns])
+    piv.columns = [f"{c} [{BY_NAME[c].unit}]" for c in piv.columns]
+    piv.insert(0, "runs", n)
+    out = piv.reset_index().sort_values(["cell", "variant", "dgroup_pos"], kind="stable").drop(columns="dgroup_pos")
+    out = out.rename(columns={"dgroup": "delta", "variant": "controller"})
+    if not (out["cell"] != "").any():
+        out = out.drop(columns="cell")
+    return out.reset_index(drop=True)
+
+
+def inputs_table(runs: pd.DataFrame, sweep_keys: list[str]) -> pd.DataFrame:
+    ok = runs[runs.status == "ok"]
+    cols = {f"{u}_peak": f"peak {u} [{unit}]" for u, unit in INPUTS}
+    out = ok[["run_id", "controller", *sweep_keys, "delta", *cols, "effort"]].rename(columns=cols)
+    return out.rename(columns={"effort": "effort [N^2 s + (N m)^2 s]"})
+
+
+def worst_cases(runs: pd.DataFrame, summary: pd.DataFrame, sweep_keys: list[str], folder: Path) -> pd.DataFrame:
+    """Per controller and channel, the study's worst run: the largest max |x| after the blackout
+    and the largest max over the tail window, each with its delta, sweep values, run id and the
+    command that runs it again."""
+    if summary.empty:
+        return pd.DataFrame()
+    rows = []
+    for (controller, channel), g in summary.groupby(["controller", "channel"], sort=False):
+        for what, col in (("max after the blackout", "max"), ("max over the tail", "tail_max")):
+            w = g.loc[g[col].idxmax()]
+            row = {"controller": controller, "channel": channel, "worst by": what, "value": w[col],
+                   "unit": BY_NAME[channel].unit, "delta": w["delta"]}
+            row.update({k: _value_label(w[k]) for k in sweep_keys})
+            row["run_id"] = w["run_id"]
+            row["re-run"] = rerun_command(folder, w["run_id"])
+            rows.append(row)
+    out = pd.DataFrame(rows)
+    order = {c.column: i for i, c in enumerate(CHANNELS)}
+    return out.sort_values(["controller", "channel"], key=lambda s: s.map(order) if s.name == "channel" else s,
+                           kind="stable").reset_index(drop=True)
+
+
+def controller_pairs(runs: pd.DataFrame) -> list[tuple[str, str]]:
+    """(NMPC, SMC) variant names with the same slow model and fast part."""
+    info = runs.drop_duplicates("variant").set_index("variant")
+    nmpc = [c for c in info.index if info.loc[c, "kind"] == "nmpc_lqr"]
+    smc = [c for c in info.index if info.loc[c, "kind"] == "smc_lqr"]
+    pairs = []
+    for a in nmpc:
+        for b in smc:
+            same = (info.loc[a, "slow_model"], info.loc[a, "fast"]) == (info.loc[b, "slow_model"], info.loc[b, "fast"])
+            own_a = a[len(info.loc[a, "controller"]):]
+            own_b = b[len(info.loc[b, "controller"]):]
+            if same and own_a == own_b:  # the same swept parameter values (or none)
+                pairs.append((a, b))
+    return pairs
+
+
+def paired_comparison(runs, summary, resamples: int = 2000, seed: int = 0) -> pd.DataFrame:
+    """Per cell: the ratio SMC / NMPC of the median over runs of each run's median |x|, per
+    channel, with a 95% percentile bootstrap interval over the runs paired by delta."""
+    if summary.empty:
+        return pd.DataFrame()
+    rng = np.random.default_rng(seed)
+    rows = []
+    s = summary
+    for cell in _cells(runs):
+        sc = s[s.cell == cell]
+        for a, b in controller_pairs(runs[runs.cell == cell]):
+            for ch in CHANNELS:
+                sa = sc[(sc.variant == a) & (sc.channel == ch.column)]
+                sb = sc[(sc.variant == b) & (sc.channel == ch.column)]
+                m = sa.merge(sb, on="delta", suffixes=("_a", "_b"))
+                if m.empty:
+                    continue
+                xa, xb = m["median_a"].to_numpy(), m["median_b"].to_numpy()
+                ratio = float(np.median(xb) / np.median(xa)) if np.median(xa) > 0 else np.inf
+                idx = rng.integers(0, len(m), size=(resamples, len(m)))
+                with np.errstate(divide="ignore", invalid="ignore"):
+                    boot = np.median(xb[idx], axis=1) / np.median(xa[idx], axis=1)
+                lo, hi = np.percentile(boot, [2.5, 97.5]) if len(m) > 1 else (ratio, ratio)
+                row = {"cell": cell, "nmpc": a, "smc": b, "channel": ch.column, "unit": ch.unit,
+                       "nmpc median": float(np.median(xa)), "smc median": float(np.median(xb)),
+                       "ratio smc/nmpc": ratio, "ci low": float(lo), "ci high": float(hi), "pairs": len(m)}
+                rows.append(row)
+    out = pd.DataFrame(rows)
+    if len(out) and not (out["cell"] != "").any():
+        out = out.drop(columns="cell")
+    return out
+
+
+def _nominal_run(runs: pd.DataFrame, variant: str, cell: str | None = None):
+    """The run of ``variant`` nearest delta = 0 (in ``cell``, else the first), ok runs first."""
+    sel = runs[runs.variant == variant]
+    if cell is not None:
+        sel = sel[sel.cell == cell]
+    if sel.empty:
+        return None
+    sel = sel.assign(_d=sel.delta.abs(), _bad=(sel.status != "ok"))
+    return sel.sort_values(["_bad", "_d"], kind="stable").iloc[0]
+
+
+def paper_table(runs: pd.DataFrame, summary: pd.DataFrame) -> pd.DataFrame:
+    """The paper's reported magnitudes beside the measured ones of the runs nearest delta = 0 of
+    each NMPC/SMC pair, in the first cell (which :func:`paper_table_title` names): median |x|
+    after the blackout and max over the tail."""
+    rows = []
+    cell = _cells(runs)[0]
+    pairs = controller_pairs(runs[runs.cell == cell])
+    if summary.empty or not pairs:
+        return pd.DataFrame()
+    for a, b in pairs:
+        ra, rb = _nominal_run(runs, a, cell), _nominal_run(runs, b, cell)
+        if ra is None or rb is None:
+            continue
+        notes = [f"{r.variant}: {r.status} ({r.error})" for r in (ra, rb) if r.status != "ok"]
+        if notes:  # one row that says why, not a row of blanks per channel
+            rows.append({"pair": f"{a} / {b}", "channel": "-", "note": "; ".join(notes)})
+            continue
+        for ch in CHANNELS:
+            if ch.column not in PAPER:
+                continue
+            pa, pb = PAPER[ch.column]
+            row = {"pair": f"{a} / {b}", "channel": ch.column, "unit": ch.unit,
+                   "paper NMPC-LQR": pa, "paper SMC-LQR": pb}
+            for label, r in (("NMPC", ra), ("SMC", rb)):
+                s = summary[(summary.run_id == r.run_id) & (summary.channel == ch.column)]
+                row[f"{label} median"] = float(s["median"].iloc[0]) if len(s) else np.nan
+                row[f"{label} tail max"] = float(s["tail_max"].iloc[0]) if len(s) else np.nan
+            row["note"] = ""
+            rows.append(row)
+    return pd.DataFrame(rows)
+
+
+def paper_table_title(runs: pd.DataFrame) -> str:
+    """The heading of :func:`paper_table`, naming the cell its runs are taken from."""
+    cells = _cells(runs)
+    head = "The paper's reported magnitudes beside the runs nearest delta = 0"
+    return head + (f", in the cell {cells[0]} (the first of {len(cells)} cells)" if cells[0] else "")
+
+
+def comparison_digest(comp: pd.DataFrame) -> pd.DataFrame:
+    """The paired comparison as the documents show it: a row per pair (and cell), per channel
+    the ratio SMC / NMPC with its 95% interval (the long form stays in comparison.csv)."""
+    if comp.empty:
+        return comp
+    keys = [k for k in ("cell", "nmpc", "smc") if k in comp.columns]
+    text = comp.assign(value=comp.apply(lambda r: f"{r['ratio smc/nmpc']:.3g} ({r['ci low']:.3g}-{r['ci high']:.3g})",
+                                        axis=1))
+    out = text.pivot_table(index=keys, columns="channel", values="value", aggfunc="first", sort=False)
+    out = out.reindex(columns=[c.column for c in CHANNELS if c.column in out.columns])
+    out.insert(0, "pairs", comp.groupby(keys, sort=False)["pairs"].max())
+    return out.reset_index()
+
+
+def _running_median(x: np.ndarray, y: np.ndarray, window: int) -> tuple[np.ndarray, np.ndarray]:
+    o = np.argsort(x)
+    xs, ys = x[o], y[o]
+    if len(xs) < window:
+        return xs, ys
+    med = np.array([np.median(ys[max(0, i - window // 2): i + window // 2 + 1]) for i in range(len(xs))])
+    return xs, med
+
+
+def _count_text(n: pd.Series) -> str:
+    return f"{n.min()}" if n.min() == n.max() else f"{n.min()}-{n.max()}"
+
+
+def sweep_spread(agg) -> tuple[pd.Series, pd.Series, str]:
+    """The spread drawn about a controller's medians at each swept value, and what it spans:
+    with four runs or more at a value, the interquartile range of the runs' medians (over
+    delta); with fewer, the median over the runs of each run's interquartile range over time."""
+    n = agg.size()
+    if n.max() >= 4:
+        return agg["median"].quantile(0.25), agg["median"].quantile(0.75), \
+            f"interquartile range over delta ({_count_text(n)} runs)"
+    what = "one run" if n.max() == 1 else f"median of {_count_text(n)} runs"
+    return agg["q1"].median(), agg["q3"].median(), f"interquartile range over time ({what})"
