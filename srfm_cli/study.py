@@ -33,7 +33,7 @@ from .simulate import RunConfig, static_problems
 NAME_RE = re.compile(r"^[A-Za-z0-9_-]+$")
 MAX_VALUES = 1_000_000  # values of one delta grid or draw
 MAX_RUNS = 10_000_000  # runs of one study
-TOP_LEVEL = ("study", "robot", "scenario", "impact", "uncertainty", "controllers", "sweep")
+TOP_LEVEL = ("study", "robot", "scenario", "impact", "uncertainty", "controllers", "sweep", "report")
 
 # how TOML values map onto each section's fields: "number", "int", "bool", "str", "pair"
 # (two numbers), "pair|none", "number|none", "limits" (a number or five); None defaults too
@@ -297,6 +297,20 @@ def _sweep(ctx: _Ctx, doc: dict, controllers: dict[str, dict]) -> dict[str, list
     return out
 
 
+def _report_settings(ctx: _Ctx, doc: dict, controllers: dict[str, dict]) -> None:
+    """``[report]``: ``baseline``, the controller every other one is compared with (default: every
+    pair, or each against the first when there are more than six variants)."""
+    table = doc.get("report", {})
+    if not isinstance(table, dict):
+        raise ctx.error("report", f"expected a table, got {_describe(table)}")
+    for key, value in table.items():
+        if key != "baseline":
+            raise ctx.error(f"report.{key}", "unknown key (expected baseline)")
+        if not isinstance(value, str) or value not in controllers:
+            raise ctx.error("report.baseline", f"expected the name of a [controllers.NAME] table "
+                                               f"({', '.join(controllers)}), got {_describe(value)}")
+
+
 def _plain(obj) -> Any:
     if dataclasses.is_dataclass(obj):
         return {f.name: _plain(getattr(obj, f.name)) for f in dataclasses.fields(obj)}
@@ -392,6 +406,7 @@ def load_study(path: str | Path) -> Study:
     deltas = _deltas(ctx, doc)
     controllers = _controllers(ctx, doc)
     sweep = _sweep(ctx, doc, controllers)
+    _report_settings(ctx, doc, controllers)
 
     total = 0
     for cname in controllers:

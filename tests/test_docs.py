@@ -79,7 +79,8 @@ def test_study_file_reference_matches_the_schema():
             _check(tables[heading], own)
     # and nothing documented that the schema does not have
     documented = {k for t in tables.values() for k in t}
-    known = set(robot) | set(_defaults(ScenarioParams)) | set(_defaults(ImpactParams)) | {"name", "description"}
+    known = set(robot) | set(_defaults(ScenarioParams)) | set(_defaults(ImpactParams)) | {"name", "description",
+                                                                                            "baseline"}
     for cls in REGISTRY.values():
         known |= set(_defaults(cls))
     assert documented <= known, documented - known

@@ -11,6 +11,7 @@ from typer.testing import CliRunner
 
 from srfm_cli.cli import app
 from srfm_cli.motion import Scene
+from srfm_cli.report.grouping import PALETTE
 from srfm_cli.runner import run_study
 from srfm_cli.store import StudyStore
 from srfm_cli.study import load_study
@@ -55,8 +56,8 @@ def test_every_promised_file_exists(store):
     assert all(f'src="figures/{f}.png"' in html for f in FIGURES)
     # a table of contents, the sections in order, the failed runs first, tables as HTML tables
     heads = re.findall(r'<h2 id="(\w+)">', html)
-    assert heads[0] == "failed" and heads == [h for h in ["failed", "paper", "distributions", "sweeps", "worst",
-                                                          "motion", "runs"] if h in heads]
+    assert heads[0] == "failed" and heads == [h for h in ["failed", "comparison", "paper", "distributions", "sweeps",
+                                                          "worst", "motion", "runs"] if h in heads]
     assert all(f'href="#{h}"' in html for h in heads) and html.count("<table") >= 5
 
 
@@ -88,20 +89,87 @@ def test_summary_table_matches_numbers_recomputed_from_parquet(store):
         np.testing.assert_allclose(r.e_xb_median, np.median(np.abs(after.e_xb)), rtol=1e-12)
 
 
-def test_paired_comparison_is_the_ratio_of_medians(store):
-    # recomputed from the time series: per run the median |e_xe| after the blackout, then the
-    # median over each controller's ok runs, SMC over NMPC
+def test_paired_comparison_is_the_per_delta_ratio_over_the_grid(store):
+    # recomputed from the time series: per run the median |e_xe| after the blackout; over the
+    # grid of delta, smc / nmpc per delta (runs paired by delta, in each cell), min, median, max
     comp = pd.read_csv(store / "report" / "tables" / "comparison.csv")
     runs = pd.read_parquet(store / "runs.parquet")
     per_run = {}
-    for _, r in runs[runs.status == "ok"].iterrows():
+    for _, r in runs[(runs.status == "ok") & (runs["scenario.divergence_bound"] == 1000.0)].iterrows():
         ts = pd.read_parquet(store / "timeseries" / f"{r.run_id}.parquet", columns=["t", "e_xe"])
-        per_run.setdefault(r.controller, []).append(np.median(np.abs(ts.e_xe[ts.t >= 1.1 - 1e-9])))
-    row = comp[comp.channel == "e_xe"].iloc[0]
-    assert row["nmpc"] == "nmpc" and row["smc"] == "smc" and row["pairs"] == 3
-    np.testing.assert_allclose(row["ratio smc/nmpc"], np.median(per_run["smc"]) / np.median(per_run["nmpc"]),
-                               rtol=1e-9)
-    assert row["ci low"] <= row["ratio smc/nmpc"] <= row["ci high"]
+        per_run[(r.controller, r.delta)] = np.median(np.abs(ts.e_xe[ts.t >= 1.1 - 1e-9]))
+    ratios = [per_run[("smc", d)] / per_run[("nmpc", d)] for d in (-0.1, 0.0, 0.1)]
+    row = comp[(comp.metric == "e_xe median") & (comp.cell == "scenario.divergence_bound = 1000")].iloc[0]
+    assert row["A"] == "nmpc" and row["B"] == "smc" and row["pairs"] == 3
+    np.testing.assert_allclose([row["B/A per delta: min"], row["median"], row["max"]],
+                               [min(ratios), np.median(ratios), max(ratios)], rtol=1e-9)
+    assert "95% low" not in comp.columns  # a grid is not a sample: no interval is claimed
+
+
+def test_per_delta_ratios_on_a_constructed_grid():
+    from srfm_cli.report.statistics import per_delta_ratios
+
+    # ratios 2, 3, 1 (and a pair of zeros, which counts as equal: 1)
+    assert per_delta_ratios([1.0, 2.0, 4.0, 0.0], [2.0, 6.0, 4.0, 0.0]) == (1.0, 1.5, 3.0)
+
+
+def test_paired_bootstrap_recovers_a_known_ratio_of_medians():
+    # log b = log 3 + log a + N(0, 0.1^2) with log a ~ N(0, 1): both medians are exp(mu), so the
+    # ratio of the population medians is 3 exactly; 400 paired draws, a 95% interval
+    from srfm_cli.report.statistics import paired_bootstrap_ratio
+
+    rng = np.random.default_rng(7)
+    a = np.exp(rng.normal(0.0, 1.0, 400))
+    b = 3.0 * a * np.exp(rng.normal(0.0, 0.1, 400))
+    est, lo, hi = paired_bootstrap_ratio(a, b, resamples=4000, seed=1)
+    assert lo < 3.0 < hi and hi - lo < 0.8 and abs(est - 3.0) < 0.3, (est, lo, hi)
+    # the pairing matters: b = 3 a exactly gives a ratio of 3 in every resample
+    assert paired_bootstrap_ratio(a, 3.0 * a, resamples=500) == pytest.approx((3.0, 3.0, 3.0), rel=1e-12)
+
+
+def test_probability_one_controller_is_better_for_known_distributions():
+    # A ~ N(0, 1), B ~ N(1, 1) independent: P(A < B) = Phi(1 / sqrt 2) = 0.7602; ties count half
+    from scipy.stats import norm
+
+    from srfm_cli.report.statistics import probability_smaller
+
+    rng = np.random.default_rng(3)
+    a, b = rng.normal(0.0, 1.0, 40000), rng.normal(1.0, 1.0, 40000)
+    assert probability_smaller(a, b) == pytest.approx(norm.cdf(1.0 / np.sqrt(2.0)), abs=0.01)
+    assert probability_smaller([1.0, 2.0], [1.0, 2.0]) == 0.5
+
+
+def test_any_controllers_are_compared_pairwise_with_effort(tmp_path):
+    # a pd, an nmpc_lqr and a second nmpc_lqr variant: every pair, in report.md and the CSV, with
+    # the effort of each input beside the errors; colours by controller name
+    text = tiny_study(tmp_path).read_text()
+    text = text[: text.index("[controllers.nmpc]")] + (
+        '[controllers.pd]\nkind = "pd"\n\n[controllers.nmpc]\nkind = "nmpc_lqr"\nlqr = false\n\n'
+        '[controllers.nmpc_long]\nkind = "nmpc_lqr"\nlqr = false\nhorizon = 0.02\n')
+    path = tmp_path / "mixed.toml"
+    path.write_text(text)
+    run_study(load_study(path), tmp_path / "r", jobs=1, progress=False)
+    folder = tmp_path / "r" / "tiny"
+    assert CliRunner().invoke(app, ["report", str(folder), "-q"]).exit_code == 0
+    comp = pd.read_csv(folder / "report" / "tables" / "comparison.csv")
+    pairs = set(zip(comp["A"], comp["B"], strict=True))
+    assert pairs == {("pd", "nmpc"), ("pd", "nmpc_long"), ("nmpc", "nmpc_long")}
+    for metric in ("Fx_peak", "tau_1_rms", "Fx_peak_all", "effort", "effort_all", "e_xb median", "u1_tip tail max"):
+        assert len(comp[comp.metric == metric]) == 3, metric
+    md = (folder / "report" / "report.md").read_text()
+    for a, b in pairs:
+        assert re.search(rf"\| {a} +\| {b} +\|", md), (a, b)
+    runs = pd.read_parquet(folder / "runs.parquet")
+    row = comp[(comp.A == "nmpc") & (comp.B == "nmpc_long") & (comp.metric == "effort")].iloc[0]
+    effort = runs.groupby(["controller", "delta"]).effort.first()
+    ratios = [effort["nmpc_long", d] / effort["nmpc", d] for d in (-0.1, 0.0, 0.1)]
+    assert row["median"] == pytest.approx(np.median(ratios), rel=1e-9)
+    # with a baseline named in the study file, each controller against it
+    path.write_text(text + '\n[report]\nbaseline = "pd"\n')
+    run_study(load_study(path), tmp_path / "r", jobs=1, progress=False)
+    assert CliRunner().invoke(app, ["report", str(folder), "-q"]).exit_code == 0
+    comp = pd.read_csv(folder / "report" / "tables" / "comparison.csv")
+    assert set(zip(comp["A"], comp["B"], strict=True)) == {("pd", "nmpc"), ("pd", "nmpc_long")}
 
 
 def test_failed_runs_are_listed(store):
@@ -109,8 +177,28 @@ def test_failed_runs_are_listed(store):
     assert len(failed) == 6 and (failed.status == "diverged").all()
     assert failed.error.str.contains("divergence").all()
     md = (store / "report" / "report.md").read_text()
-    assert "## Failed runs" in md and md.count("divergence") >= 6
-    assert md.index("## Failed runs") < md.index("## Comparison with the paper")
+    assert "## Failed and flagged runs" in md and md.count("divergence") >= 6
+    assert md.index("## Failed and flagged runs") < md.index("## Comparison with the paper")
+
+
+def test_runs_flagged_outside_the_model_are_shown(tmp_path):
+    # a 10 kg capture at (-0.8, 0.8) m/s on soft links (EI = 5 N m^2), no control: the tips swing
+    # by 0.28 m and 0.39 m (14%, 20% of the links), a run stored ok with a model-validity warning;
+    # the report lists it with the warning, the other runs not
+    text = tiny_study(tmp_path).read_text().replace("[impact]\n", "[impact]\nmass = 10.0\nvelocity = [-0.8, 0.8]\n")
+    text += '\n[controllers.free]\nkind = "none"\n\n[sweep]\n"robot.EI1" = [50.0, 5.0]\n"robot.EI2" = [5.0]\n'
+    path = tmp_path / "flagged.toml"
+    path.write_text(text)
+    run_study(load_study(path), tmp_path / "r", jobs=1, progress=False)
+    folder = tmp_path / "r" / "tiny"
+    assert CliRunner().invoke(app, ["report", str(folder), "-q"]).exit_code in (0, 1)
+    runs = pd.read_parquet(folder / "runs.parquet")
+    flagged = runs[runs.warning.fillna("").str.contains("model validity")]
+    table = pd.read_csv(folder / "report" / "tables" / "warnings.csv")
+    assert len(flagged) >= 1 and set(table.run_id) == set(flagged.run_id)
+    assert table.warning.str.contains("beyond the small-deflection model's range").all()
+    md = (folder / "report" / "report.md").read_text()
+    assert "Runs flagged by the model-validity check" in md and flagged.run_id.iloc[0] in md
 
 
 def test_study_without_successful_run_gives_a_message(tmp_path):
@@ -366,7 +454,8 @@ def _sweep_rows(velocities, masses, controllers, deltas) -> pd.DataFrame:
             for c in controllers:
                 for d in deltas:
                     med = 1e-3 * (1 + k) * (1 + m) * (1 + d)
-                    rows += [{"controller": c, "kind": c, "_x": v, "impact.mass": m, "channel": ch.column,
+                    rows += [{"controller": c, "kind": c, "color": PALETTE[controllers.index(c)], "_x": v,
+                              "impact.mass": m, "channel": ch.column,
                               "median": med, "q1": 0.5 * med, "q3": 2.0 * med} for ch in CHANNELS]
     return pd.DataFrame(rows)
 
@@ -454,7 +543,8 @@ def test_boxplots_of_many_cells_keep_a_sane_shape_and_whole_titles(drawn, tmp_pa
     order = [f"{d:g}" for d in np.linspace(-0.2, 0.2, groups)]
     boxes = {(c, v, g): cbook.boxplot_stats(rng.lognormal(-7, 1, 200))[0] for c in cells for v in variants
              for g in order}
-    boxplot_figure(BY_NAME["u1_tip"], cells, variants, order, {v: v for v in variants}, boxes, tmp_path)
+    colors = dict(zip(variants, PALETTE, strict=False))
+    boxplot_figure(BY_NAME["u1_tip"], cells, variants, order, colors, boxes, tmp_path)
     titled = []
     for fig in drawn.values():
         renderer = _draw(fig)

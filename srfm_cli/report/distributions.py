@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from .drawing import _kind_color, _log, _page_stem, _pages, _save, _setup_matplotlib, _thin_ticks, _wrapped, panel_grid
+from .drawing import OTHER_COLOR, _log, _page_stem, _pages, _save, _setup_matplotlib, _thin_ticks, _wrapped, panel_grid
 from .grouping import CHANNELS, FLOOR, MAX_GROUPS_PER_VALUE, OUTLIERS, Channel, Scan, _cells, _variants
 from .statistics import _running_median
 
@@ -21,12 +21,12 @@ def distribution_tasks(runs: pd.DataFrame, scan: Scan, summary: pd.DataFrame, fo
         return []
     cells, variants = _cells(runs), _variants(runs)
     order = list(runs.drop_duplicates("dgroup").sort_values("dgroup_pos")["dgroup"])
-    kinds = runs.drop_duplicates("variant").set_index("variant")["kind"].to_dict()
+    kinds = runs.drop_duplicates("variant").set_index("variant")["color"].to_dict()  # a colour per variant
     tasks = []
     for ch in CHANNELS:
         sub = {k[:3]: v for k, v in scan.boxes.items() if k[3] == ch.column}
         if sub:
-            tasks.append((boxplot_figure, (ch, cells, variants, order, kinds, sub, folder)))
+            tasks.append((boxplot_figure, (ch, cells, variants, order, kinds, sub, folder, scan.per_run_boxes)))
     if not summary.empty:
         s = summary.join(runs.set_index("run_id")[["dgroup", "dgroup_pos"]], on="run_id")
         tasks.append((median_figure, (s[["variant", "cell", "delta", "channel", "median"]], kinds, cells,
@@ -37,7 +37,7 @@ def distribution_tasks(runs: pd.DataFrame, scan: Scan, summary: pd.DataFrame, fo
 BOX_PANELS = 12  # cells (panels) per boxplot figure at most; more cells, more figures
 
 
-def boxplot_figure(ch: Channel, cells, variants, order, kinds, boxes, folder: Path) -> list[Path]:
+def boxplot_figure(ch: Channel, cells, variants, order, kinds, boxes, folder: Path, over_runs: bool = False) -> list[Path]:
     """One channel after the blackout: a panel per cell, the controllers side by side at each
     delta group (Figs. 6-12); the panels in a grid about as tall as wide, at most BOX_PANELS to
     a figure (``fig07_box_e_xb``, then ``fig07_box_e_xb_part02``, ...)."""
@@ -45,8 +45,10 @@ def boxplot_figure(ch: Channel, cells, variants, order, kinds, boxes, folder: Pa
     n = FIG_NUMBER.get(ch.column)
     stem = f"fig{n:02d}_box_{ch.column}" if n else f"fig{9 if 'xe' in ch.column else 10:02d}b_box_{ch.column}"
     heading = (f"{ch.label} after the blackout, per delta (plant masses and inertias x (1 + delta))"
-               + (f" - Fig. {n} analogue" if n else "") + "\nbox: quartiles of the pooled samples, black line: "
-               f"median, whiskers: 1.5 IQR, dots: outliers (at most {OUTLIERS} drawn)")
+               + (f" - Fig. {n} analogue" if n else "") + "\nbox: quartiles "
+               + ("over the runs of each delta bin (one value per run: its median |x| after the blackout)"
+                  if over_runs else "of the time samples after the blackout of the run at each delta")
+               + f", black line: median, whiskers: 1.5 IQR, dots: outliers (at most {OUTLIERS} drawn)")
     pages = _pages(list(cells), BOX_PANELS)
     files, first = [], 1
     for k, page in enumerate(pages):
@@ -95,7 +97,7 @@ def _box_panel(ax, cell: str, variants, order, kinds, boxes) -> dict:
                 pos.append(i + (j - (per_group - 1) / 2) * width)
         if not stats:
             continue
-        col = _kind_color(kinds.get(v, ""))
+        col = kinds.get(v, OTHER_COLOR)
         b = ax.bxp(stats, positions=pos, widths=width * 0.85, patch_artist=True, showfliers=True,
                    boxprops={"facecolor": col, "alpha": 0.75, "linewidth": 0.6},
                    medianprops={"color": "k", "linewidth": 1.0},
@@ -120,7 +122,7 @@ def median_figure(s: pd.DataFrame, kinds: dict, cells: list, continuous: bool, f
     for ax, ch in zip(axes.flat, CHANNELS, strict=True):
         sub = s[s.channel == ch.column]
         for (v, cell), grp in sub.groupby(["variant", "cell"], sort=False):
-            col = _kind_color(kinds.get(v, ""))
+            col = kinds.get(v, OTHER_COLOR)
             ls = dashes[cells.index(cell) % len(dashes)]
             label = v + (f" ({cell})" if cell else "")
             x, y = grp["delta"].to_numpy(), np.maximum(grp["median"].to_numpy(), FLOOR)

@@ -49,8 +49,10 @@ DELTA_BINS = 10
 OUTLIERS = 24  # drawn per box at most, always the extremes
 
 
-RUN_COLUMNS = ["run_id", "controller", "kind", "delta", "status", "error", "config_json", "t_reached",
-               "effort", *[f"{u}_peak" for u, _ in INPUTS]]
+RUN_COLUMNS = ["run_id", "controller", "kind", "delta", "status", "error", "warning", "config_json", "t_reached",
+               "effort", "effort_all", *[f"{u}_{what}" for u, _ in INPUTS for what in ("peak", "rms", "peak_all", "rms_all")]]
+PALETTE = ("#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd", "#8c564b", "#e377c2", "#7f7f7f", "#bcbd22",
+           "#17becf")  # a colour per controller variant, in the study's order (then repeated, dashed)
 
 
 def rerun_command(study_folder: Path, run_id: str) -> str:
@@ -75,7 +77,8 @@ def _load_runs(store: StudyStore) -> tuple[pd.DataFrame, list[str], list[str]]:
     names = store.runs_columns()
     sweep_keys = [c for c in names if "." in c and c.split(".")[0] in ("robot", "scenario", "impact", "controllers")]
     metric_cols = [c for c in names if c.endswith(("_max", "_median", "_tail_max", "_rms", "_final"))]
-    runs = store.runs([*RUN_COLUMNS, *sweep_keys, *metric_cols, *(["in_study"] if "in_study" in names else [])])
+    wanted = [*RUN_COLUMNS, *sweep_keys, *metric_cols, *(["in_study"] if "in_study" in names else [])]
+    runs = store.runs(list(dict.fromkeys(wanted)))
     if "in_study" in runs.columns:  # leave out runs of earlier versions of the study file
         runs = runs[runs["in_study"].astype(bool)].drop(columns="in_study").reset_index(drop=True)
     if runs.empty:
@@ -103,10 +106,35 @@ def _load_runs(store: StudyStore) -> tuple[pd.DataFrame, list[str], list[str]]:
         return r.controller + ("[" + ", ".join(f"{_param_name(k)}={_value_label(r[k])}" for k in own) + "]"
                                if own else "")
     runs["variant"] = runs.apply(variant, axis=1)
+    colors = {v: PALETTE[i % len(PALETTE)] for i, v in enumerate(dict.fromkeys(runs["variant"]))}
+    runs["color"] = runs["variant"].map(colors)
     labels, order = delta_groups(runs["delta"].to_numpy())
     runs["dgroup"] = labels
     runs["dgroup_pos"] = runs["dgroup"].map({g: i for i, g in enumerate(order)})
     return runs, cell_keys, ctrl_keys
+
+
+@dataclass(frozen=True)
+class StudySettings:
+    """What the report takes from the stored study file: whether delta is a set of random draws
+    (``{ samples = ... }``) rather than a grid, and the baseline controller of the comparisons."""
+
+    draws: bool = False
+    baseline: str | None = None
+
+
+def study_settings(store: StudyStore) -> StudySettings:
+    """The :class:`StudySettings` of the study file kept in the store (defaults if unreadable)."""
+    import tomllib
+
+    try:
+        doc = tomllib.loads((store.folder / "study.toml").read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError):
+        return StudySettings()
+    delta = doc.get("uncertainty", {}).get("delta") if isinstance(doc.get("uncertainty"), dict) else None
+    report = doc.get("report") if isinstance(doc.get("report"), dict) else {}
+    baseline = report.get("baseline")
+    return StudySettings(isinstance(delta, dict) and "samples" in delta, baseline if isinstance(baseline, str) else None)
 
 
 def delta_groups(deltas: np.ndarray) -> tuple[list[str], list[str]]:
@@ -138,14 +166,25 @@ class Scan:
     """What the figures and tables need of the time series, reduced group by group."""
 
     per_run: pd.DataFrame  # run_id, channel: median, q1, q3, max, rms, tail_max of |x| (report units)
-    boxes: dict  # (cell, variant, dgroup, channel) -> matplotlib boxplot stats of the pooled samples
-    samples: dict  # (cell, variant, dgroup, channel) -> number of samples pooled
+    boxes: dict  # (cell, variant, dgroup, channel) -> matplotlib boxplot stats (see scan_timeseries)
+    samples: dict  # (cell, variant, dgroup, channel) -> number of values in the box
+    per_run_boxes: bool = False  # the boxes are over runs (one value per run), not over time samples
 
 
-def scan_timeseries(store: StudyStore | Path, runs: pd.DataFrame, progress=False) -> Scan:
+def boxes_over_runs(runs: pd.DataFrame) -> bool:
+    """Whether a study's boxes are over runs: some group (cell x variant x delta group) of its ok
+    runs holds more than one run."""
+    ok = runs[runs.status == "ok"]
+    return bool(len(ok)) and int(ok.groupby(["cell", "variant", "dgroup"], sort=False).size().max()) > 1
+
+
+def scan_timeseries(store: StudyStore | Path, runs: pd.DataFrame, progress=False, per_run: bool | None = None) -> Scan:
     """Per group of ok runs (cell x variant x delta group): read each run's error channels after
-    the blackout, keep its statistics, pool the group's samples into boxplot statistics, and go
-    on to the next group with nothing of this one's samples kept."""
+    the blackout, keep its statistics and box them, then go on to the next group with nothing of
+    this one's samples kept. A box is over the time samples after the blackout when every group
+    holds one run (a delta grid), and over the runs (one value per run, its median |x| after the
+    blackout) when a group holds several (seeded draws in bins): pooling the samples of several
+    runs would mix their time courses."""
     from matplotlib import cbook
 
     if not isinstance(store, StudyStore):
@@ -155,6 +194,8 @@ def scan_timeseries(store: StudyStore | Path, runs: pd.DataFrame, progress=False
     rows = []
     boxes, counts = {}, {}
     groups = list(ok.groupby(["cell", "variant", "dgroup"], sort=False))
+    if per_run is None:
+        per_run = boxes_over_runs(runs)
     it = groups
     if progress:
         from tqdm import tqdm
@@ -178,7 +219,7 @@ def scan_timeseries(store: StudyStore | Path, runs: pd.DataFrame, progress=False
                 xt = np.abs(data[c.column][mt]) * c.scale
                 rows.append((r.run_id, c.column, med, q1, q3, float(x.max()), float(np.sqrt(np.mean(x * x))),
                              float(xt.max())))
-                pooled[c.column].append(x)
+                pooled[c.column].append(np.array([med]) if per_run else x)
         for c in CHANNELS:
             if not pooled[c.column]:
                 continue
@@ -190,5 +231,5 @@ def scan_timeseries(store: StudyStore | Path, runs: pd.DataFrame, progress=False
             st["fliers"] = fl
             boxes[(cell, variant, dgroup, c.column)] = st
             counts[(cell, variant, dgroup, c.column)] = len(x)
-    per_run = pd.DataFrame(rows, columns=["run_id", "channel", "median", "q1", "q3", "max", "rms", "tail_max"])
-    return Scan(per_run, boxes, counts)
+    table = pd.DataFrame(rows, columns=["run_id", "channel", "median", "q1", "q3", "max", "rms", "tail_max"])
+    return Scan(table, boxes, counts, per_run)

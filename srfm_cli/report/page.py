@@ -12,7 +12,8 @@ import pandas as pd
 
 from ..store import StudyStore
 from .distributions import distribution_tasks
-from .grouping import MAX_GROUPS_PER_VALUE, _load_runs
+from .effort import effort_tasks
+from .grouping import MAX_GROUPS_PER_VALUE, _load_runs, study_settings
 from .motion_figures import motion_tasks
 from .pool import _Pool
 from .statistics import (
@@ -39,7 +40,8 @@ class ReportResult:
     message: str = ""
 
 
-SECTIONS = (("failed", "Failed runs"), ("paper", "Comparison with the paper"), ("distributions", "Distributions"),
+SECTIONS = (("failed", "Failed and flagged runs"), ("comparison", "Controllers compared: errors and effort"),
+            ("paper", "Comparison with the paper"), ("distributions", "Distributions"),
             ("sweeps", "Sweeps and trade-offs"), ("worst", "Worst cases"), ("motion", "Motion"), ("runs", "Runs"))
 
 
@@ -48,9 +50,27 @@ def _section_of(name: str) -> str:
         return "paper"
     if name.startswith(("fig14", "fig15")):
         return "sweeps"
+    if name.startswith("fig17"):
+        return "comparison"
     if name.startswith("fig16"):
         return "motion"
     return "distributions"
+
+
+def comparison_title(settings, runs) -> str:
+    """What the comparison table's numbers are, said in its heading."""
+    what = ("B / A of per-run values paired by delta (errors: each run's median |x| after the blackout or its max "
+            "over the tail window; effort: peak and RMS of each input after the blackout, `_all` over the whole run, "
+            "and the integral of the squared inputs)")
+    if settings.draws:
+        how = ("over random draws of delta: the ratio of the medians over the draws with a 95% paired bootstrap "
+               "interval (draws resampled with their pairs), and P(B < A), the fraction of draws where B's value is "
+               "smaller (better)")
+    else:
+        how = (f"over the grid of {runs.delta.nunique()} delta values: the median of the per-delta ratios and, in "
+               "brackets, their min and max over the grid (no interval: the grid is not a sample)")
+    base = f"; each controller against {settings.baseline}" if settings.baseline else ""
+    return f"Controllers compared pairwise{base}: {what}, {how}"
 
 
 def write_report(study_folder: str | Path, progress: bool = False, jobs: int = 0, svg: bool = False) -> ReportResult:
@@ -70,19 +90,24 @@ def write_report(study_folder: str | Path, progress: bool = False, jobs: int = 0
     bad = bad.assign(_e=(bad.status != "error")).sort_values(["_e", "status"], kind="stable").drop(columns="_e")
     failed = bad[["run_id", "controller", "delta", *sweep_keys, "status", "error"]]
     files += _write_table(failed, tabs, "failed_runs")
+    # what a run should not be read without (a model-validity flag, an unreachable beam mode)
+    flagged = runs[runs["warning"].fillna("").astype(str) != ""]
+    warnings = flagged[["run_id", "controller", "delta", *sweep_keys, "status", "warning"]]
+    files += _write_table(warnings, tabs, "warnings")
+    settings = study_settings(store)
     with _Pool(jobs if jobs else (os.cpu_count() or 1), ["png", "svg"] if svg else ["png"]) as pool:
         # the figures that need no statistics are drawn while the workers scan the time series
         early = pool.figures([*timeseries_tasks(store.folder, runs, figs), *motion_tasks(store.folder, runs, figs)])
         scan = pool.scan(store, runs, progress)
         summary = summary_table(runs, scan, sweep_keys)
-        late = pool.figures([*distribution_tasks(runs, scan, summary, figs),
+        late = pool.figures([*distribution_tasks(runs, scan, summary, figs), *effort_tasks(runs, figs),
                              *sweep_tasks(runs, summary, cell_keys, ctrl_keys, figs)])
         tables: dict[str, pd.DataFrame] = {}
         if not summary.empty:
             files += _write_table(summary, tabs, "summary", parquet=True)
             files += _write_table(inputs_table(runs, sweep_keys), tabs, "inputs", parquet=True)
             tables["aggregate"] = aggregate_table(runs, summary)
-            tables["comparison"] = paired_comparison(runs, summary)
+            tables["comparison"] = paired_comparison(runs, summary, settings.draws, settings.baseline)
             tables["paper"] = paper_table(runs, summary)
             tables["worst_cases"] = worst_cases(runs, summary, sweep_keys, store.folder)
             for name, df in tables.items():
@@ -105,18 +130,20 @@ def write_report(study_folder: str | Path, progress: bool = False, jobs: int = 0
     content = {key: [] for key, _ in SECTIONS}
     for p in pngs:
         content[_section_of(p.stem)].append(("figure", p))
-    placement = {"paper": "paper", "comparison": "paper", "aggregate": "distributions", "worst_cases": "worst"}
+    placement = {"paper": "paper", "comparison": "comparison", "aggregate": "distributions", "worst_cases": "worst"}
     for name in ("paper", "comparison", "aggregate", "worst_cases"):
         df = tables.get(name)
         if df is not None and not df.empty:
             content[placement[name]].insert(0 if name != "aggregate" else len(content[placement[name]]),
                                             ("table", name, df))
     content["failed"].append(("table", "failed_runs", failed))
+    content["failed"].append(("table", "warnings", warnings))
     content["runs"].append(("links", [("per run and channel (summary)", "tables/summary.csv", "tables/summary.parquet"),
                                       ("inputs per run", "tables/inputs.csv", "tables/inputs.parquet")]))
     table_titles = {"paper": paper_table_title(runs),
-                    "comparison": "Paired comparison: SMC / NMPC ratio of the median errors per channel (95% "
-                                  "bootstrap interval over runs paired by delta)",
+                    "comparison": comparison_title(settings, runs),
+                    "warnings": "Runs flagged by the model-validity check or the fast part's design (the `warning` "
+                                "column)",
                     "aggregate": "Median |error| per controller, delta group and cell",
                     "worst_cases": "Worst run per controller and channel, and the command that runs it again",
                     "failed_runs": "Runs that did not finish ok (unexpected errors first)"}
@@ -149,8 +176,9 @@ def write_report(study_folder: str | Path, progress: bool = False, jobs: int = 0
                 md.append(f"### {table_titles[name]}\n")
                 body.append(f"<h3>{html.escape(table_titles[name])}</h3>")
                 if df.empty:
-                    md.append("None: every run finished ok.\n")
-                    body.append("<p>None: every run finished ok.</p>")
+                    none = "None: every run finished ok." if name == "failed_runs" else "None."
+                    md.append(none + "\n")
+                    body.append(f"<p>{none}</p>")
                     continue
                 md.append(f"(also [CSV](tables/{name}.csv), [LaTeX](tables/{name}.tex))\n")
                 md.append(df.to_markdown(index=False, floatfmt=".3g") + "\n")

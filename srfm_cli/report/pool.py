@@ -9,7 +9,7 @@ import pandas as pd
 
 from ..store import StudyStore
 from .drawing import FORMATS
-from .grouping import Scan, scan_timeseries
+from .grouping import Scan, boxes_over_runs, scan_timeseries
 
 
 def _run_task(f, args, formats: list[str]) -> list[Path]:
@@ -56,11 +56,12 @@ class _Pool:
             return scan_timeseries(store, runs, progress)
         chunks = [keys[i:: 2 * self.jobs] for i in range(min(len(keys), 2 * self.jobs))]
         index = ok.set_index(["cell", "variant", "dgroup"]).index
-        parts = [self.submit(scan_timeseries, store.folder, ok[index.isin(chunk)], False) for chunk in chunks]
+        per_run = boxes_over_runs(runs)
+        parts = [self.submit(scan_timeseries, store.folder, ok[index.isin(chunk)], False, per_run) for chunk in chunks]
         scans = [p.result() for p in parts]
         return Scan(pd.concat([s.per_run for s in scans], ignore_index=True),
                     {k: v for s in scans for k, v in s.boxes.items()},
-                    {k: v for s in scans for k, v in s.samples.items()})
+                    {k: v for s in scans for k, v in s.samples.items()}, per_run)
 
 
 class _Done:

@@ -82,8 +82,9 @@ def worst_cases(runs: pd.DataFrame, summary: pd.DataFrame, sweep_keys: list[str]
                            kind="stable").reset_index(drop=True)
 
 
-def controller_pairs(runs: pd.DataFrame) -> list[tuple[str, str]]:
-    """(NMPC, SMC) variant names with the same slow model and fast part."""
+def paper_pairs(runs: pd.DataFrame) -> list[tuple[str, str]]:
+    """(NMPC, SMC) variant names with the same slow model and fast part: the pairs the paper's
+    table sets beside its figures."""
     info = runs.drop_duplicates("variant").set_index("variant")
     nmpc = [c for c in info.index if info.loc[c, "kind"] == "nmpc_lqr"]
     smc = [c for c in info.index if info.loc[c, "kind"] == "smc_lqr"]
@@ -98,37 +99,142 @@ def controller_pairs(runs: pd.DataFrame) -> list[tuple[str, str]]:
     return pairs
 
 
-def paired_comparison(runs, summary, resamples: int = 2000, seed: int = 0) -> pd.DataFrame:
-    """Per cell: the ratio SMC / NMPC of the median over runs of each run's median |x|, per
-    channel, with a 95% percentile bootstrap interval over the runs paired by delta."""
-    if summary.empty:
+MAX_ALL_PAIRS = 6  # variants in a cell up to which every pair is compared; more: each against the baseline
+
+
+def controller_pairs(runs: pd.DataFrame, baseline: str | None = None) -> list[tuple[str, str]]:
+    """The pairs (A, B) of controller variants a comparison sets side by side, whatever their
+    kinds: each variant against ``baseline`` (a controller's name, or one of its variants) when
+    given; else every pair in the study's order when there are at most MAX_ALL_PAIRS variants,
+    and each against the first otherwise."""
+    variants = list(dict.fromkeys(runs["variant"]))
+    if baseline is not None:
+        base = [v for v in variants if v == baseline or v.startswith(baseline + "[")]
+        if base:
+            return [(base[0], v) for v in variants if v != base[0]]
+    if len(variants) <= MAX_ALL_PAIRS:
+        return [(a, b) for i, a in enumerate(variants) for b in variants[i + 1 :]]
+    return [(variants[0], v) for v in variants[1:]]
+
+
+def per_delta_ratios(a, b) -> tuple[float, float, float]:
+    """(min, median, max) over a delta grid of the per-delta ratio b / a of paired per-run values
+    (both 0: a ratio of 1; a = 0 alone: left out)."""
+    a, b = np.asarray(a, float), np.asarray(b, float)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        r = np.where((a == 0) & (b == 0), 1.0, b / a)
+    r = r[np.isfinite(r)]
+    if not len(r):
+        return (np.nan, np.nan, np.nan)
+    return float(np.min(r)), float(np.median(r)), float(np.max(r))
+
+
+def paired_bootstrap_ratio(a, b, resamples: int = 4000, seed: int = 0, level: float = 0.95) -> tuple[float, float, float]:
+    """The ratio of medians median(b) / median(a) over paired draws, and a percentile bootstrap
+    interval at ``level`` that resamples the draws with their pairs: (estimate, low, high)."""
+    a, b = np.asarray(a, float), np.asarray(b, float)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        est = float(np.median(b) / np.median(a))
+        if len(a) < 2:
+            return est, est, est
+        idx = np.random.default_rng(seed).integers(0, len(a), size=(resamples, len(a)))
+        boot = np.median(b[idx], axis=1) / np.median(a[idx], axis=1)
+    lo, hi = np.nanpercentile(boot, [50.0 * (1.0 - level), 50.0 * (1.0 + level)])
+    return est, float(lo), float(hi)
+
+
+def probability_smaller(a, b) -> float:
+    """P(A < B) over paired draws: the fraction of draws with a < b, ties counted half."""
+    a, b = np.asarray(a, float), np.asarray(b, float)
+    return float(np.mean((a < b) + 0.5 * (a == b))) if len(a) else np.nan
+
+
+# the per-run values a comparison pairs: each error channel's median |x| after the blackout and its
+# max over the tail window (from the scan), and the stored effort metrics of every input
+EFFORT_METRICS = (*[(f"{u}_{what}", unit) for u, unit in INPUTS for what in ("peak", "rms", "peak_all", "rms_all")],
+                  ("effort", "N^2 s + (N m)^2 s"), ("effort_all", "N^2 s + (N m)^2 s"))
+
+
+def per_run_values(runs: pd.DataFrame, summary: pd.DataFrame) -> pd.DataFrame:
+    """One value per ok run and metric (run_id, metric, unit, value): ``<channel> median`` and
+    ``<channel> tail max`` in the report's units, and the effort metrics as stored (after the
+    blackout; ``_all``: over the whole run)."""
+    parts = []
+    if not summary.empty:
+        for col, what in (("median", "median"), ("tail_max", "tail max")):
+            parts.append(pd.DataFrame({"run_id": summary["run_id"], "metric": summary["channel"] + f" {what}",
+                                       "unit": summary["unit"], "value": summary[col]}))
+    ok = runs[runs.status == "ok"]
+    for name, unit in EFFORT_METRICS:
+        if name in ok.columns:
+            parts.append(pd.DataFrame({"run_id": ok["run_id"], "metric": name, "unit": unit, "value": ok[name]}))
+    if not parts:
+        return pd.DataFrame(columns=["run_id", "metric", "unit", "value"])
+    out = pd.concat(parts, ignore_index=True)
+    return out[np.isfinite(out["value"].astype(float))]  # a store of an earlier version may lack a metric
+
+
+def paired_comparison(runs: pd.DataFrame, summary: pd.DataFrame, draws: bool, baseline: str | None = None,
+                      resamples: int = 2000, seed: int = 0) -> pd.DataFrame:
+    """Per cell, pair of controllers (A, B) and metric: the medians over runs, and B / A paired by
+    delta. For a delta grid (``draws`` false: deterministic points) the per-delta ratios' min,
+    median and max over the grid; for random draws the ratio of medians with a 95% paired
+    bootstrap interval over the draws, P(B < A) (B smaller, i.e. better for errors and effort)
+    and each side's 95th percentile over the runs."""
+    values = per_run_values(runs, summary)
+    if values.empty:
         return pd.DataFrame()
-    rng = np.random.default_rng(seed)
+    meta = runs.set_index("run_id")[["cell", "variant", "delta"]]
+    v = values.join(meta, on="run_id")
     rows = []
-    s = summary
     for cell in _cells(runs):
-        sc = s[s.cell == cell]
-        for a, b in controller_pairs(runs[runs.cell == cell]):
-            for ch in CHANNELS:
-                sa = sc[(sc.variant == a) & (sc.channel == ch.column)]
-                sb = sc[(sc.variant == b) & (sc.channel == ch.column)]
-                m = sa.merge(sb, on="delta", suffixes=("_a", "_b"))
+        vc = v[v.cell == cell]
+        for a, b in controller_pairs(runs[runs.cell == cell], baseline):
+            for metric, g in vc[vc.variant.isin([a, b])].groupby("metric", sort=False):
+                m = g[g.variant == a].merge(g[g.variant == b], on="delta", suffixes=("_a", "_b"))
                 if m.empty:
                     continue
-                xa, xb = m["median_a"].to_numpy(), m["median_b"].to_numpy()
-                ratio = float(np.median(xb) / np.median(xa)) if np.median(xa) > 0 else np.inf
-                idx = rng.integers(0, len(m), size=(resamples, len(m)))
-                with np.errstate(divide="ignore", invalid="ignore"):
-                    boot = np.median(xb[idx], axis=1) / np.median(xa[idx], axis=1)
-                lo, hi = np.percentile(boot, [2.5, 97.5]) if len(m) > 1 else (ratio, ratio)
-                row = {"cell": cell, "nmpc": a, "smc": b, "channel": ch.column, "unit": ch.unit,
-                       "nmpc median": float(np.median(xa)), "smc median": float(np.median(xb)),
-                       "ratio smc/nmpc": ratio, "ci low": float(lo), "ci high": float(hi), "pairs": len(m)}
+                xa, xb = m["value_a"].to_numpy(float), m["value_b"].to_numpy(float)
+                row = {"cell": cell, "A": a, "B": b, "metric": metric, "unit": m["unit_a"].iloc[0],
+                       "A median": float(np.median(xa)), "B median": float(np.median(xb)), "pairs": len(m)}
+                if draws:
+                    est, lo, hi = paired_bootstrap_ratio(xa, xb, resamples, seed)
+                    row.update({"B/A ratio of medians": est, "95% low": lo, "95% high": hi,
+                                "P(B < A)": probability_smaller(xb, xa), "A P95": float(np.percentile(xa, 95)),
+                                "B P95": float(np.percentile(xb, 95))})
+                else:
+                    lo, med, hi = per_delta_ratios(xa, xb)
+                    row.update({"B/A per delta: min": lo, "median": med, "max": hi})
                 rows.append(row)
     out = pd.DataFrame(rows)
     if len(out) and not (out["cell"] != "").any():
         out = out.drop(columns="cell")
     return out
+
+
+# the metrics the documents show per pair (the CSV holds every metric)
+DIGEST = ("e_xb median", "e_theta0 median", "e_xe_actual tail max", "u1_tip tail max", "Fx_peak", "tau_b_peak",
+          "tau_1_peak", "effort")
+
+
+def comparison_digest(comp: pd.DataFrame) -> pd.DataFrame:
+    """The paired comparison as the documents show it: a row per pair (and cell), per headline
+    metric B / A as "median (min-max)" over the delta grid or "estimate (95% interval)" over the
+    draws (the long form, every metric, stays in comparison.csv)."""
+    if comp.empty:
+        return comp
+    keys = [k for k in ("cell", "A", "B") if k in comp.columns]
+    if "B/A ratio of medians" in comp.columns:
+        value = comp.apply(lambda r: f"{r['B/A ratio of medians']:.3g} ({r['95% low']:.3g}-{r['95% high']:.3g}); "
+                                     f"P(B<A) {r['P(B < A)']:.2f}", axis=1)
+    else:
+        value = comp.apply(lambda r: f"{r['median']:.3g} ({r['B/A per delta: min']:.3g}-{r['max']:.3g})", axis=1)
+    text = comp.assign(value=value)
+    text = text[text.metric.isin(DIGEST)]
+    out = text.pivot_table(index=keys, columns="metric", values="value", aggfunc="first", sort=False)
+    out = out.reindex(columns=[m for m in DIGEST if m in out.columns])
+    out.insert(0, "pairs", comp.groupby(keys, sort=False)["pairs"].max())
+    return out.reset_index()
 
 
 def _nominal_run(runs: pd.DataFrame, variant: str, cell: str | None = None):
@@ -148,7 +254,7 @@ def paper_table(runs: pd.DataFrame, summary: pd.DataFrame) -> pd.DataFrame:
     after the blackout and max over the tail."""
     rows = []
     cell = _cells(runs)[0]
-    pairs = controller_pairs(runs[runs.cell == cell])
+    pairs = paper_pairs(runs[runs.cell == cell])
     if summary.empty or not pairs:
         return pd.DataFrame()
     for a, b in pairs:
@@ -179,20 +285,6 @@ def paper_table_title(runs: pd.DataFrame) -> str:
     cells = _cells(runs)
     head = "The paper's reported magnitudes beside the runs nearest delta = 0"
     return head + (f", in the cell {cells[0]} (the first of {len(cells)} cells)" if cells[0] else "")
-
-
-def comparison_digest(comp: pd.DataFrame) -> pd.DataFrame:
-    """The paired comparison as the documents show it: a row per pair (and cell), per channel
-    the ratio SMC / NMPC with its 95% interval (the long form stays in comparison.csv)."""
-    if comp.empty:
-        return comp
-    keys = [k for k in ("cell", "nmpc", "smc") if k in comp.columns]
-    text = comp.assign(value=comp.apply(lambda r: f"{r['ratio smc/nmpc']:.3g} ({r['ci low']:.3g}-{r['ci high']:.3g})",
-                                        axis=1))
-    out = text.pivot_table(index=keys, columns="channel", values="value", aggfunc="first", sort=False)
-    out = out.reindex(columns=[c.column for c in CHANNELS if c.column in out.columns])
-    out.insert(0, "pairs", comp.groupby(keys, sort=False)["pairs"].max())
-    return out.reset_index()
 
 
 def _running_median(x: np.ndarray, y: np.ndarray, window: int) -> tuple[np.ndarray, np.ndarray]:

@@ -8,8 +8,8 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from .drawing import _kind_color, _log, _page_stem, _pages, _save, _setup_matplotlib, _thin_ticks
-from .grouping import CHANNELS, DEG, FLOOR, _param_name, _value_label
+from .drawing import _log, _page_stem, _pages, _save, _setup_matplotlib, _thin_ticks
+from .grouping import CHANNELS, DEG, FLOOR, _param_name
 from .statistics import sweep_spread
 
 
@@ -20,7 +20,7 @@ def sweep_tasks(runs: pd.DataFrame, summary: pd.DataFrame, cell_keys: list[str],
     if summary.empty:
         return []
     tasks = []
-    s = summary.join(runs.set_index("run_id")[["kind"]], on="run_id")  # summary has the cell and sweep values
+    s = summary.join(runs.set_index("run_id")[["kind", "color"]], on="run_id")  # summary has the cell and sweep values
     params = {}
     for k in ctrl_keys:  # the same parameter swept for several controllers is one axis
         params.setdefault(_param_name(k), []).append(k)
@@ -28,13 +28,14 @@ def sweep_tasks(runs: pd.DataFrame, summary: pd.DataFrame, cell_keys: list[str],
     for i, (label, keys) in enumerate(axes):
         x = s[keys].bfill(axis=1).iloc[:, 0]  # a run has a value for its own controller's key only
         others = [k for k in cell_keys if k not in keys]
-        d = s.assign(_x=x)[["controller", "kind", "_x", "channel", "median", "q1", "q3", *others]]
+        d = s.assign(_x=x)[["controller", "kind", "color", "_x", "channel", "median", "q1", "q3", *others]]
         d = d[d["_x"].notna()]
         tasks.append((sweep_figure, (label, d, others, f"fig14_{i + 1}_sweep_{_slug(label)}", folder)))
     if ctrl_keys:
         runs_ok = runs[runs.status == "ok"]
-        tasks.append((tradeoff_figure, (runs_ok[["variant", "controller", "kind", "cell", *ctrl_keys, "e_xb_median",
-                                                 "e_theta0_median", "e_xe_median", "u1_tip_tail_max",
+        tasks.append((tradeoff_figure, (runs_ok[["variant", "controller", "kind", "color", "cell", *ctrl_keys,
+                                                 "e_xb_median", "e_theta0_median", "e_xe_actual_tail_max",
+                                                 "e_ye_actual_tail_max", "u1_tip_tail_max",
                                                  "u2_tip_tail_max"]].copy(), ctrl_keys, folder)))
     return tasks
 
@@ -106,7 +107,7 @@ def _sweep_page(plt, label: str, d: pd.DataFrame, others: list[str], combos: lis
             ax = axes[i, j]
             sub = sel[sel.channel == ch.column]
             for controller, g in sub.groupby("controller", sort=False):
-                col = _kind_color(g["kind"].iloc[0])
+                col = g["color"].iloc[0]
                 agg = g.assign(_xs=g["_x"].astype(float) if numeric else g["_x"].astype(str)).groupby("_xs")
                 med = agg["median"].median()
                 lo, hi, spans = sweep_spread(agg)
@@ -141,33 +142,64 @@ def _sweep_page(plt, label: str, d: pd.DataFrame, others: list[str], combos: lis
     return fig
 
 
+def pareto_front(x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """Indices of the points no other point beats in both x and y (smaller is better), by x."""
+    order = np.lexsort((y, x))
+    keep, best = [], np.inf
+    for i in order:
+        if y[i] < best:
+            keep.append(i)
+            best = y[i]
+    return np.array(keep, dtype=int)
+
+
+def kind_defaults(kinds) -> dict[str, dict]:
+    """Each controller kind's default parameters (to mark the default's point of a trade-off)."""
+    import dataclasses
+
+    from ..controllers import REGISTRY
+
+    return {k: {f.name: f.default for f in dataclasses.fields(REGISTRY[k])} for k in set(kinds) if k in REGISTRY}
+
+
+TRADEOFF_PANELS = (("e_xb_median", "median |e_xb| after the blackout [m]", 1.0),
+                   ("e_theta0_median", "median |e_theta0| after the blackout [deg]", DEG),
+                   ("actual_tail", "actual end-effector error, max over the tail [m]", 1.0))
+
+
 def tradeoff_figure(r: pd.DataFrame, ctrl_keys: list[str], folder: Path) -> list[Path]:
-    """Rigid error against the tip deflection left over the tail window, one point per run, one
-    colour per controller: the Pareto view of what damping the beams costs."""
+    """Accuracy against the tip deflection left over the tail window, one point per run, one colour
+    per controller, and each controller's front (the runs no other run of it beats on both); the
+    run at the kind's default parameters is marked: the Pareto view of what damping costs."""
     plt = _setup_matplotlib()
-    r = r.assign(deflection=1e3 * np.maximum(r["u1_tip_tail_max"], r["u2_tip_tail_max"]))
-    panels = (("e_xb_median", "median |e_xb| [m]", 1.0), ("e_theta0_median", "median |e_theta0| [deg]", DEG),
-              ("e_xe_median", "median |e_xe| (slow) [m]", 1.0))
-    fig, axes = plt.subplots(1, 3, figsize=(15, 4.6), layout="constrained")
+    r = r.assign(deflection=1e3 * np.maximum(r["u1_tip_tail_max"], r["u2_tip_tail_max"]),
+                 actual_tail=np.maximum(r["e_xe_actual_tail_max"], r["e_ye_actual_tail_max"]))
+    defaults = kind_defaults(r["kind"])
+    fig, axes = plt.subplots(1, len(TRADEOFF_PANELS), figsize=(16, 4.8), layout="constrained")
     markers = ["o", "s", "^", "D", "v", "P"]
     cells = list(dict.fromkeys(r["cell"]))
-    for ax, (col, label, scale) in zip(axes, panels, strict=True):
+    for ax, (col, label, scale) in zip(axes, TRADEOFF_PANELS, strict=True):
         for (controller, cell), g in r.groupby(["controller", "cell"], sort=False):
             own = [k for k in ctrl_keys if k.split(".")[1] == controller]
-            g = g.sort_values(own) if own else g  # along the swept weight
-            c = _kind_color(g["kind"].iloc[0])
-            mk = markers[cells.index(cell) % len(markers)]
-            ax.plot(g["deflection"], np.maximum(g[col] * scale, FLOOR), ls="-", lw=0.6, color=c, marker=mk, ms=5,
-                    label=controller + (f" ({cell})" if cell else ""))
-            for _, row in g.iterrows():
-                text = ",".join(_value_label(row[k]) for k in own)
-                ax.annotate(text, (row["deflection"], max(row[col] * scale, FLOOR)), fontsize=5,
-                            xytext=(3, 3), textcoords="offset points")
+            c, mk = g["color"].iloc[0], markers[cells.index(cell) % len(markers)]
+            x, y = g["deflection"].to_numpy(), np.maximum(g[col].to_numpy() * scale, FLOOR)
+            name = controller + (f" ({cell})" if cell else "")
+            ax.scatter(x, y, s=9, color=c, marker=mk, alpha=0.35, linewidths=0)
+            front = pareto_front(x, y)
+            ax.plot(x[front], y[front], color=c, lw=1.2, marker=mk, ms=3, label=f"{name}: front")
+            base = defaults.get(g["kind"].iloc[0], {})
+            at_default = np.ones(len(g), dtype=bool)
+            for k in own:
+                at_default &= g[k].to_numpy() == base.get(_param_name(k), np.nan)
+            if own and at_default.any():
+                ax.scatter(x[at_default], y[at_default], s=90, facecolors="none", edgecolors="k", linewidths=1.4,
+                           marker=mk, zorder=5, label=f"{name}: the defaults")
         _log(ax)
         ax.set(xlabel="tip deflection, max over the tail window [mm]", ylabel=label)
     axes[-1].legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.02, 1.0))
     params = ", ".join(dict.fromkeys(_param_name(k) for k in ctrl_keys))
-    fig.suptitle(f"What damping costs: rigid error against the deflection left (labels: {params})", fontsize=10)
+    fig.suptitle(f"What damping costs: accuracy against the deflection left, one point per run (swept: {params}); "
+                 "lines: each controller's front, circled: the run at the defaults", fontsize=10)
     files = _save(fig, folder, "fig15_tradeoff")
     plt.close(fig)
     return files

@@ -35,14 +35,15 @@ def _panel_groups(chosen: list) -> list[tuple[str, list]]:
 
 
 def _styles(runs_in_panel: list) -> dict:
-    """Colour per controller kind; line style tells variants of one kind apart."""
+    """Colour per controller variant (the study's order); line style tells runs of one colour apart."""
     dashes = ["-", "--", ":", "-."]
     seen: dict[str, int] = {}
     out = {}
     for r in runs_in_panel:
-        i = seen.get(r.kind, 0)
-        seen[r.kind] = i + 1
-        out[r.run_id] = (_kind_color(r.kind), dashes[i % len(dashes)])
+        col = getattr(r, "color", None) or _kind_color(r.kind)
+        i = seen.get(col, 0)
+        seen[col] = i + 1
+        out[r.run_id] = (col, dashes[i % len(dashes)])
     return out
 
 
