@@ -108,6 +108,8 @@ def _load_runs(store: StudyStore) -> tuple[pd.DataFrame, list[str], list[str]]:
     runs["variant"] = runs.apply(variant, axis=1)
     colors = {v: PALETTE[i % len(PALETTE)] for i, v in enumerate(dict.fromkeys(runs["variant"]))}
     runs["color"] = runs["variant"].map(colors)
+    ccolors = {c: PALETTE[i % len(PALETTE)] for i, c in enumerate(dict.fromkeys(runs["controller"]))}
+    runs["controller_color"] = runs["controller"].map(ccolors)  # figures that group by controller
     labels, order = delta_groups(runs["delta"].to_numpy())
     runs["dgroup"] = labels
     runs["dgroup_pos"] = runs["dgroup"].map({g: i for i, g in enumerate(order)})

@@ -20,7 +20,8 @@ def sweep_tasks(runs: pd.DataFrame, summary: pd.DataFrame, cell_keys: list[str],
     if summary.empty:
         return []
     tasks = []
-    s = summary.join(runs.set_index("run_id")[["kind", "color"]], on="run_id")  # summary has the cell and sweep values
+    s = summary.join(runs.set_index("run_id")[["kind", "controller_color"]].rename(columns={"controller_color": "color"}),
+                     on="run_id")  # summary has the cell and sweep values
     params = {}
     for k in ctrl_keys:  # the same parameter swept for several controllers is one axis
         params.setdefault(_param_name(k), []).append(k)
@@ -33,7 +34,8 @@ def sweep_tasks(runs: pd.DataFrame, summary: pd.DataFrame, cell_keys: list[str],
         tasks.append((sweep_figure, (label, d, others, f"fig14_{i + 1}_sweep_{_slug(label)}", folder)))
     if ctrl_keys:
         runs_ok = runs[runs.status == "ok"]
-        tasks.append((tradeoff_figure, (runs_ok[["variant", "controller", "kind", "color", "cell", *ctrl_keys,
+        tasks.append((tradeoff_figure, (runs_ok[["variant", "controller", "kind", "controller_color", "warning", "cell",
+                                                 *ctrl_keys,
                                                  "e_xb_median", "e_theta0_median", "e_xe_actual_tail_max",
                                                  "e_ye_actual_tail_max", "u1_tip_tail_max",
                                                  "u2_tip_tail_max"]].copy(), ctrl_keys, folder)))
@@ -181,10 +183,14 @@ def tradeoff_figure(r: pd.DataFrame, ctrl_keys: list[str], folder: Path) -> list
     for ax, (col, label, scale) in zip(axes, TRADEOFF_PANELS, strict=True):
         for (controller, cell), g in r.groupby(["controller", "cell"], sort=False):
             own = [k for k in ctrl_keys if k.split(".")[1] == controller]
-            c, mk = g["color"].iloc[0], markers[cells.index(cell) % len(markers)]
+            c, mk = g["controller_color"].iloc[0], markers[cells.index(cell) % len(markers)]
             x, y = g["deflection"].to_numpy(), np.maximum(g[col].to_numpy() * scale, FLOOR)
             name = controller + (f" ({cell})" if cell else "")
             ax.scatter(x, y, s=9, color=c, marker=mk, alpha=0.35, linewidths=0)
+            flagged = g["warning"].fillna("").astype(str).str.contains("model validity").to_numpy()
+            if flagged.any():
+                ax.scatter(x[flagged], y[flagged], s=22, color=c, marker="x", linewidths=0.8,
+                           label=f"{name}: beyond the small-deflection range")
             front = pareto_front(x, y)
             ax.plot(x[front], y[front], color=c, lw=1.2, marker=mk, ms=3, label=f"{name}: front")
             base = defaults.get(g["kind"].iloc[0], {})
@@ -198,8 +204,9 @@ def tradeoff_figure(r: pd.DataFrame, ctrl_keys: list[str], folder: Path) -> list
         ax.set(xlabel="tip deflection, max over the tail window [mm]", ylabel=label)
     axes[-1].legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.02, 1.0))
     params = ", ".join(dict.fromkeys(_param_name(k) for k in ctrl_keys))
-    fig.suptitle(f"What damping costs: accuracy against the deflection left, one point per run (swept: {params}); "
-                 "lines: each controller's front, circled: the run at the defaults", fontsize=10)
+    fig.suptitle(f"What damping costs: accuracy against the deflection left, one point per run (swept: {params})\n"
+                 "lines: each controller's front; circled: the run at the defaults; x: runs whose peak deflection "
+                 "passed 10% of a link", fontsize=10)
     files = _save(fig, folder, "fig15_tradeoff")
     plt.close(fig)
     return files
