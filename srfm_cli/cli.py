@@ -118,8 +118,8 @@ def simulate(
     m = result.metrics
     if not m or "e_xb_max" not in m:
         raise typer.Exit(1 if result.status != "ok" else 0)
-    typer.echo("errors after the blackout (slow task state vs desired) and tip deflections, in the report's units "
-               "(lengths mm, angles deg; the store holds m and rad):")
+    typer.echo("errors after the blackout (slow task state vs desired) and tip deflections; lengths in mm, angles "
+               "in deg (the store holds m and rad):")
     typer.echo(f"  {'channel':<17}{'max':>11}{'median':>11}{'last 5 s max':>14}")
     mm, deg = 1e3, 180 / math.pi
     rows = [("e_xb [mm]", "e_xb", mm), ("e_yb [mm]", "e_yb", mm), ("e_theta0 [deg]", "e_theta0", deg),

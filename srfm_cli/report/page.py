@@ -123,7 +123,9 @@ def write_report(study_folder: str | Path, progress: bool = False, jobs: int = 0
     counts = ", ".join(f"{n} {s}" for s, n in runs.status.value_counts().items())
     intro = ("Errors are those of the slow task state p_s(q_R, q_F = 0) against the desired one (the paper's "
              "errors); `_actual` channels include the beam deflection. Statistics are taken over the samples after "
-             "the control blackout; the tail window is the last `scenario.tail` seconds of that record.")
+             "the control blackout; the tail window is the last `scenario.tail` seconds of that record. Units: "
+             "lengths in m except the tip deflections in mm, angles in deg, inputs in N and N m (the store holds SI "
+             "units and radians).")
     grouping = (f"Cells (sweep values): {', '.join(cell_keys)}. " if cell_keys else "") + \
         (f"Controller variants: {', '.join(ctrl_keys)}. " if ctrl_keys else "") + \
         ("Delta in bins of equal counts. " if runs.delta.nunique() > MAX_GROUPS_PER_VALUE else "")
