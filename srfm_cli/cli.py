@@ -45,6 +45,9 @@ def main(
     """srfm: study files in, a Parquet results store and reports out."""
 
 
+# the parameter names whose errors srfm simulate reports under the option that set them
+_OPTION_OF_FIELD = {"method": "--method", "control_period": "--control-period", "slow_model": "--slow-model",
+                    "fast": "--fast", "t_end": "--t-end", "record_dt": "--t-end", "kind": "CONTROLLER"}
 # the study-file keys that srfm simulate sets by its options
 _SIMULATE_OPTIONS = {"scenario.t_end": "--t-end", "uncertainty.delta": "--delta", "impact.t": "impact.t (5 s; see --t-end)",
                      "impact.duration": "impact.duration (0.3 s; see --t-end)"}
@@ -96,7 +99,10 @@ def simulate(
             for key, message in run_problems(cfg):  # what a study file with these values is refused for
                 _fail(f"{_SIMULATE_OPTIONS.get(key, key)}: {message}")
     except SrfmError as exc:
-        _fail(exc)
+        text = str(exc)
+        field = text.split(":", 1)[0]
+        _fail(f"{_OPTION_OF_FIELD[field]}: {text.split(':', 1)[1].strip()}" if field in _OPTION_OF_FIELD and run is None
+              else text)
     _ensure_compiled()
     result = run_one(cfg)
     ctrl = cfg.controller

@@ -196,7 +196,11 @@ def _columns(t, Y, U, derived, modes) -> dict[str, np.ndarray]:
 
 
 STATIC_SIN = 2.0 * SINGULAR_SIN  # |sin(theta2)| a study's start, goal and path keep: 1.15 deg from straight or folded
-VALID_DEFLECTION = 0.1  # tip deflection / link length beyond which the small-deflection model is flagged
+# tip deflection / link length beyond which the small-deflection model is flagged: there the terms
+# the assumed-mode model leaves out (the beam's axial shortening, 0.62 (u/L)^2 of its length for the
+# first mode, and the second order of the linearised rotation by the tip slope, 1.38 u/L) reach
+# about 1.5-2% of the link's length
+VALID_DEFLECTION = 0.15
 
 
 def static_problems(robot: RobotParams, scenario: ScenarioParams, impact: ImpactParams) -> list[tuple[str, str]]:

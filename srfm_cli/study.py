@@ -357,6 +357,8 @@ def run_problems(config: RunConfig) -> list[tuple[str, str]]:
 
 def _plant_problem(robot: RobotParams, delta: float) -> str:
     """Why the plant ``robot.scaled(delta)`` cannot be built ("" if it can)."""
+    if not math.isfinite(delta):
+        return f"expected a finite number, got {delta!r}"
     if not delta > -1.0:
         return f"expected values > -1 (masses scale by 1 + delta), got {delta:g}"
     try:

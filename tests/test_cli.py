@@ -43,13 +43,17 @@ def test_simulate_prints_the_run_and_exits_by_its_status():
     # what a study file is refused for, srfm simulate refuses too: exit 2, one line naming the option
     for argv, text in ((["--t-end", "4"], "impact.t (5 s; see --t-end): expected an impact before scenario.t_end = 4 s"),
                        (["--t-end", "5.2"], "impact.duration (0.3 s; see --t-end): the blackout lasts to t = 5.3 s"),
-                       (["--delta", "-1.5"], "--delta: expected values > -1 (masses scale by 1 + delta), got -1.5")):
+                       (["--delta", "-1.5"], "--delta: expected values > -1 (masses scale by 1 + delta), got -1.5"),
+                       (["--delta", "nan"], "--delta: expected a finite number, got nan"),
+                       (["--method", "bogus"], "--method: expected one of auto, dop853, dopri5, radau, got 'bogus'"),
+                       (["--control-period", "1e-300"], "--control-period: expected 0 (continuous) or a hold period"),
+                       (["--t-end", "1e308"], "--t-end: expected at most 1,000,000 records")):
         refused = cli.invoke(app, ["simulate", "smc_lqr", *argv])
         assert refused.exit_code == 2 and refused.stderr.strip().startswith(f"srfm: {text}"), (argv, refused.stderr)
         assert len(refused.stderr.strip().splitlines()) == 1 and not refused.stdout
     # bad input: one line, exit 2
     wrong = cli.invoke(app, ["simulate", "nmpc_lqr", "--slow-model", "exact"])
-    assert wrong.exit_code == 2 and wrong.stderr.strip() == "srfm: slow_model: expected 'coupled' or 'rigid', got 'exact'"
+    assert wrong.exit_code == 2 and wrong.stderr.strip() == "srfm: --slow-model: expected 'coupled' or 'rigid', got 'exact'"
 
 
 def test_poles_prints_each_controller_before_and_after_the_capture(tmp_path):

@@ -218,14 +218,24 @@ def default_runs():
 
 
 def test_default_composites_finish_and_damp_the_beams(default_runs):
-    # each tip deflection's max over the last 5 s is at most 10% of its max in the 2 s after the
-    # blackout (measured: 0.045-0.094 over these runs; without the fast part 0.76 and 0.86:
-    # the beams then ring undamped, their tail set by the beating of the modes)
+    # what the defaults were chosen for, over delta in [-0.2, 0.2] on the paper scenario: each tip
+    # deflection's max over the last 5 s at most 2% of its max in the 2 s after the blackout
+    # (measured 0.004-0.008; without the fast part 0.76 and 0.86: the beams ring undamped), the
+    # actual end-effector within 2 mm of the desired point over the last 5 s (measured 0.6-1.6 mm),
+    # NMPC-LQR's base and attitude medians after the blackout within 1e-6 m and 1e-4 deg (measured
+    # ~2e-8 m, ~2e-6 deg), and no run flagged beyond the small-deflection range (peaks 0.17-0.19 m)
     for (kind, d), r in default_runs.items():
         assert r.status == "ok", (kind, d, r.reason)
         assert r.warning == ""
         ratios = _decay(r.timeseries)
-        assert max(ratios) <= 0.10, (kind, d, ratios)
+        assert max(ratios) <= 0.02, (kind, d, ratios)
+        ts = r.timeseries
+        tail = ts.t >= ts.t.iloc[-1] - 5.0
+        actual = np.hypot(ts.e_xe_actual[tail], ts.e_ye_actual[tail]).max()
+        assert actual <= 2e-3, (kind, d, actual)
+        if kind == "nmpc_lqr":
+            m = r.metrics
+            assert max(m["e_xb_median"], m["e_yb_median"]) <= 1e-6 and math.degrees(m["e_theta0_median"]) <= 1e-4
     bare = simulate(RunConfig(controller=make_controller("nmpc_lqr", lqr=False)))
     assert min(_decay(bare.timeseries)) > 0.5
 

@@ -57,7 +57,7 @@ def test_undamped_zero_dynamics_are_marginal_and_pairs_are_complex():
 @pytest.mark.parametrize("kind", ["smc_lqr", "nmpc_lqr"])
 def test_a_sampled_loop_is_judged_by_its_map_over_one_period(kind):
     # a zero-order hold of 8 ms keeps both default composites stable at the initial pose, 10 ms
-    # does not (measured before the capture: SMC +0.73 1/s, NMPC +23 1/s). Runs that hold that
+    # does not (measured before the capture: SMC +1.2 1/s, NMPC +23.5 1/s). Runs that hold that
     # pose (no motion, no capture) settle it: round-off (1e-16 m) dies out under a stable loop and
     # grows under an unstable one (SMC: to 1e-13 m in 20 s; NMPC: diverged within 2 s)
     still = ScenarioParams(t_end=20.0, goal_end_effector=ScenarioParams().end_effector, move=(0.0, 0.0))

@@ -494,9 +494,9 @@ def test_sweep_band_is_the_spread_it_says(drawn, tmp_path):
     sweep_figure("impact.t", d, [], "fig14_1_sweep_impact_t", tmp_path)
     ax = drawn["fig14_1_sweep_impact_t"].axes[0]
     bands = {c.get_label(): c for c in ax.collections}
-    assert set(bands) == {"nmpc_lqr: interquartile range over delta (5 runs)",
+    assert set(bands) == {"nmpc_lqr: interquartile range over the runs at each value (5 runs)",
                           "smc_lqr: interquartile range over time (one run)"}
-    nmpc = bands["nmpc_lqr: interquartile range over delta (5 runs)"].get_paths()[0].vertices
+    nmpc = bands["nmpc_lqr: interquartile range over the runs at each value (5 runs)"].get_paths()[0].vertices
     sel = d[(d.channel == "e_xb") & (d.controller == "nmpc_lqr") & (d._x == 1.0)]
     at = nmpc[np.isclose(nmpc[:, 0], 1.0), 1]
     np.testing.assert_allclose([at.min(), at.max()], np.quantile(sel["median"], [0.25, 0.75]), rtol=1e-12)

@@ -38,8 +38,8 @@ HARD = ImpactParams(mass=10.0, velocity=(-0.8, 0.8))
 @pytest.mark.parametrize("kind", ["nmpc_lqr", "smc_lqr"])
 def test_a_hard_capture_is_flagged_beyond_the_small_deflection_range_and_the_default_is_not(kind):
     # 10 kg at (-0.8, 0.8) m/s bends link 1 by ~0.52 m (26% of its 2 m): the assumed-mode model
-    # is a small-deflection model, the run is flagged; the default capture (peaks ~0.1 m, 5%)
-    # is not
+    # is a small-deflection model, the run is flagged; the default capture (peaks 0.17-0.19 m,
+    # under 10%) is not
     hard = simulate(RunConfig(controller=make_controller(kind, **SLOW_TIP), impact=HARD))
     peak1 = np.max(np.abs(hard.timeseries["u1_tip"]))
     assert hard.status == "ok" and peak1 > VALID_DEFLECTION * 2.0

@@ -13,14 +13,18 @@ from .drawing import _save, _setup_matplotlib
 from .grouping import _cells, _variants
 from .statistics import _nominal_run
 
+MAX_PANELS = 9  # variants drawn at most (the first of the study's order); the title says how many were left out
+
 
 def motion_tasks(store_folder: Path, runs: pd.DataFrame, folder: Path) -> list:
     cell = _cells(runs)[0]
     chosen = [r for v in _variants(runs) if (r := _nominal_run(runs, v, cell)) is not None and r.status == "ok"]
-    return [(strobe_figure, (store_folder, chosen, folder))] if chosen else []
+    left = max(0, len(chosen) - MAX_PANELS)
+    return [(strobe_figure, (store_folder, chosen[:MAX_PANELS], folder, 1.0, left, cell))] if chosen else []
 
 
-def strobe_figure(store_folder: Path, chosen: list, folder: Path, exaggerate: float = 1.0) -> list[Path]:
+def strobe_figure(store_folder: Path, chosen: list, folder: Path, exaggerate: float = 1.0, left_out: int = 0,
+                  cell: str = "") -> list[Path]:
     """The robot drawn at a few instants (start, impact, end of the blackout, middle, end) for
     the run of each controller nearest delta = 0: the base as a box, each link along its
     deflected shape, hub, payload, the object before and after the capture; one time label per
@@ -42,7 +46,10 @@ def strobe_figure(store_folder: Path, chosen: list, folder: Path, exaggerate: fl
     for ax in axes.flat[len(chosen):]:
         ax.set_visible(False)
     fig.suptitle("The motion: the robot at the instants marked (darker: later)"
-                 + (f"; deflections x {exaggerate:g}" if exaggerate != 1 else "; deflections to scale"), fontsize=10)
+                 + (f"; deflections x {exaggerate:g}" if exaggerate != 1 else "; deflections to scale")
+                 + (f"\nin the cell {cell}" if cell else "")
+                 + (f"; the first {len(chosen)} controller variants, {left_out} more not drawn" if left_out else ""),
+                 fontsize=10)
     fig.canvas.draw()  # the layout settled: the time labels are placed where they will be drawn
     for ax, scene in zip(axes.flat, scenes, strict=False):
         time_labels(ax, scene)

@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from .grouping import BY_NAME, CHANNELS, INPUTS, Scan, _cells, _value_label, rerun_command
+from .grouping import BY_NAME, CHANNELS, FLOOR, INPUTS, Scan, _cells, _value_label, rerun_command
 
 # what the paper reports without uncertainty (orders of magnitude, after the impact): docs/reproducing.md
 PAPER = {
@@ -117,10 +117,11 @@ def controller_pairs(runs: pd.DataFrame, baseline: str | None = None) -> list[tu
     return [(variants[0], v) for v in variants[1:]]
 
 
-def per_delta_ratios(a, b) -> tuple[float, float, float]:
-    """(min, median, max) over a delta grid of the per-delta ratio b / a of paired per-run values
-    (both 0: a ratio of 1; a = 0 alone: left out)."""
-    a, b = np.asarray(a, float), np.asarray(b, float)
+def per_delta_ratios(a, b, floor: float = 0.0) -> tuple[float, float, float]:
+    """(min, median, max) over a delta grid of the per-delta ratio b / a of paired per-run values,
+    each value at least ``floor`` (a round-off error such as 1e-17 m is not a thousand-million-fold
+    advantage; both at or below it: a ratio of 1; a = 0 alone: left out)."""
+    a, b = np.maximum(np.asarray(a, float), floor), np.maximum(np.asarray(b, float), floor)
     with np.errstate(divide="ignore", invalid="ignore"):
         r = np.where((a == 0) & (b == 0), 1.0, b / a)
     r = r[np.isfinite(r)]
@@ -129,10 +130,12 @@ def per_delta_ratios(a, b) -> tuple[float, float, float]:
     return float(np.min(r)), float(np.median(r)), float(np.max(r))
 
 
-def paired_bootstrap_ratio(a, b, resamples: int = 4000, seed: int = 0, level: float = 0.95) -> tuple[float, float, float]:
-    """The ratio of medians median(b) / median(a) over paired draws, and a percentile bootstrap
-    interval at ``level`` that resamples the draws with their pairs: (estimate, low, high)."""
-    a, b = np.asarray(a, float), np.asarray(b, float)
+def paired_bootstrap_ratio(a, b, resamples: int = 4000, seed: int = 0, level: float = 0.95,
+                           floor: float = 0.0) -> tuple[float, float, float]:
+    """The ratio of medians median(b) / median(a) over paired draws (each value at least
+    ``floor``), and a percentile bootstrap interval at ``level`` that resamples the draws with
+    their pairs: (estimate, low, high)."""
+    a, b = np.maximum(np.asarray(a, float), floor), np.maximum(np.asarray(b, float), floor)
     with np.errstate(divide="ignore", invalid="ignore"):
         est = float(np.median(b) / np.median(a))
         if len(a) < 2:
@@ -197,13 +200,14 @@ def paired_comparison(runs: pd.DataFrame, summary: pd.DataFrame, draws: bool, ba
                 xa, xb = m["value_a"].to_numpy(float), m["value_b"].to_numpy(float)
                 row = {"cell": cell, "A": a, "B": b, "metric": metric, "unit": m["unit_a"].iloc[0],
                        "A median": float(np.median(xa)), "B median": float(np.median(xb)), "pairs": len(m)}
+                floor = FLOOR * BY_NAME[metric.split()[0]].scale if metric.split()[0] in BY_NAME else 0.0
                 if draws:
-                    est, lo, hi = paired_bootstrap_ratio(xa, xb, resamples, seed)
+                    est, lo, hi = paired_bootstrap_ratio(xa, xb, resamples, seed, floor=floor)
                     row.update({"B/A ratio of medians": est, "95% low": lo, "95% high": hi,
                                 "P(B < A)": probability_smaller(xb, xa), "A P95": float(np.percentile(xa, 95)),
                                 "B P95": float(np.percentile(xb, 95))})
                 else:
-                    lo, med, hi = per_delta_ratios(xa, xb)
+                    lo, med, hi = per_delta_ratios(xa, xb, floor)
                     row.update({"B/A per delta: min": lo, "median": med, "max": hi})
                 rows.append(row)
     out = pd.DataFrame(rows)
@@ -303,10 +307,11 @@ def _count_text(n: pd.Series) -> str:
 def sweep_spread(agg) -> tuple[pd.Series, pd.Series, str]:
     """The spread drawn about a controller's medians at each swept value, and what it spans:
     with four runs or more at a value, the interquartile range of the runs' medians (over
-    delta); with fewer, the median over the runs of each run's interquartile range over time."""
+    delta, and the other swept settings where there are some); with fewer, the median over the
+    runs of each run's interquartile range over time."""
     n = agg.size()
     if n.max() >= 4:
         return agg["median"].quantile(0.25), agg["median"].quantile(0.75), \
-            f"interquartile range over delta ({_count_text(n)} runs)"
+            f"interquartile range over the runs at each value ({_count_text(n)} runs)"
     what = "one run" if n.max() == 1 else f"median of {_count_text(n)} runs"
     return agg["q1"].median(), agg["q3"].median(), f"interquartile range over time ({what})"

@@ -191,22 +191,23 @@ def tradeoff_figure(r: pd.DataFrame, ctrl_keys: list[str], folder: Path) -> list
             if flagged.any():
                 ax.scatter(x[flagged], y[flagged], s=22, color=c, marker="x", linewidths=0.8,
                            label=f"{name}: beyond the small-deflection range")
-            front = pareto_front(x, y)
+            inside = np.flatnonzero(~flagged)  # the front of the runs the model holds for
+            front = inside[pareto_front(x[inside], y[inside])] if len(inside) else inside
             ax.plot(x[front], y[front], color=c, lw=1.2, marker=mk, ms=3, label=f"{name}: front")
             base = defaults.get(g["kind"].iloc[0], {})
             at_default = np.ones(len(g), dtype=bool)
             for k in own:
                 at_default &= g[k].to_numpy() == base.get(_param_name(k), np.nan)
             if own and at_default.any():
-                ax.scatter(x[at_default], y[at_default], s=90, facecolors="none", edgecolors="k", linewidths=1.4,
+                ax.scatter(x[at_default], y[at_default], s=90, facecolors="none", edgecolors=c, linewidths=1.8,
                            marker=mk, zorder=5, label=f"{name}: the defaults")
         _log(ax)
         ax.set(xlabel="tip deflection, max over the tail window [mm]", ylabel=label)
     axes[-1].legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.02, 1.0))
     params = ", ".join(dict.fromkeys(_param_name(k) for k in ctrl_keys))
     fig.suptitle(f"What damping costs: accuracy against the deflection left, one point per run (swept: {params})\n"
-                 "lines: each controller's front; circled: the run at the defaults; x: runs whose peak deflection "
-                 "passed 10% of a link", fontsize=10)
+                 "lines: each controller's front (of the runs within the small-deflection range); circled: the run "
+                 "at the defaults; x: runs flagged beyond that range", fontsize=10)
     files = _save(fig, folder, "fig15_tradeoff")
     plt.close(fig)
     return files
