@@ -23,7 +23,7 @@ RANGES = {
     "mass": (1e-9, 1e9, "kg"),
     "inertia": (1e-12, 1e9, "kg m^2"),
     "length": (1e-3, 1e3, "m"),
-    "stiffness": (1e-6, 1e8, "N m^2"),
+    "stiffness": (1e-6, 1e9, "N m^2"),
 }
 _RANGE_OF = {**dict.fromkeys(_MASS_FIELDS, "mass"), **dict.fromkeys(_INERTIA_FIELDS, "inertia"),
              "Lb": "length", "L1": "length", "L2": "length", "EI1": "stiffness", "EI2": "stiffness"}

@@ -30,7 +30,7 @@ kind = "{kind}"
 
 # (a study file's extra lines, the start of the one line it must be refused with after "srfm: FILE: ")
 CORPUS = [
-    ("[robot]\nEI1 = 1e-320\n", "robot.EI1: expected stiffness in [1e-06, 1e+08] N m^2"),
+    ("[robot]\nEI1 = 1e-320\n", "robot.EI1: expected stiffness in [1e-06, 1e+09] N m^2"),
     ("[robot]\nmb = 1e308\n", "robot.mb: expected mass in [1e-09, 1e+09] kg"),
     ("[robot]\nL2 = 5e-324\n", "robot.L2: expected length in [0.001, 1000] m"),
     ("[robot]\nmodes = 4\n", "robot.modes: expected an integer 1, 2 or 3"),
