@@ -252,10 +252,18 @@ def static_problems(robot: RobotParams, scenario: ScenarioParams, impact: Impact
 RAISE_ENV = "SRFM_RAISE_ERRORS"
 
 
-def _compiled_marker() -> Path:
+def _compiled_marker(package: Path | None = None) -> Path:
+    """The file that says this installation's kernels are compiled: keyed on the sources' content
+    and on where the package lies, since numba keys its cached code on the source files' paths (a
+    checkout at another path, a moved folder or a new virtual environment compiles again, and is
+    told so)."""
+    import hashlib
+
     from . import _source_digest
 
-    return Path(os.environ["NUMBA_CACHE_DIR"]) / f"srfm-{_source_digest()}.compiled"
+    where = str((package or Path(__file__).parent).resolve())
+    place = hashlib.sha256(where.encode()).hexdigest()[:8]
+    return Path(os.environ["NUMBA_CACHE_DIR"]) / f"srfm-{_source_digest()}-{place}.compiled"
 
 
 def warm_up() -> None:
