@@ -45,12 +45,16 @@ def main(
     """srfm: study files in, a Parquet results store and reports out."""
 
 
-# the parameter names whose errors srfm simulate reports under the option that set them
-_OPTION_OF_FIELD = {"method": "--method", "control_period": "--control-period", "slow_model": "--slow-model",
-                    "fast": "--fast", "t_end": "--t-end", "record_dt": "--t-end", "kind": "CONTROLLER"}
-# the study-file keys that srfm simulate sets by its options
-_SIMULATE_OPTIONS = {"scenario.t_end": "--t-end", "uncertainty.delta": "--delta", "impact.t": "impact.t (5 s; see --t-end)",
-                     "impact.duration": "impact.duration (0.3 s; see --t-end)"}
+# the settings whose problems srfm simulate reports under the option that sets them (by their
+# parameter name or the last part of their study-file key)
+_OPTION_OF = {"method": "--method", "control_period": "--control-period", "slow_model": "--slow-model",
+              "fast": "--fast", "t_end": "--t-end", "record_dt": "--t-end", "kind": "CONTROLLER", "delta": "--delta",
+              "t": "impact.t (5 s; see --t-end)", "duration": "impact.duration (0.3 s; see --t-end)"}
+
+
+def _as_option(key: str, message: str) -> str:
+    name = key.rsplit(".", 1)[-1]
+    return f"{_OPTION_OF.get(name, key)}: {message}"
 
 
 @app.command()
@@ -97,12 +101,10 @@ def simulate(
             ctrl = make_controller(controller, **params)
             cfg = RunConfig(controller=ctrl, delta=delta, scenario=ScenarioParams(t_end=t_end, method=method))
             for key, message in run_problems(cfg):  # what a study file with these values is refused for
-                _fail(f"{_SIMULATE_OPTIONS.get(key, key)}: {message}")
-    except SrfmError as exc:
-        text = str(exc)
-        field = text.split(":", 1)[0]
-        _fail(f"{_OPTION_OF_FIELD[field]}: {text.split(':', 1)[1].strip()}" if field in _OPTION_OF_FIELD and run is None
-              else text)
+                _fail(_as_option(key, message))
+    except SrfmError as exc:  # a parameter's message starts with its name
+        name, _, message = str(exc).partition(": ")
+        _fail(_as_option(name, message) if run is None and name in _OPTION_OF else exc)
     _ensure_compiled()
     result = run_one(cfg)
     ctrl = cfg.controller

@@ -230,10 +230,7 @@ def _deltas(ctx: _Ctx, doc: dict) -> list[float]:
                                  f"got a table with keys {sorted(keys)}")
     else:
         raise ctx.error(key, f"expected a number, a list or a table, got {_describe(spec)}")
-    for v in values:
-        if not v > -1.0:
-            raise ctx.error(key, f"expected values > -1 (masses scale by 1 + delta), got {v}")
-    return values
+    return values  # each value's plant is checked with the robot it scales (_plant_problem)
 
 
 def _controllers(ctx: _Ctx, doc: dict) -> dict[str, dict]:
@@ -344,6 +341,12 @@ def config_from_resolved(resolved: dict) -> RunConfig:
         raise StudyError(f"the stored configuration cannot be rebuilt by this version of srfm ({exc})") from None
 
 
+def _keys_of(sweep: dict[str, list], controller: str) -> list[str]:
+    """The sweep keys that multiply ``controller``'s runs: every key outside ``controllers``, and
+    its own ``controllers.<name>.<param>``."""
+    return [k for k in sweep if not k.startswith("controllers.") or k.split(".")[1] == controller]
+
+
 def run_problems(config: RunConfig) -> list[tuple[str, str]]:
     """What a run of ``config`` could only fail on, as (dotted key, message) pairs: the static
     problems of its set-up and a plant (the robot scaled by 1 + delta) outside the model's range.
@@ -412,7 +415,7 @@ def load_study(path: str | Path) -> Study:
 
     total = 0
     for cname in controllers:
-        keys = [k for k in sweep if not k.startswith("controllers.") or k.split(".")[1] == cname]
+        keys = _keys_of(sweep, cname)
         total += len(deltas) * math.prod(len(sweep[k]) for k in keys)
     if total > MAX_RUNS:
         raise ctx.error("sweep", f"the study expands to {total:,} runs, more than {MAX_RUNS:,}: split it into studies")
@@ -420,7 +423,7 @@ def load_study(path: str | Path) -> Study:
     seen = {}
     checked: set = set()
     for cname, cspec in controllers.items():
-        keys = [k for k in sweep if not k.startswith("controllers.") or k.split(".")[1] == cname]
+        keys = _keys_of(sweep, cname)
         for combo in itertools.product(*(sweep[k] for k in keys)):
             values = dict(zip(keys, combo, strict=True))
             sec = {"robot": dict(robot), "scenario": dict(scenario), "impact": dict(impact)}

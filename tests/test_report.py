@@ -111,6 +111,17 @@ def test_per_delta_ratios_on_a_constructed_grid():
 
     # ratios 2, 3, 1 (and a pair of zeros, which counts as equal: 1)
     assert per_delta_ratios([1.0, 2.0, 4.0, 0.0], [2.0, 6.0, 4.0, 0.0]) == (1.0, 1.5, 3.0)
+    # a round-off error (pd holds the base to 5.6e-17 m at delta = 0) is not a 1e10-fold advantage:
+    # values below the report's floor count as the floor, two round-offs as equal
+    assert per_delta_ratios([5.6e-17, 1e-6], [2e-7, 2e-6], floor=1e-12) == (2.0, 1e5 + 1.0, 2e5)
+    assert per_delta_ratios([5.6e-17], [3e-18], floor=1e-12) == (1.0, 1.0, 1.0)
+
+
+def test_a_sweep_whose_runs_all_failed_draws_no_figure(tmp_path):
+    from srfm_cli.report import sweep_figure
+
+    empty = pd.DataFrame(columns=["controller", "kind", "color", "_x", "channel", "median", "q1", "q3"])
+    assert sweep_figure("impact.mass", empty, [], "fig14_1_sweep_impact_mass", tmp_path) == []
 
 
 def test_paired_bootstrap_recovers_a_known_ratio_of_medians():

@@ -201,8 +201,9 @@ class Composite(Controller):
     # damp the beams while the tip is held); the base and attitude tolerances cost nothing in
     # damping down to 1e-7 m and 1e-5 deg, and at 1e-6 m and 1e-4 deg NMPC reaches its own floor
     # (~2e-8 m, ~2e-6 deg). Holding the tip tighter bends the beams more after the capture: the
-    # tip and deflection tolerances sit where the actual end-effector's last-5-s max (1.4-1.6 mm)
-    # and the deflection's peak (187-190 mm, under 10% of the links) are both moderate, inside
+    # tip and deflection tolerances sit where the actual end-effector's last-5-s distance from the
+    # desired point (0.6-1.6 mm) and the deflection's peak (0.17-0.19 m, at most 9.5% of the
+    # links) are both moderate, inside
     # the stable region (the design model leaves out the servo: a deflection tolerance above
     # ~3x the tip's diverges).
     ref_deflection: float = 2.3e-2

@@ -21,7 +21,7 @@ Layout (one concern a module). ``grouping``: channels, shared constants, the run
 groups, the time-series scan; ``statistics``: the numbers computed from them; ``tables``: the
 tables as files; ``drawing``: matplotlib's set-up and the axis helpers every figure uses; the
 figures, each with its task builder: ``timeseries`` (Figs. 2-5), ``distributions`` (Figs. 6-13),
-``sweeps`` (fig14, fig15), ``motion_figures`` (fig16); ``pool``: the worker processes; ``page``:
+``sweeps`` (fig14, fig15), ``motion_figures`` (fig16), ``effort`` (fig17); ``pool``: the worker processes; ``page``:
 :func:`write_report` and the documents. Imports go one way, grouping <- statistics <- figures <-
 page (drawing, tables and pool beside them), with no cycles.
 """

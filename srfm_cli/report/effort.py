@@ -22,8 +22,7 @@ EFFORT_PANELS = (
 
 def effort_tasks(runs: pd.DataFrame, folder: Path) -> list:
     ok = runs[runs.status == "ok"]
-    needed = ["variant", "color", "effort", "Fx_peak", "tau_b_peak", "e_xb_median", "e_theta0_median",
-              "e_xe_actual_tail_max", "e_ye_actual_tail_max"]
+    needed = ["variant", "color", "effort", "Fx_peak", "tau_b_peak", "e_xb_median", "e_theta0_median", "actual_tail"]
     if ok.empty or any(c not in ok.columns for c in needed):
         return []
     return [(effort_figure, (ok[needed].copy(), folder))]
@@ -32,8 +31,7 @@ def effort_tasks(runs: pd.DataFrame, folder: Path) -> list:
 def effort_figure(r: pd.DataFrame, folder: Path) -> list[Path]:
     """Each run's effort against its accuracy, three pairings of an input measure and an error."""
     plt = _setup_matplotlib()
-    r = r.assign(actual_tail=np.maximum(r["e_xe_actual_tail_max"], r["e_ye_actual_tail_max"]),
-                 attitude_deg=r["e_theta0_median"] * DEG)
+    r = r.assign(attitude_deg=r["e_theta0_median"] * DEG)
     fig, axes = plt.subplots(1, len(EFFORT_PANELS), figsize=(16, 4.8), layout="constrained")
     for ax, (xcol, xlabel, ycol, ylabel) in zip(axes, EFFORT_PANELS, strict=True):
         for variant, g in r.groupby("variant", sort=False):

@@ -108,6 +108,8 @@ def _load_runs(store: StudyStore) -> tuple[pd.DataFrame, list[str], list[str]]:
     runs["variant"] = runs.apply(variant, axis=1)
     colors = {v: PALETTE[i % len(PALETTE)] for i, v in enumerate(dict.fromkeys(runs["variant"]))}
     runs["color"] = runs["variant"].map(colors)
+    # the actual end-effector's settled error, the larger axis (NaN in a store without the channels)
+    runs["actual_tail"] = np.fmax(runs.get("e_xe_actual_tail_max", np.nan), runs.get("e_ye_actual_tail_max", np.nan))
     ccolors = {c: PALETTE[i % len(PALETTE)] for i, c in enumerate(dict.fromkeys(runs["controller"]))}
     runs["controller_color"] = runs["controller"].map(ccolors)  # figures that group by controller
     labels, order = delta_groups(runs["delta"].to_numpy())

@@ -17,11 +17,11 @@ from .grouping import MAX_GROUPS_PER_VALUE, _load_runs, study_settings
 from .motion_figures import motion_tasks
 from .pool import _Pool
 from .statistics import (
-    MAX_ALL_PAIRS,
     aggregate_table,
     comparison_digest,
     inputs_table,
     paired_comparison,
+    pairing_rule,
     paper_table,
     paper_table_title,
     summary_table,
@@ -70,16 +70,9 @@ def comparison_title(settings, runs) -> str:
     else:
         how = (f"over the grid of {runs.delta.nunique()} delta values: the median of the per-delta ratios and, in "
                "brackets, their min and max over the grid (no interval: the grid is not a sample)")
-    n = runs.variant.nunique()
-    if settings.baseline:
-        pairs = f"each controller against {settings.baseline}"
-    elif n <= MAX_ALL_PAIRS:
-        pairs = "every pair"
-    else:
-        pairs = f"each of the {n} variants against the first (more than {MAX_ALL_PAIRS}: name a [report] baseline)"
-    return (f"Controllers compared, {pairs}: {what}, {how}. The table shows headline metrics; tables/comparison.csv "
-            "holds every one (the peak and RMS of each input, after the blackout and over the whole run, each side's "
-            "medians and, for draws, P95)")
+    return (f"Controllers compared, {pairing_rule(runs, settings.baseline)}: {what}, {how}. The table shows "
+            "headline metrics; tables/comparison.csv holds every one (the peak and RMS of each input, after the "
+            "blackout and over the whole run, each side's medians and, for draws, P95)")
 
 
 def write_report(study_folder: str | Path, progress: bool = False, jobs: int = 0, svg: bool = False) -> ReportResult:

@@ -117,6 +117,16 @@ def controller_pairs(runs: pd.DataFrame, baseline: str | None = None) -> list[tu
     return [(variants[0], v) for v in variants[1:]]
 
 
+def pairing_rule(runs: pd.DataFrame, baseline: str | None = None) -> str:
+    """In words, which pairs :func:`controller_pairs` chooses for these runs."""
+    n = runs["variant"].nunique()
+    if baseline is not None:
+        return f"each controller against {baseline}"
+    if n <= MAX_ALL_PAIRS:
+        return "every pair"
+    return f"each of the {n} variants against the first (more than {MAX_ALL_PAIRS}: name a [report] baseline)"
+
+
 def per_delta_ratios(a, b, floor: float = 0.0) -> tuple[float, float, float]:
     """(min, median, max) over a delta grid of the per-delta ratio b / a of paired per-run values,
     each value at least ``floor`` (a round-off error such as 1e-17 m is not a thousand-million-fold

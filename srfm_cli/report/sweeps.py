@@ -36,8 +36,7 @@ def sweep_tasks(runs: pd.DataFrame, summary: pd.DataFrame, cell_keys: list[str],
         runs_ok = runs[runs.status == "ok"]
         tasks.append((tradeoff_figure, (runs_ok[["variant", "controller", "kind", "controller_color", "warning", "cell",
                                                  *ctrl_keys,
-                                                 "e_xb_median", "e_theta0_median", "e_xe_actual_tail_max",
-                                                 "e_ye_actual_tail_max", "u1_tip_tail_max",
+                                                 "e_xb_median", "e_theta0_median", "actual_tail", "u1_tip_tail_max",
                                                  "u2_tip_tail_max"]].copy(), ctrl_keys, folder)))
     return tasks
 
@@ -174,8 +173,7 @@ def tradeoff_figure(r: pd.DataFrame, ctrl_keys: list[str], folder: Path) -> list
     per controller, and each controller's front (the runs no other run of it beats on both); the
     run at the kind's default parameters is marked: the Pareto view of what damping costs."""
     plt = _setup_matplotlib()
-    r = r.assign(deflection=1e3 * np.maximum(r["u1_tip_tail_max"], r["u2_tip_tail_max"]),
-                 actual_tail=np.maximum(r["e_xe_actual_tail_max"], r["e_ye_actual_tail_max"]))
+    r = r.assign(deflection=1e3 * np.maximum(r["u1_tip_tail_max"], r["u2_tip_tail_max"]))
     defaults = kind_defaults(r["kind"])
     fig, axes = plt.subplots(1, len(TRADEOFF_PANELS), figsize=(16, 4.8), layout="constrained")
     markers = ["o", "s", "^", "D", "v", "P"]
