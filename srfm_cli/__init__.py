@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import os
 import sys
@@ -28,12 +29,22 @@ def _source_digest() -> str:
     return h.hexdigest()[:16]
 
 
-def _configure_numba_cache() -> None:
+@functools.lru_cache(maxsize=1)
+def compiled_cache_root() -> Path:
+    """Where this version's compiled code is cached: ``$SRFM_NUMBA_CACHE`` (default
+    ``~/.cache/srfm/numba``) / the digest of the compiled sources. srfm's own kernels lie there
+    by their place in the package (any checkout of the same sources finds them); numba's cache of
+    other code (a plug-in's law) goes there too, by numba's own rules (``NUMBA_CACHE_DIR``, unless
+    set already)."""
     if "SRFM_NUMBA_CACHE" in os.environ:
         base = Path(os.environ["SRFM_NUMBA_CACHE"])
     else:
         base = Path(os.environ.get("XDG_CACHE_HOME", Path.home() / ".cache")) / "srfm" / "numba"
-    cache = base / _source_digest()
+    return base / _source_digest()
+
+
+def _configure_numba_cache() -> None:
+    cache = compiled_cache_root()
     os.environ.setdefault("NUMBA_CACHE_DIR", str(cache))
     if "numba" in sys.modules:  # numba already configured: point it at the same folder
         sys.modules["numba"].config.CACHE_DIR = os.environ["NUMBA_CACHE_DIR"]

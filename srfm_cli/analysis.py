@@ -101,19 +101,21 @@ class PoleSet:
 
 
 def _modes(eig: np.ndarray, err: np.ndarray, vec: np.ndarray, n: int, nz: int, names: list[str],
-           fmax: float) -> tuple[Mode, ...]:
+           fmax: float, nshift: int = 0) -> tuple[Mode, ...]:
     """Label each eigenvalue by its eigenvector's position part: modal amplitudes as tip
     deflections (x 2, the cantilever tip value), angles as arcs of 1 m, the shift as itself. A
     mode is flexible when the modal amplitudes hold most of it and its frequency is below
     ``fmax`` (1.5 times the highest locked-joint beam frequency: above it are the servo's own
-    error dynamics, which move the beams too)."""
+    error dynamics, which move the beams too). Controller states: ``nshift`` of the reference
+    shift (the shift s labels them, not its rate), then the law's own."""
     scale = np.ones(n + nz)
     scale[5:n] = 2.0
     out = []
     for lam, e, v in zip(eig, err, vec.T, strict=True):
         if lam.imag < 0:
             continue
-        pos = np.abs(np.r_[v[:n], v[2 * n : 2 * n + nz][:5]]) * scale[: n + min(nz, 5)]
+        pos = np.abs(np.r_[v[:n], v[2 * n : 2 * n + nshift][:5], v[2 * n + nshift : 2 * n + nz]])
+        pos = pos * scale[: pos.shape[0]]
         share = pos**2 / max(np.sum(pos**2), 1e-300)
         flexible = bool(np.sum(share[5:n]) > 0.5 and abs(lam) < fmax)
         out.append(Mode(complex(lam), float(e), names[int(np.argmax(share))], flexible))
@@ -132,26 +134,33 @@ def _central_jacobian(f, x0: np.ndarray, step: float) -> np.ndarray:
     return np.column_stack(cols)
 
 
-def _loop_matrix(t, y0, m, pp, cp, pn, active, control_period, step) -> np.ndarray:
+def _loop_matrix(t, y0, m, pp, cp, law, pn, active, control_period, step, held_rates=slice(0, 0)) -> np.ndarray:
     """The matrix whose eigenvalues judge the loop: the Jacobian of the continuous closed loop
     (``control_period`` 0), or the sampled loop's map over one hold period (its eigenvalues mu;
-    :func:`_eigen` turns them into ln(mu) / Tc)."""
+    :func:`_eigen` turns them into ln(mu) / Tc). Under the hold, the sample is the input and the
+    rates of the law's own states (rows ``held_rates`` of dy/dt)."""
     tail = y0[m:]
-    zero = np.zeros(5)
+    nh = 5 + (held_rates.stop - held_rates.start)
+    zero = np.zeros(nh)
 
     def state(x):
         return np.r_[x, tail]
 
     if control_period <= 0.0:
-        return _central_jacobian(lambda x: ig.rhs_vector(t, state(x), pp, cp, pn, active, False, zero)[0][:m],
+        return _central_jacobian(lambda x: ig.rhs_vector(t, state(x), pp, cp, law, pn, active, False, zero)[0][:m],
                                  y0[:m], step)
-    u0 = ig.rhs_vector(t, y0, pp, cp, pn, active, False, zero)[1]
-    A = _central_jacobian(lambda x: ig.rhs_vector(t, state(x), pp, cp, pn, active, True, u0)[0][:m], y0[:m], step)
-    B = _central_jacobian(lambda u: ig.rhs_vector(t, y0, pp, cp, pn, active, True, u)[0][:m], u0, step)
-    K = _central_jacobian(lambda x: ig.rhs_vector(t, state(x), pp, cp, pn, active, False, zero)[1], y0[:m], step)
+
+    def sample(x):
+        dy, u, _ = ig.rhs_vector(t, state(x), pp, cp, law, pn, active, False, zero)
+        return np.r_[u, dy[held_rates]]
+
+    v0 = sample(y0[:m])
+    A = _central_jacobian(lambda x: ig.rhs_vector(t, state(x), pp, cp, law, pn, active, True, v0)[0][:m], y0[:m], step)
+    B = _central_jacobian(lambda v: ig.rhs_vector(t, y0, pp, cp, law, pn, active, True, v)[0][:m], v0, step)
+    K = _central_jacobian(sample, y0[:m], step)
     from scipy.linalg import expm
 
-    aug = np.zeros((m + 5, m + 5))
+    aug = np.zeros((m + nh, m + nh))
     aug[:m, :m], aug[:m, m:] = A, B
     E = expm(aug * control_period)
     return E[:m, :m] + E[:m, m:] @ K
@@ -179,13 +188,15 @@ def _matched_distance(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return out
 
 
-def loop_eigenvalues(t, y0, m, pp, cp, pn, active, control_period=0.0):
+def loop_eigenvalues(t, y0, m, pp, cp, law, pn, active, control_period=0.0, held_rates=slice(0, 0)):
     """(lambda, errors, eigenvectors) of the loop at (t, y0): ``m`` states (q, q', controller
-    states) of y0; errors the largest distance to the eigenvalues at 10x and 0.1x the step."""
-    lam, vec = _eigen(_loop_matrix(t, y0, m, pp, cp, pn, active, control_period, STEP), control_period)
+    states) of y0; errors the largest distance to the eigenvalues at 10x and 0.1x the step.
+    ``held_rates``: the rows of dy/dt of the law's own states (held with the input under a hold)."""
+    args = (t, y0, m, pp, cp, law, pn, active, control_period)
+    lam, vec = _eigen(_loop_matrix(*args, STEP, held_rates), control_period)
     err = np.zeros(len(lam))
     for factor in (10.0, 0.1):
-        other, _ = _eigen(_loop_matrix(t, y0, m, pp, cp, pn, active, control_period, STEP * factor), control_period)
+        other, _ = _eigen(_loop_matrix(*args, STEP * factor, held_rates), control_period)
         err = np.maximum(err, _matched_distance(lam, other))
     return lam, err, vec
 
@@ -202,7 +213,8 @@ def closed_loop_poles(config) -> list[PoleSet]:
                        post_impact_robot(robot.scaled(config.delta), imp)))
     n = robot.dof
     nz = ctrl.state_size
-    names = [*coordinate_names(robot.modes), *SHIFT_NAMES[: min(nz, 5)]]
+    nsh = ctrl.shift_states
+    names = [*coordinate_names(robot.modes), *SHIFT_NAMES[: min(nsh, 5)], *ctrl.state_columns()]
     out = []
     for label, t, nominal_robot, plant_robot in points:
         task = evaluate(traj, [t])[0][0]
@@ -213,15 +225,16 @@ def closed_loop_poles(config) -> list[PoleSet]:
         notes: list[str] = []
         cp = ctrl.pack(Design(nominal, q.copy(), held), notes)
         y = np.r_[q, np.zeros(n + nz + ig.NAUX)]
-        active = ctrl.slow_law != 0 or ctrl.lqr_enabled
         m = 2 * n + nz
-        eig, err, vec = loop_eigenvalues(t, y, m, plant.p, cp, nominal.p, active, ctrl.control_period)
+        held = slice(2 * n + ctrl.shift_states, m)
+        eig, err, vec = loop_eigenvalues(t, y, m, plant.p, cp, ctrl.compiled_law(), nominal.p, ctrl.active,
+                                         ctrl.control_period, held)
         H = nominal.mass_matrix(q)
         locked = np.sort(np.sqrt(np.linalg.eigvals(np.linalg.solve(H[5:, 5:], nominal.K_FF)).real))
         gain = cond = None
         if ctrl.kind == "smc_lqr":
             gain, cond = _smc_gain_at_rest(nominal, q, cp)
-        out.append(PoleSet(label, eig, err, _modes(eig, err, vec, n, nz, names, 1.5 * locked[-1]), tuple(notes),
+        out.append(PoleSet(label, eig, err, _modes(eig, err, vec, n, nz, names, 1.5 * locked[-1], nsh), tuple(notes),
                            locked, ctrl.control_period, gain, cond))
     return out
 
@@ -229,10 +242,12 @@ def closed_loop_poles(config) -> list[PoleSet]:
 def _smc_gain_at_rest(model: Model, q: np.ndarray, cp: np.ndarray) -> tuple[float, float]:
     """The SMC's switching gain k_1 (= g* + alpha at rest) and cond(M_O) of the rigid nominal
     task-space inertia at the pose, from the compiled gain law."""
-    from .controllers.laws import smc_switching_gain
+    from .controllers import layout as L
+    from .controllers.smc_lqr import smc_switching_gain
     from .model.split import slow_model
 
     s = slow_model(model, q, np.zeros(model.n), "rigid")
     k = np.empty(5)
-    smc_switching_gain(cp, s.M, s.Minv @ s.Cp, s.Cp, k, np.empty((5, 5)), np.empty((5, 5)), np.empty(5), np.empty(5))
+    prm = np.ascontiguousarray(cp[L.CP_PRM : L.CP_PRM + int(cp[L.CP_NPRM])])
+    smc_switching_gain(prm, s.M, s.Minv @ s.Cp, s.Cp, k, np.empty((5, 5)), np.empty((5, 5)), np.empty(5), np.empty(5))
     return float(k[0]), float(np.linalg.cond(s.M, 2))

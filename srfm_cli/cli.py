@@ -222,8 +222,8 @@ ResultsOpt = Annotated[
 def _load(study_file: Path):
     from .study import load_study
 
-    try:
-        return load_study(study_file)
+    try:  # a plug-in's law is called once at load (compiled kernels first, with the notice)
+        return load_study(study_file, before_plugins=_ensure_compiled)
     except SrfmError as exc:
         _fail(exc)
 
@@ -328,6 +328,8 @@ def validate(study_file: Annotated[Path, typer.Argument(help="The study's TOML f
     typer.echo(f"{study.path}: study {study.name!r}, {len(study.runs)} runs")
     if study.description:
         typer.echo(f"  {study.description}")
+    for plugin in study.plugins:
+        typer.echo(f"  loads and runs the code of the plug-in {plugin}")
     keys = list(study.sweep_keys)
     header = f"{'run_id':<17} {'controller':<16} {'kind':<9} {'delta':>8}" + "".join(f" {k:>14}" for k in keys)
     typer.echo(header)

@@ -15,12 +15,11 @@ divergence check cover q, q' and z; the quadratures follow and feed nothing back
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
+from .model.jit import njit, njit_noref
 
 from .controllers import layout as L
-from .controllers.laws import control_law_hc, control_law_ws, law_workspace, shift_rate
+from .controllers.laws import LAW_OK, control_law_hc, control_law_ws, law_workspace, shift_rate, shifts_reference
 from .model import kernel as k
-from .model.jit import njit_noref
 from .model.taskspace import slow_factor_solve
 
 NAUX = 5
@@ -32,6 +31,7 @@ ST_BUDGET = 3
 ST_UNDERFLOW = 4
 ST_DIVERGED = 5
 ST_STIFF = 6
+ST_LAW_FAILED = 7  # = laws.LAW_FAILED
 
 STATUS_TEXT = {
     ST_OK: "ok",
@@ -45,6 +45,7 @@ STATUS_TEXT = {
         "the closed loop is stiff: the explicit step collapsed to its stability limit; "
         "set scenario.method = \"auto\" (the default) or \"radau\" (or a control_period > 0)"
     ),
+    ST_LAW_FAILED: "the control law failed: it returned False, raised, or gave a non-finite input or state rate",
 }
 
 
@@ -55,15 +56,16 @@ def coordinates(p):
 
 
 @njit(cache=True, nogil=True)
-def rhs(t, y, pp, cp, pn, active, hold, u_hold, dy, u):
+def rhs(t, y, pp, cp, law, pn, active, hold, u_hold, dy, u):
     """dy/dt of the closed loop with freshly allocated work arrays; returns a status code."""
     n = coordinates(pp)
-    return rhs_ws(t, y, pp, cp, pn, active, hold, u_hold, dy, u, k.workspace((n - 5) // 2), law_workspace(n),
+    return rhs_ws(t, y, pp, cp, law, pn, active, hold, u_hold, dy, u, k.workspace((n - 5) // 2),
+                  law_workspace(n, y.shape[0] - 2 * n - NAUX),
                   np.zeros(n), np.empty(n))
 
 
 @njit_noref
-def rhs_ws(t, y, pp, cp, pn, active, hold, u_hold, dy, u, w, lw, tau, qdd):
+def rhs_ws(t, y, pp, cp, law, pn, active, hold, u_hold, dy, u, w, lw, tau, qdd):
     """dy/dt of the closed loop; ``w`` the kernel's and ``lw`` the laws' work arrays, ``tau``
     (zeros on the flexible rows) and ``qdd`` scratch vectors. Returns a status code (0 ok)."""
     n = coordinates(pp)
@@ -84,8 +86,9 @@ def rhs_ws(t, y, pp, cp, pn, active, hold, u_hold, dy, u, w, lw, tau, qdd):
         if with_object:  # the law may evaluate other geometry in w
             k.payload_rows(w, E, eh)
         k.elastic_forces(pn, q, qd, fn)
-        if not control_law_hc(cp, pn, t, q, qd, z, u, dz, Hn, cn, fn, True, w, lw):
-            return ST_LAW_SINGULAR
+        st = control_law_hc(cp, law, pn, t, q, qd, z, u, dz, Hn, cn, fn, True, w, lw)
+        if st != LAW_OK:
+            return st
         k.elastic_forces(pp, q, qd, fp)
         scale = sc
         if with_object:
@@ -103,13 +106,12 @@ def rhs_ws(t, y, pp, cp, pn, active, hold, u_hold, dy, u, w, lw, tau, qdd):
                     qdd[i] /= sc
     else:
         if active:
-            if hold:  # the input is held; the reference shift (if any) evolves continuously
-                for i in range(5):
-                    u[i] = u_hold[i]
-                if a > 2 * n:
-                    shift_rate(cp, q, qd, z, dz)
-            elif not control_law_ws(cp, pn, t, q, qd, z, u, dz, w, lw):
-                return ST_LAW_SINGULAR
+            if hold:  # the input is held, and the rates of the law's states; the reference shift evolves
+                held_input(cp, q, qd, z, u_hold, u, dz)
+            else:
+                st = control_law_ws(cp, law, pn, t, q, qd, z, u, dz, w, lw)
+                if st != LAW_OK:
+                    return st
         else:
             u[:] = 0.0
             dz[:] = 0.0  # no control: the controller's states are frozen
@@ -137,7 +139,22 @@ def rhs_ws(t, y, pp, cp, pn, active, hold, u_hold, dy, u, w, lw, tau, qdd):
 
 
 @njit_noref
-def input_at(t, y, cp, pn, active, hold, u_hold, u, w, lw):
+def held_input(cp, q, qd, z, u_hold, u, dz):
+    """Under a zero-order hold: the held input u = u_hold[:5], the held rates of the law's own
+    states (u_hold[5:], sampled with the input), and the reference shift's rates, which evolve
+    continuously."""
+    for i in range(5):
+        u[i] = u_hold[i]
+    nsh = 0
+    if shifts_reference(cp):
+        shift_rate(cp, q, qd, z, dz)
+        nsh = 10
+    for j in range(u_hold.shape[0] - 5):
+        dz[nsh + j] = u_hold[5 + j]
+
+
+@njit_noref
+def input_at(t, y, cp, law, pn, active, hold, u_hold, u, w, lw):
     """The input alone at (t, y), what a record between steps stores (no plant solve; no
     evaluation at all without an active law). Returns a status code."""
     if not active:
@@ -145,24 +162,31 @@ def input_at(t, y, cp, pn, active, hold, u_hold, u, w, lw):
     elif hold:
         for i in range(5):
             u[i] = u_hold[i]
-    elif not sample_law(t, y, cp, pn, u, w, lw):
-        return ST_LAW_SINGULAR
+    else:
+        return sample_law(t, y, cp, law, pn, u, w, lw)
     return ST_OK
 
 
 @njit_noref
-def sample_law(t, y, cp, pn, u, w, lw):
-    """The law's input u at (t, y) alone (the controller-state rates go to scratch): a record's
-    input, or a zero-order-hold sample. False when the law is singular."""
+def sample_law(t, y, cp, law, pn, u, w, lw):
+    """The law's input u[:5] at (t, y) alone: a record's input, or a zero-order-hold sample,
+    which also takes the rates of the law's own states into u[5:] (when u has room for them).
+    Returns a status code."""
     n = coordinates(pn)
-    return control_law_ws(cp, pn, t, y[:n], y[n : 2 * n], y[2 * n : y.shape[0] - NAUX], u, lw[11], w, lw)
+    dz = lw[11]
+    st = control_law_ws(cp, law, pn, t, y[:n], y[n : 2 * n], y[2 * n : y.shape[0] - NAUX], u, dz, w, lw)
+    if st == ST_OK and u.shape[0] > 5:
+        nsh = dz.shape[0] - (u.shape[0] - 5)
+        for j in range(u.shape[0] - 5):
+            u[5 + j] = dz[nsh + j]
+    return st
 
 
 @njit_noref
-def segment_start(t, y, pp, cp, pn, active, hold, u_hold, f, u, w, lw, tau, qdd, rec_t, Y, U, ri, counters):
+def segment_start(t, y, pp, cp, law, pn, active, hold, u_hold, f, u, w, lw, tau, qdd, rec_t, Y, U, ri, counters):
     """The first evaluation of an integration segment (f, and the input u at t) and the record at
     t if one falls there. Returns (status, next record index)."""
-    st = rhs_ws(t, y, pp, cp, pn, active, hold, u_hold, f, u, w, lw, tau, qdd)
+    st = rhs_ws(t, y, pp, cp, law, pn, active, hold, u_hold, f, u, w, lw, tau, qdd)
     counters[0] += 1
     if st != ST_OK:
         return st, ri
@@ -179,16 +203,16 @@ def first_failure(st, new):
 
 
 @njit_noref
-def hold_start(t, y, cp, pn, active, control_period, sample_origin, fresh, u_hold, w, lw):
+def hold_start(t, y, cp, law, pn, active, control_period, sample_origin, fresh, u_hold, w, lw):
     """Start (``fresh``: a new segment, whose first sample is taken at t into ``u_hold``) or
     continue (after a change of method mid-segment, ``u_hold`` as it is) a zero-order hold with
-    sample instants ``sample_origin`` + k Tc. Returns (ok, index of the next sample after t)."""
+    sample instants ``sample_origin`` + k Tc. Returns (status, index of the next sample after t)."""
     if control_period <= 0.0:
-        return True, 1
+        return ST_OK, 1
     nsample = int(np.floor((t - sample_origin) / control_period + 1e-9)) + 1
-    if fresh and active and not sample_law(t, y, cp, pn, u_hold, w, lw):
-        return False, nsample
-    return True, nsample
+    if fresh and active:
+        return sample_law(t, y, cp, law, pn, u_hold, w, lw), nsample
+    return ST_OK, nsample
 
 
 @njit_noref
@@ -202,16 +226,16 @@ def store_record(Y, U, ri, yv, u):
 
 
 @njit_noref
-def record_between_steps(rec_t, ri, yv, cp, pn, active, hold, u_hold, u, w, lw, Y, U):
+def record_between_steps(rec_t, ri, yv, cp, law, pn, active, hold, u_hold, u, w, lw, Y, U):
     """Record ri from a step's dense output ``yv``: its input (the law alone) and the store.
     Returns (status, next record index)."""
-    st = input_at(rec_t[ri], yv, cp, pn, active, hold, u_hold, u, w, lw)
+    st = input_at(rec_t[ri], yv, cp, law, pn, active, hold, u_hold, u, w, lw)
     return st, store_record(Y, U, ri, yv, u)
 
 
 @njit_noref
 def step_end(t, t1, tiny, y, f, u_end, rec_t, ri, Y, U, control_period, sample_origin, nsample,
-             pp, cp, pn, active, hold, u_hold, w, lw, tau, qdd, counters):
+             pp, cp, law, pn, active, hold, u_hold, w, lw, tau, qdd, counters):
     """After an accepted step that ends at t with derivative ``f`` and input ``u_end``: a new
     zero-order-hold sample if t is the next sample instant (the derivative and the input at t
     then change), and the record at t if one falls there (the segment's own end is recorded by
@@ -220,9 +244,11 @@ def step_end(t, t1, tiny, y, f, u_end, rec_t, ri, Y, U, control_period, sample_o
     if control_period > 0.0 and abs(t - (sample_origin + nsample * control_period)) <= tiny and t1 - t > tiny:
         nsample += 1
         resampled = True
-        if active and not sample_law(t, y, cp, pn, u_hold, w, lw):
-            return ST_LAW_SINGULAR, ri, nsample, resampled
-        st = rhs_ws(t, y, pp, cp, pn, active, hold, u_hold, f, u_end, w, lw, tau, qdd)
+        if active:
+            st = sample_law(t, y, cp, law, pn, u_hold, w, lw)
+            if st != ST_OK:
+                return st, ri, nsample, resampled
+        st = rhs_ws(t, y, pp, cp, law, pn, active, hold, u_hold, f, u_end, w, lw, tau, qdd)
         counters[0] += 1
         if st != ST_OK:
             return st, ri, nsample, resampled
@@ -286,7 +312,7 @@ def _stage_state(y, K, A, s, h, out):
 
 
 @njit(cache=True, nogil=True)
-def rk_segment(pp, cp, pn, active, control_period, sample_origin, fresh, u_hold, y0, t0, t1, rec_t, Y, U, rec_i0,
+def rk_segment(pp, cp, law, pn, active, control_period, sample_origin, fresh, u_hold, y0, t0, t1, rec_t, Y, U, rec_i0,
                rtol, atol, hmax, max_steps, bound, counters, A, B, C, E5, E3, expo, beta, stiff_limit,
                dense, AX, CX, D):
     """Integrate the closed loop over [t0, t1] with an explicit embedded Runge-Kutta pair and
@@ -324,10 +350,10 @@ def rk_segment(pp, cp, pn, active, control_period, sample_origin, fresh, u_hold,
     u = np.zeros(5)
     u_end = np.zeros(5)
     w = k.workspace((n - 5) // 2)
-    lw = law_workspace(n)
-    ok, nsample = hold_start(t, y, cp, pn, active, control_period, sample_origin, fresh, u_hold, w, lw)
-    if not ok:
-        return ST_LAW_SINGULAR, t, y, rec_i0
+    lw = law_workspace(n, ny - 2 * n - NAUX)
+    st, nsample = hold_start(t, y, cp, law, pn, active, control_period, sample_origin, fresh, u_hold, w, lw)
+    if st != ST_OK:
+        return st, t, y, rec_i0
     tau_ws = np.zeros(n)
     qdd_ws = np.empty(n)
     K = np.empty((max(ns_ + 1, AX.shape[0]), ny))
@@ -337,7 +363,7 @@ def rk_segment(pp, cp, pn, active, control_period, sample_origin, fresh, u_hold,
     ylast = np.empty(ny)
     ynew = np.empty(ny)
     fk = np.empty(ny)
-    st, ri = segment_start(t, y, pp, cp, pn, active, hold, u_hold, fk, u, w, lw, tau_ws, qdd_ws,
+    st, ri = segment_start(t, y, pp, cp, law, pn, active, hold, u_hold, fk, u, w, lw, tau_ws, qdd_ws,
                            rec_t, Y, U, rec_i0, counters)
     if st != ST_OK:
         return st, t, y, rec_i0
@@ -382,7 +408,7 @@ def rk_segment(pp, cp, pn, active, control_period, sample_origin, fresh, u_hold,
         st = ST_OK
         for s in range(1, ns_):
             _stage_state(y, K, A, s, h, yt)
-            st = first_failure(st, rhs_ws(t + C[s] * h, yt, pp, cp, pn, active, hold, u_hold, K[s], u, w, lw,
+            st = first_failure(st, rhs_ws(t + C[s] * h, yt, pp, cp, law, pn, active, hold, u_hold, K[s], u, w, lw,
                                           tau_ws, qdd_ws))
             if s == ns_ - 1:
                 for i in range(ny):
@@ -392,7 +418,7 @@ def rk_segment(pp, cp, pn, active, control_period, sample_origin, fresh, u_hold,
             for j in range(ns_):
                 acc += B[j] * K[j, i]
             ynew[i] = y[i] + h * acc
-        st = first_failure(st, rhs_ws(t + h, ynew, pp, cp, pn, active, hold, u_hold, K[ns_], u, w, lw, tau_ws, qdd_ws))
+        st = first_failure(st, rhs_ws(t + h, ynew, pp, cp, law, pn, active, hold, u_hold, K[ns_], u, w, lw, tau_ws, qdd_ws))
         counters[0] += ns_
         for i in range(5):
             u_end[i] = u[i]  # the input at the step's end (the first stage of the next step)
@@ -442,7 +468,7 @@ def rk_segment(pp, cp, pn, active, control_period, sample_origin, fresh, u_hold,
                 # extra stages and the interpolant of the accepted step (scipy's DOP853 layout)
                 for s in range(ns_ + 1, AX.shape[0]):
                     _stage_state(y, K, AX, s, h, yt)
-                    st = first_failure(st, rhs_ws(t + CX[s] * h, yt, pp, cp, pn, active, hold, u_hold, K[s], u, w,
+                    st = first_failure(st, rhs_ws(t + CX[s] * h, yt, pp, cp, law, pn, active, hold, u_hold, K[s], u, w,
                                                   lw, tau_ws, qdd_ws))
                     counters[0] += 1
                 for i in range(ny):
@@ -463,7 +489,7 @@ def rk_segment(pp, cp, pn, active, control_period, sample_origin, fresh, u_hold,
                             v += F[F.shape[0] - 1 - m, i]
                             v *= x if m % 2 == 0 else 1.0 - x
                         yi[i] = v + y[i]
-                    sr, ri = record_between_steps(rec_t, ri, yi, cp, pn, active, hold, u_hold, u, w, lw, Y, U)
+                    sr, ri = record_between_steps(rec_t, ri, yi, cp, law, pn, active, hold, u_hold, u, w, lw, Y, U)
                     st = first_failure(st, sr)
                 if st != ST_OK:
                     return st, t, y, ri
@@ -482,7 +508,7 @@ def rk_segment(pp, cp, pn, active, control_period, sample_origin, fresh, u_hold,
                 hn = min(hn, h)
             rejected = False
             st, ri, nsample, _ = step_end(t, t1, tiny, y, fk, u_end, rec_t, ri, Y, U, control_period, sample_origin,
-                                          nsample, pp, cp, pn, active, hold, u_hold, w, lw, tau_ws, qdd_ws, counters)
+                                          nsample, pp, cp, law, pn, active, hold, u_hold, w, lw, tau_ws, qdd_ws, counters)
             if st != ST_OK:
                 return st, t, y, ri
             if land and err < 1.0:  # keep the step the error estimate allowed before the breakpoint cut it
@@ -496,17 +522,17 @@ def rk_segment(pp, cp, pn, active, control_period, sample_origin, fresh, u_hold,
 
 
 @njit(cache=True, nogil=True)
-def rhs_vector(t, y, pp, cp, pn, active, hold, u_hold):
+def rhs_vector(t, y, pp, cp, law, pn, active, hold, u_hold):
     """(dy/dt as a new array, the input, the status), for callers in Python (the record at the
     final instant; scipy's integrators in the tests)."""
     dy = np.empty(y.shape[0])
     u = np.zeros(5)
-    st = rhs(t, y, pp, cp, pn, active, hold, u_hold, dy, u)
+    st = rhs(t, y, pp, cp, law, pn, active, hold, u_hold, dy, u)
     return dy, u, st
 
 
 @njit_noref
-def fd_jacobian(t, y, f0, pp, cp, pn, active, hold, u_hold, J, yy, dp, u, w, lw, tau, qdd):
+def fd_jacobian(t, y, f0, pp, cp, law, pn, active, hold, u_hold, J, yy, dp, u, w, lw, tau, qdd):
     """Forward-difference Jacobian of the closed-loop right-hand side into J (f0 = f(t, y));
     the quadrature columns are zero. Returns the number of evaluations."""
     ny = y.shape[0]
@@ -515,7 +541,7 @@ def fd_jacobian(t, y, f0, pp, cp, pn, active, hold, u_hold, J, yy, dp, u, w, lw,
     for j in range(ny - NAUX):
         h = 1.5e-8 * max(1.0, abs(y[j]))
         yy[j] = y[j] + h
-        rhs_ws(t, yy, pp, cp, pn, active, hold, u_hold, dp, u, w, lw, tau, qdd)
+        rhs_ws(t, yy, pp, cp, law, pn, active, hold, u_hold, dp, u, w, lw, tau, qdd)
         yy[j] = y[j]
         for i in range(ny):
             J[i, j] = (dp[i] - f0[i]) / h
@@ -526,7 +552,7 @@ def fd_jacobian(t, y, f0, pp, cp, pn, active, hold, u_hold, J, yy, dp, u, w, lw,
 
 
 @njit(cache=True, nogil=True)
-def rhs_jacobian(t, y, pp, cp, pn, active, hold, u_hold, central=False):
+def rhs_jacobian(t, y, pp, cp, law, pn, active, hold, u_hold, central=False):
     """Finite-difference Jacobian of the closed-loop right-hand side, for analyses from Python:
     forward differences (:func:`fd_jacobian`, what the implicit method uses) or ``central``
     ones (for eigenvalue analyses)."""
@@ -534,7 +560,7 @@ def rhs_jacobian(t, y, pp, cp, pn, active, hold, u_hold, central=False):
     n = coordinates(pp)
     J = np.zeros((ny, ny))
     w = k.workspace((n - 5) // 2)
-    lw = law_workspace(n)
+    lw = law_workspace(n, y.shape[0] - 2 * n - NAUX)
     tau = np.zeros(n)
     qdd = np.empty(n)
     dp = np.empty(ny)
@@ -542,15 +568,15 @@ def rhs_jacobian(t, y, pp, cp, pn, active, hold, u_hold, central=False):
     u = np.zeros(5)
     yy = y.copy()
     if not central:
-        rhs_ws(t, y, pp, cp, pn, active, hold, u_hold, dm, u, w, lw, tau, qdd)
-        fd_jacobian(t, y, dm, pp, cp, pn, active, hold, u_hold, J, yy, dp, u, w, lw, tau, qdd)
+        rhs_ws(t, y, pp, cp, law, pn, active, hold, u_hold, dm, u, w, lw, tau, qdd)
+        fd_jacobian(t, y, dm, pp, cp, law, pn, active, hold, u_hold, J, yy, dp, u, w, lw, tau, qdd)
         return J
     for j in range(ny - NAUX):
         h = 1e-7 * max(1.0, abs(y[j]))
         yy[j] = y[j] + h
-        rhs_ws(t, yy, pp, cp, pn, active, hold, u_hold, dp, u, w, lw, tau, qdd)
+        rhs_ws(t, yy, pp, cp, law, pn, active, hold, u_hold, dp, u, w, lw, tau, qdd)
         yy[j] = y[j] - h
-        rhs_ws(t, yy, pp, cp, pn, active, hold, u_hold, dm, u, w, lw, tau, qdd)
+        rhs_ws(t, yy, pp, cp, law, pn, active, hold, u_hold, dm, u, w, lw, tau, qdd)
         yy[j] = y[j]
         for i in range(ny):
             J[i, j] = (dp[i] - dm[i]) / (2.0 * h)

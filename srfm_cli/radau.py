@@ -17,14 +17,13 @@ columns (the quadrature columns are zero); the initial step is 1e-4 s.
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
+from .model.jit import njit, njit_noref
 
 from .controllers.laws import law_workspace
 from .integrator import (
     NAUX,
     ST_BUDGET,
     ST_DIVERGED,
-    ST_LAW_SINGULAR,
     ST_OK,
     ST_UNDERFLOW,
     _bad,
@@ -39,7 +38,6 @@ from .integrator import (
     step_end,
 )
 from .model import kernel as k
-from .model.jit import njit_noref
 from .model.linalg import lu_factor, lu_solve
 
 S6 = 6.0**0.5
@@ -86,7 +84,7 @@ def _rms(x, scale, nerr):
 
 
 @njit_noref
-def _collocation(t, y, h, Z, scale, tol, nerr, LR, pr, LC, pc, pp, cp, pn, active, hold, u_hold,
+def _collocation(t, y, h, Z, scale, tol, nerr, LR, pr, LC, pc, pp, cp, law, pn, active, hold, u_hold,
                  W, F, yt, fr, fc, u, w, lw, tau, qdd, counters):
     """Simplified Newton iterations for the collocation system (scipy's
     solve_collocation_system). Z [3 x ny] holds the initial guess and returns the solution.
@@ -107,7 +105,7 @@ def _collocation(t, y, h, Z, scale, tol, nerr, LR, pr, LC, pc, pp, cp, pn, activ
         for i in range(3):
             for c in range(ny):
                 yt[c] = y[c] + Z[i, c]
-            st = rhs_ws(t + h * RC[i], yt, pp, cp, pn, active, hold, u_hold, F[i], u, w, lw, tau, qdd)
+            st = rhs_ws(t + h * RC[i], yt, pp, cp, law, pn, active, hold, u_hold, F[i], u, w, lw, tau, qdd)
             counters[0] += 1
             failed = first_failure(failed, st)
         if failed != ST_OK:
@@ -157,7 +155,7 @@ def _predict_factor(h, h_old, err, err_old):
 
 
 @njit(cache=True, nogil=True)
-def radau_segment(pp, cp, pn, active, control_period, sample_origin, fresh, u_hold, y0, t0, t1, rec_t, Y, U, rec_i0,
+def radau_segment(pp, cp, law, pn, active, control_period, sample_origin, fresh, u_hold, y0, t0, t1, rec_t, Y, U, rec_i0,
                   rtol, atol, hmax, max_steps, bound, counters):
     """Integrate the closed loop over [t0, t1] with Radau IIA; same contract as
     :func:`srfm_cli.integrator.rk_segment` (zero-order-hold sample instants are breakpoints,
@@ -168,18 +166,18 @@ def radau_segment(pp, cp, pn, active, control_period, sample_origin, fresh, u_ho
     nerr = ny - NAUX
     hold = control_period > 0.0
     w = k.workspace((n - 5) // 2)
-    lw = law_workspace(n)
+    lw = law_workspace(n, y0.shape[0] - 2 * n - NAUX)
     tau = np.zeros(n)
     qdd = np.empty(n)
     u = np.zeros(5)
     u_end = np.zeros(5)
     y = y0.copy()
     t = t0
-    ok, nsample = hold_start(t, y, cp, pn, active, control_period, sample_origin, fresh, u_hold, w, lw)
-    if not ok:
-        return ST_LAW_SINGULAR, t, y, rec_i0
+    st, nsample = hold_start(t, y, cp, law, pn, active, control_period, sample_origin, fresh, u_hold, w, lw)
+    if st != ST_OK:
+        return st, t, y, rec_i0
     f = np.empty(ny)
-    st, ri = segment_start(t, y, pp, cp, pn, active, hold, u_hold, f, u_end, w, lw, tau, qdd,
+    st, ri = segment_start(t, y, pp, cp, law, pn, active, hold, u_hold, f, u_end, w, lw, tau, qdd,
                            rec_t, Y, U, rec_i0, counters)
     if st != ST_OK:
         return st, t, y, rec_i0
@@ -205,7 +203,7 @@ def radau_segment(pp, cp, pn, active, control_period, sample_origin, fresh, u_ho
     scale = np.empty(ny)
     fr = np.empty(ny)
     fc = np.empty(ny, dtype=np.complex128)
-    counters[0] += fd_jacobian(t, y, f, pp, cp, pn, active, hold, u_hold, J, yy, dp, u, w, lw, tau, qdd)
+    counters[0] += fd_jacobian(t, y, f, pp, cp, law, pn, active, hold, u_hold, J, yy, dp, u, w, lw, tau, qdd)
     current_jac = True
     lu_ok = False
     lu_h = 0.0
@@ -265,13 +263,13 @@ def radau_segment(pp, cp, pn, active, control_period, sample_origin, fresh, u_ho
                     for c in range(ny):
                         Z[i, c] = Z0[i, c]
                 converged, n_iter, rate, failed = _collocation(
-                    t, y, hh, Z, scale, newton_tol, nerr, LR, pr, LC, pc, pp, cp, pn, active, hold, u_hold,
+                    t, y, hh, Z, scale, newton_tol, nerr, LR, pr, LC, pc, pp, cp, law, pn, active, hold, u_hold,
                     W, F, yt, fr, fc, u, w, lw, tau, qdd, counters)
                 step_failure = first_failure(step_failure, failed)
                 if not converged:
                     if current_jac:
                         break
-                    counters[0] += fd_jacobian(t, y, f, pp, cp, pn, active, hold, u_hold, J, yy, dp, u, w, lw, tau, qdd)
+                    counters[0] += fd_jacobian(t, y, f, pp, cp, law, pn, active, hold, u_hold, J, yy, dp, u, w, lw, tau, qdd)
                     current_jac = True
                     lu_ok = False
             if not converged:
@@ -291,7 +289,7 @@ def radau_segment(pp, cp, pn, active, control_period, sample_origin, fresh, u_ho
             if rejected and err_norm > 1.0:
                 for c in range(ny):
                     yt[c] = y[c] + err[c]
-                rhs_ws(t, yt, pp, cp, pn, active, hold, u_hold, dp, u, w, lw, tau, qdd)
+                rhs_ws(t, yt, pp, cp, law, pn, active, hold, u_hold, dp, u, w, lw, tau, qdd)
                 counters[0] += 1
                 for c in range(ny):
                     err[c] = dp[c] + ze[c]
@@ -313,7 +311,7 @@ def radau_segment(pp, cp, pn, active, control_period, sample_origin, fresh, u_ho
             factor = 1.0
         else:
             lu_ok = False
-        st = rhs_ws(t_new, ynew, pp, cp, pn, active, hold, u_hold, fnew, u_end, w, lw, tau, qdd)
+        st = rhs_ws(t_new, ynew, pp, cp, law, pn, active, hold, u_hold, fnew, u_end, w, lw, tau, qdd)
         counters[0] += 1
         if st != ST_OK:
             return st, t, y, ri
@@ -325,7 +323,7 @@ def radau_segment(pp, cp, pn, active, control_period, sample_origin, fresh, u_ho
             x = (rec_t[ri] - t) / hh
             for c in range(ny):
                 yt[c] = y[c] + x * (Q[c, 0] + x * (Q[c, 1] + x * Q[c, 2]))
-            sr, ri = record_between_steps(rec_t, ri, yt, cp, pn, active, hold, u_hold, u, w, lw, Y, U)
+            sr, ri = record_between_steps(rec_t, ri, yt, cp, law, pn, active, hold, u_hold, u, w, lw, Y, U)
             if sr != ST_OK:
                 return sr, t, y, ri
         h_old = hh
@@ -344,12 +342,12 @@ def radau_segment(pp, cp, pn, active, control_period, sample_origin, fresh, u_ho
         if _bad(y, bound):
             return ST_DIVERGED, t, y, ri
         if recompute_jac:
-            counters[0] += fd_jacobian(t, y, f, pp, cp, pn, active, hold, u_hold, J, yy, dp, u, w, lw, tau, qdd)
+            counters[0] += fd_jacobian(t, y, f, pp, cp, law, pn, active, hold, u_hold, J, yy, dp, u, w, lw, tau, qdd)
             current_jac = True
         else:
             current_jac = False
         st, ri, nsample, resampled = step_end(t, t1, tiny, y, f, u_end, rec_t, ri, Y, U, control_period,
-                                              sample_origin, nsample, pp, cp, pn, active, hold, u_hold, w, lw,
+                                              sample_origin, nsample, pp, cp, law, pn, active, hold, u_hold, w, lw,
                                               tau, qdd, counters)
         if st != ST_OK:
             return st, t, y, ri

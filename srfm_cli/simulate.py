@@ -17,7 +17,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 import numpy as np
-from numba import njit
+from .model.jit import njit
 
 from . import integrator as ig
 from .controllers import Controller, Design
@@ -162,12 +162,13 @@ def _derive(pp_pre, pp_post, t_switch, traj, t, Y):
     return out
 
 
-def _columns(t, Y, U, derived, modes) -> dict[str, np.ndarray]:
-    """The recorded time series, one array per stored column."""
+def _columns(t, Y, U, derived, modes, nshift=0, law_states=()) -> dict[str, np.ndarray]:
+    """The recorded time series, one array per stored column (``nshift`` reference-shift states,
+    then the law's own states, named ``law_states``, follow the coordinates in Y)."""
     names = coordinate_names(modes)
     n = len(names)
     aux = Y[:, Y.shape[1] - ig.NAUX :]
-    shifted = Y.shape[1] - ig.NAUX > 2 * n  # the controller has the reference-shift states
+    shifted = nshift > 0  # the controller has the reference-shift states
     cols: dict[str, np.ndarray] = {"t": t}
     for i, name in enumerate(names):
         cols[name] = Y[:, i]
@@ -184,6 +185,8 @@ def _columns(t, Y, U, derived, modes) -> dict[str, np.ndarray]:
     cols["e_ye_actual"] = derived[:, 1] - derived[:, 8]
     for c, name in enumerate(SHIFT_NAMES):  # the reference shift s (zero without that fast part)
         cols[name] = Y[:, 2 * n + c] if shifted else np.zeros(len(t))
+    for c, name in enumerate(law_states):  # the law's own states (an adaptive law's estimates, ...)
+        cols[name] = Y[:, 2 * n + nshift + c]
     cols["u1_tip"], cols["u2_tip"] = derived[:, 9], derived[:, 10]
     for c, name in enumerate(INPUT_NAMES):
         cols[name] = U[:, c]
@@ -252,18 +255,12 @@ def static_problems(robot: RobotParams, scenario: ScenarioParams, impact: Impact
 RAISE_ENV = "SRFM_RAISE_ERRORS"
 
 
-def _compiled_marker(package: Path | None = None) -> Path:
-    """The file that says this installation's kernels are compiled: keyed on the sources' content
-    and on where the package lies, since numba keys its cached code on the source files' paths (a
-    checkout at another path, a moved folder or a new virtual environment compiles again, and is
-    told so)."""
-    import hashlib
+def _compiled_marker() -> Path:
+    """The file that says this version's kernels are compiled: in the compiled-code cache, which
+    is keyed on the sources' content (any checkout of the same sources shares it)."""
+    from . import compiled_cache_root
 
-    from . import _source_digest
-
-    where = str((package or Path(__file__).parent).resolve())
-    place = hashlib.sha256(where.encode()).hexdigest()[:8]
-    return Path(os.environ["NUMBA_CACHE_DIR"]) / f"srfm-{_source_digest()}-{place}.compiled"
+    return compiled_cache_root() / "srfm.compiled"
 
 
 def warm_up() -> None:
@@ -364,7 +361,8 @@ def _simulate(config: RunConfig, wall0: float) -> RunResult:
 
     y = np.r_[q0, qd0, np.zeros(nz), np.zeros(ig.NAUX)]
     counters = np.zeros(3, dtype=np.int64)
-    u_hold = np.zeros(5)  # the zero-order hold's current sample
+    u_hold = np.zeros(5 + ctrl.law_states)  # the zero-order hold's current sample (input, law-state rates)
+    law = ctrl.compiled_law()
     steps_by_method = [0, 0]  # accepted steps under the explicit and the implicit method
     switch_t = math.nan  # method "auto": when the explicit method found the loop stiff
     starts = []  # (t, y, plant) at the start of every segment, for the audit
@@ -380,7 +378,7 @@ def _simulate(config: RunConfig, wall0: float) -> RunResult:
             after = plant_post.momentum(y[:n], y[n : 2 * n])
             jump = {"jump_momentum_residual": float(np.max(np.abs(after - before)))}
         starts.append((seg.t0, y.copy(), seg.plant))
-        active = seg.nominal is not None and (ctrl.slow_law != 0 or ctrl.lqr_enabled)
+        active = seg.nominal is not None and ctrl.active
         if active:
             seg_notes: list[str] = []
             cp = ctrl.pack(Design(seg.nominal, y[:n].copy(), traj), seg_notes)
@@ -391,18 +389,18 @@ def _simulate(config: RunConfig, wall0: float) -> RunResult:
                 pn[k.P_MO], pn[k.P_IO] = seg.object
             cp[L.CP_SHARE] = 1.0 if cp[L.CP_MODEL] == L.MODEL_COUPLED and _mass_linear(seg.plant.p, pn, y, n) else 0.0
         else:
-            cp = np.zeros(controller_size(2 * nominal_pre.modes))
+            cp = np.zeros(controller_size(2 * nominal_pre.modes, 0))
             pn = nominal_pre.p
         limits = (sc.rtol, sc.atol, sc.dt, sc.max_steps, sc.divergence_bound, counters)
         hold = (ctrl.control_period, seg.t0)
         before = int(counters[1])
         if sc.method == "radau":
-            code, t_reached, y, ri = radau_segment(seg.plant.p, cp, pn, active, *hold, True, u_hold, y, seg.t0, seg.t1,
+            code, t_reached, y, ri = radau_segment(seg.plant.p, cp, law, pn, active, *hold, True, u_hold, y, seg.t0, seg.t1,
                                                    rec_t, Y, U, ri, *limits)
             steps_by_method[1] += int(counters[1]) - before
         else:
             tableau = ig.TABLEAUS["dop853" if sc.method == "auto" else sc.method]
-            code, t_reached, y, ri = ig.rk_segment(seg.plant.p, cp, pn, active, *hold, True, u_hold, y, seg.t0,
+            code, t_reached, y, ri = ig.rk_segment(seg.plant.p, cp, law, pn, active, *hold, True, u_hold, y, seg.t0,
                                                    seg.t1, rec_t, Y, U, ri, *limits, *tableau)
             steps_by_method[0] += int(counters[1]) - before
             if code == ig.ST_STIFF and sc.method == "auto":
@@ -410,7 +408,7 @@ def _simulate(config: RunConfig, wall0: float) -> RunResult:
                 if math.isnan(switch_t):
                     switch_t = t_reached
                 before = int(counters[1])
-                code, t_reached, y, ri = radau_segment(seg.plant.p, cp, pn, active, *hold, False, u_hold, y,
+                code, t_reached, y, ri = radau_segment(seg.plant.p, cp, law, pn, active, *hold, False, u_hold, y,
                                                        t_reached, seg.t1, rec_t, Y, U, ri, *limits)
                 steps_by_method[1] += int(counters[1]) - before
         if code != ig.ST_OK:
@@ -421,16 +419,16 @@ def _simulate(config: RunConfig, wall0: float) -> RunResult:
         # zero-order hold the sample held since the last sample instant
         Y[ri] = y
         if active and ctrl.control_period > 0.0:
-            U[ri] = u_hold
+            U[ri] = u_hold[:5]
         else:
-            _, U[ri], _ = ig.rhs_vector(sc.t_end, y, segments[-1].plant.p, cp, pn, active, False, np.zeros(5))
+            _, U[ri], _ = ig.rhs_vector(sc.t_end, y, segments[-1].plant.p, cp, law, pn, active, False, u_hold)
         ri += 1
     filled = np.all(np.isfinite(Y), axis=1)
     filled[ri:] = False
     t = rec_t[filled]
     Yf, Uf = Y[filled], U[filled]
     derived = _derive(plant_pre.p, plant_post.p, imp.t if captured else np.inf, traj, t, Yf)
-    cols = _columns(t, Yf, Uf, derived, config.robot.modes)
+    cols = _columns(t, Yf, Uf, derived, config.robot.modes, ctrl.shift_states, ctrl.state_columns())
     beyond, why = _deflection_check(cols, config.robot, notes)
     if status == ig.ST_OK:
         status, reason = beyond, why

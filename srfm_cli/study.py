@@ -26,6 +26,7 @@ import numpy as np
 
 from . import __version__
 from .controllers import REGISTRY, make_controller
+from .controllers.plugins import controller_class, is_plugin, load_class, smoke_check
 from .errors import ParameterError, StudyError
 from .params import ImpactParams, RobotParams, ScenarioParams
 from .simulate import RunConfig, static_problems
@@ -59,8 +60,9 @@ _EXPECTED = {
 }
 
 
-def _controller_keys(kind: str) -> dict[str, str]:
-    cls = REGISTRY[kind]
+def _controller_keys(cls) -> dict[str, str]:
+    """The study-file keys of a controller class and how their values convert (by the type of
+    each field's default; a tuple default of length N: ``"list:N"``, N numbers)."""
     out = {}
     for f in dataclasses.fields(cls):
         default = f.default
@@ -72,6 +74,8 @@ def _controller_keys(kind: str) -> dict[str, str]:
             out[f.name] = "number"
         elif isinstance(default, str):
             out[f.name] = "str"
+        elif isinstance(default, tuple):
+            out[f.name] = f"list:{len(default)}"
         else:
             out[f.name] = "number"
     return out
@@ -98,6 +102,7 @@ class Study:
     text: str
     runs: tuple[ResolvedRun, ...]
     sweep_keys: tuple[str, ...]
+    plugins: tuple[str, ...] = ()  # the plug-in files the study loads and runs (absolute paths)
 
     def resolved_document(self) -> dict:
         return {
@@ -137,6 +142,14 @@ def _convert(ctx: _Ctx, key: str, value: Any, kind: str) -> Any:
         return isinstance(x, int | float) and not isinstance(x, bool)
 
     ok = False
+    if kind.startswith("list:"):
+        size = int(kind[5:])
+        ok = isinstance(value, list) and len(value) == size and all(is_num(x) for x in value)
+        if ok and not all(math.isfinite(x) for x in value):
+            raise ctx.error(key, f"expected a list of {size} finite numbers, got {_describe(value)}")
+        if not ok:
+            raise ctx.error(key, f"expected a list of {size} numbers, got {_describe(value)}")
+        return tuple(float(x) for x in value)
     if kind == "number":
         ok = is_num(value)
         value = float(value) if ok else value
@@ -234,6 +247,7 @@ def _deltas(ctx: _Ctx, doc: dict) -> list[float]:
 
 
 def _controllers(ctx: _Ctx, doc: dict) -> dict[str, dict]:
+    """The controller tables: {name: {"kind": kind as written, "class": its class, params...}}."""
     table = doc.get("controllers")
     if not isinstance(table, dict) or not table:
         raise ctx.error("controllers", "expected at least one [controllers.NAME] table")
@@ -244,14 +258,19 @@ def _controllers(ctx: _Ctx, doc: dict) -> dict[str, dict]:
             raise ctx.error(key, "expected a name of letters, digits, '_' or '-'")
         if not isinstance(spec, dict):
             raise ctx.error(key, f"expected a table, got {_describe(spec)}")
+        kinds = f"one of {', '.join(sorted(REGISTRY))} or a plug-in \"FILE.py:CLASS\""
         kind = spec.get("kind")
         if kind is not None and not isinstance(kind, str):
-            raise ctx.error(f"{key}.kind", f"expected a string, one of {', '.join(sorted(REGISTRY))}; got {_describe(kind)}")
+            raise ctx.error(f"{key}.kind", f"expected a string, {kinds}; got {_describe(kind)}")
         if kind is None:
-            raise ctx.error(f"{key}.kind", f"missing (expected one of {', '.join(sorted(REGISTRY))})")
-        if kind not in REGISTRY:
-            raise ctx.error(f"{key}.kind", f"expected one of {', '.join(sorted(REGISTRY))}, got {kind!r}")
-        keys = _controller_keys(kind)
+            raise ctx.error(f"{key}.kind", f"missing (expected {kinds})")
+        if not is_plugin(kind) and kind not in REGISTRY:
+            raise ctx.error(f"{key}.kind", f"expected {kinds}, got {kind!r}")
+        try:
+            cls = controller_class(kind, ctx.path.parent)
+        except ParameterError as exc:
+            raise ctx.error(f"{key}.kind", str(exc).removeprefix("kind: ")) from None
+        keys = _controller_keys(cls)
         params = {}
         for k, v in spec.items():
             if k == "kind":
@@ -260,7 +279,7 @@ def _controllers(ctx: _Ctx, doc: dict) -> dict[str, dict]:
                 raise ctx.error(f"{key}.{k}", f"unknown parameter of kind {kind!r} "
                                               f"(expected one of {', '.join(sorted(keys))})")
             params[k] = _convert(ctx, f"{key}.{k}", v, keys[k])
-        out[name] = {"kind": kind, **params}
+        out[name] = {"kind": kind, "class": cls, **params}
     return out
 
 
@@ -280,7 +299,7 @@ def _sweep(ctx: _Ctx, doc: dict, controllers: dict[str, dict]) -> dict[str, list
         elif parts[0] == "controllers" and len(parts) == 3:
             if parts[1] not in controllers:
                 raise ctx.error(key, f"no controller table named {parts[1]!r}")
-            keys = _controller_keys(controllers[parts[1]]["kind"])
+            keys = _controller_keys(controllers[parts[1]]["class"])
             if parts[2] not in keys or parts[2] == "kind":
                 raise ctx.error(key, f"unknown parameter {parts[2]!r} of controller {parts[1]!r}")
             kind = keys[parts[2]]
@@ -333,10 +352,15 @@ def config_from_resolved(resolved: dict) -> RunConfig:
     try:
         ctrl = dict(resolved["controller"])
         kind = ctrl.pop("kind")
+        if "plugin" in resolved:  # the file the run was configured with, with the same content
+            cls = load_class(Path(resolved["plugin"]["path"]), kind.rpartition(":")[2],
+                             sha256=resolved["plugin"]["sha256"])
+            controller = cls(**values(ctrl))
+        else:
+            controller = make_controller(kind, **values(ctrl))
         return RunConfig(robot=RobotParams(**values(resolved["robot"])), delta=float(resolved["delta"]),
                          impact=ImpactParams(**values(resolved["impact"])),
-                         scenario=ScenarioParams(**values(resolved["scenario"])),
-                         controller=make_controller(kind, **values(ctrl)))
+                         scenario=ScenarioParams(**values(resolved["scenario"])), controller=controller)
     except (KeyError, TypeError, ParameterError) as exc:
         raise StudyError(f"the stored configuration cannot be rebuilt by this version of srfm ({exc})") from None
 
@@ -372,13 +396,17 @@ def _plant_problem(robot: RobotParams, delta: float) -> str:
 
 
 def run_id_of(resolved: dict) -> str:
-    """Stable id: the first 16 hex digits of the SHA-256 of the canonical JSON of the configuration."""
+    """Stable id: the first 16 hex digits of the SHA-256 of the canonical JSON of the configuration
+    (of a plug-in, the content of its file but not where it lies: a moved study keeps its ids)."""
+    if "plugin" in resolved:
+        resolved = {**resolved, "plugin": {k: v for k, v in resolved["plugin"].items() if k != "path"}}
     text = json.dumps(resolved, sort_keys=True, separators=(",", ":"))
     return hashlib.sha256(text.encode()).hexdigest()[:16]
 
 
-def load_study(path: str | Path) -> Study:
-    """Read, validate and expand a study file; raises StudyError on any problem."""
+def load_study(path: str | Path, before_plugins=None) -> Study:
+    """Read, validate and expand a study file; raises StudyError on any problem. A plug-in's law
+    is called once at the initial state (``before_plugins()`` first, if given)."""
     path = Path(path)
     ctx = _Ctx(path)
     try:
@@ -422,12 +450,13 @@ def load_study(path: str | Path) -> Study:
     runs = []
     seen = {}
     checked: set = set()
+    smoked: set = set()
     for cname, cspec in controllers.items():
         keys = _keys_of(sweep, cname)
         for combo in itertools.product(*(sweep[k] for k in keys)):
             values = dict(zip(keys, combo, strict=True))
             sec = {"robot": dict(robot), "scenario": dict(scenario), "impact": dict(impact)}
-            params = {k: v for k, v in cspec.items() if k != "kind"}
+            params = {k: v for k, v in cspec.items() if k not in ("kind", "class")}
             for k, v in values.items():
                 parts = k.split(".")
                 if parts[0] == "controllers":
@@ -438,9 +467,17 @@ def load_study(path: str | Path) -> Study:
             sc = _build(ctx, "scenario", ScenarioParams, sec["scenario"])
             im = _build(ctx, "impact", ImpactParams, sec["impact"])
             try:
-                ctrl = make_controller(cspec["kind"], **params)
+                ctrl = make_controller(cspec["kind"], ctx.path.parent, **params)
             except ParameterError as exc:
                 raise ctx.error("", f"controllers.{cname}.{exc}") from None
+            plugin = type(ctrl).__dict__.get("_plugin")
+            if plugin is not None and cname not in smoked:  # the plug-in's law, called once from Python
+                if not smoked and before_plugins is not None:
+                    before_plugins()
+                problem = smoke_check(RunConfig(robot=rb, impact=im, scenario=sc, controller=ctrl))
+                if problem:
+                    raise ctx.error(f"controllers.{cname}.kind", f"{cspec['kind']}: {problem}")
+                smoked.add(cname)
             if (rb, sc, im) not in checked:  # what a run could only fail on, refused up front
                 for key, message in static_problems(rb, sc, im):
                     if key in values:
@@ -459,16 +496,20 @@ def load_study(path: str | Path) -> Study:
                     checked.add((rb, delta))
                 resolved = {
                     "controller_name": cname,
-                    "controller": ctrl.params(),
+                    "controller": {**ctrl.params(), "kind": cspec["kind"]},
                     "delta": delta,
                     "robot": _plain(rb),
                     "scenario": _plain(sc),
                     "impact": _plain(im),
                 }
+                if plugin is not None:  # the file's content is part of the run; its path is not
+                    resolved["plugin"] = {"path": plugin.path, "sha256": plugin.sha256}
                 rid = run_id_of(resolved)
                 if rid in seen:
                     continue  # the same run listed twice (e.g. a repeated delta) runs once
                 seen[rid] = True
                 sweep_values = {k: v for k, v in values.items()}
                 runs.append(ResolvedRun(rid, cname, cspec["kind"], delta, sweep_values, config, resolved))
-    return Study(name, description, path, text, tuple(runs), tuple(sweep))
+    plugins = tuple(dict.fromkeys(c["class"]._plugin.path for c in controllers.values()
+                                  if "_plugin" in c["class"].__dict__))
+    return Study(name, description, path, text, tuple(runs), tuple(sweep), plugins)

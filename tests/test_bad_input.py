@@ -10,6 +10,7 @@ from typer.testing import CliRunner
 from srfm_cli.cli import app
 from srfm_cli.errors import StudyError
 from srfm_cli.simulate import simulate
+from srfm_cli.controllers import REGISTRY
 from srfm_cli.study import _IMPACT_KEYS, _ROBOT_KEYS, _SCENARIO_KEYS, _controller_keys, load_study
 
 cli = CliRunner()
@@ -88,7 +89,7 @@ HOSTILE = ["0", "-0.0", "-1", "1e-320", "5e-324", "1e-30", "1e30", "1e308", "922
 def _keys(kind):
     sections = [("robot", _ROBOT_KEYS), ("scenario", _SCENARIO_KEYS), ("impact", _IMPACT_KEYS)]
     keys = [(s, k) for s, table in sections for k in table]
-    return keys + [("controllers.c", k) for k in _controller_keys(kind)] + [("uncertainty", "delta")]
+    return keys + [("controllers.c", k) for k in _controller_keys(REGISTRY[kind])] + [("uncertainty", "delta")]
 
 
 def _with(text, section, key, value):

@@ -203,16 +203,12 @@ def test_auto_switches_to_radau_where_the_loop_turns_stiff():
 
 
 def test_the_compile_notice_comes_once(tmp_path, monkeypatch):
+    import srfm_cli
     from srfm_cli import simulate as sim
 
-    monkeypatch.setenv("NUMBA_CACHE_DIR", str(tmp_path))  # the marker's folder (numba keeps its own)
+    monkeypatch.setattr(srfm_cli, "compiled_cache_root", lambda: tmp_path)  # the marker's folder
     said = []
     sim.ensure_compiled(said.append)
     sim.ensure_compiled(said.append)
     assert len(said) == 1 and "compiling the numerical kernels" in said[0] and "minutes" in said[0]
-    assert list(tmp_path.glob("srfm-*.compiled"))
-    # the same sources at another path (a second checkout, a moved folder): numba keys its cache
-    # on the files' paths and compiles again there, so the marker differs and the notice comes
-    here = sim._compiled_marker()
-    elsewhere = sim._compiled_marker(tmp_path / "another" / "srfm_cli")
-    assert here.exists() and not elsewhere.exists() and here.parent == elsewhere.parent
+    assert (tmp_path / "srfm.compiled").exists()

@@ -12,7 +12,8 @@ from srfm_cli.analysis import closed_loop_poles
 from srfm_cli.controllers import Design, make_controller
 from srfm_cli.controllers import layout as L
 from srfm_cli.controllers.composite import reference_weights, uncontrollable_modes
-from srfm_cli.controllers.laws import smc_switching_gain
+from srfm_cli.controllers import smc_lqr as S
+from srfm_cli.controllers.smc_lqr import smc_switching_gain
 from srfm_cli.errors import ParameterError
 from srfm_cli.model.robot import Model, inverse_kinematics
 from srfm_cli.model.split import reference_design_model, slow_model
@@ -278,6 +279,7 @@ def _gain(bound: str):
     cp = make_controller("smc_lqr", lqr=False, gain_bound=bound).pack(
         Design(model, q, pack_quintic(np.zeros(5), np.zeros(5), 0, 1)))
     kgain = np.empty(5)
+    cp = np.ascontiguousarray(cp[L.CP_PRM : L.CP_PRM + int(cp[L.CP_NPRM])])  # the law's parameters
     smc_switching_gain(cp, s.M, s.Minv @ s.Cp, s.Cp, kgain, np.empty((5, 5)), np.empty((5, 5)), np.empty(5),
                        np.empty(5))
     return kgain, s, cp
@@ -289,9 +291,10 @@ def test_smc_switching_gain_in_both_bound_forms_at_rest():
     rel, s, cp = _gain("relative")
     printed, _, _ = _gain("printed")
     nMinv = np.linalg.norm(np.linalg.inv(s.M), 2)
-    g_rel = cp[L.CP_R2] * cp[L.CP_PI] * nMinv * cp[L.CP_TAUMAX]
-    np.testing.assert_allclose(rel, g_rel + cp[L.CP_ALPHA], rtol=1e-12)
-    np.testing.assert_allclose(printed, g_rel * np.linalg.cond(s.M, 2) + cp[L.CP_ALPHA], rtol=1e-10)
+    g_rel = cp[S.P_R2] * cp[S.P_PI] * nMinv * cp[S.P_TAUMAX]
+    alpha = cp[S.P_ALPHA : S.P_ALPHA + 5]
+    np.testing.assert_allclose(rel, g_rel + alpha, rtol=1e-12)
+    np.testing.assert_allclose(printed, g_rel * np.linalg.cond(s.M, 2) + alpha, rtol=1e-10)
     assert rel[0] == pytest.approx(43.71, abs=0.01) and printed[0] == pytest.approx(1517.4, abs=0.1)
 
 

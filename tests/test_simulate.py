@@ -140,7 +140,8 @@ def test_compiled_radau_matches_scipy_radau_on_a_stiff_loop():
     qd0 = ts.loc[0, [f"{c}_dot" for c in names]].to_numpy()
     cp = make_controller("smc_lqr", slow_model="rigid", fast="paper").pack(
         Design(model, q0, pack_quintic(sc.start_task(), sc.goal_task(), *sc.move)))
-    args = (model.p, cp, model.p, True, False, np.zeros(5))
+    ctrl = make_controller("smc_lqr", slow_model="rigid", fast="paper")
+    args = (model.p, cp, ctrl.compiled_law(), model.p, True, False, np.zeros(5))
     sol = solve_ivp(lambda t, y: ig.rhs_vector(t, y, *args)[0], (0.0, 0.5), np.r_[q0, qd0, np.zeros(ig.NAUX)],
                     method="Radau", jac=lambda t, y: ig.rhs_jacobian(t, y, *args), rtol=1e-10,
                     atol=np.r_[np.full(2 * model.n, 1e-12), np.full(ig.NAUX, 1e-6)])
@@ -240,9 +241,10 @@ def test_shared_dynamics_evaluation_equals_the_direct_plant(rng, kind, captured,
         cp = ctrl.pack(Design(Model(nominal), q, pack_quintic(sc.start_task(), sc.goal_task(), *sc.move)))
         z = rng.uniform(-0.01, 0.01, ctrl.state_size)  # the reference shift and its rate
         y = np.r_[q, qd, z, np.zeros(ig.NAUX)]
-        direct, u1, s1 = ig.rhs_vector(2.0, y, Model(plant).p, cp, pn, True, False, np.zeros(5))
+        law = ctrl.compiled_law()
+        direct, u1, s1 = ig.rhs_vector(2.0, y, Model(plant).p, cp, law, pn, True, False, np.zeros(5))
         cp[L.CP_SHARE] = 1.0
-        shared, u2, s2 = ig.rhs_vector(2.0, y, Model(plant).p, cp, pn, True, False, np.zeros(5))
+        shared, u2, s2 = ig.rhs_vector(2.0, y, Model(plant).p, cp, law, pn, True, False, np.zeros(5))
         assert s1 == s2 == 0
         np.testing.assert_allclose(u2, u1, rtol=1e-12, atol=1e-12)
         np.testing.assert_allclose(shared, direct, rtol=1e-9, atol=1e-9 * np.max(np.abs(direct)))
@@ -309,7 +311,9 @@ def test_underflow_is_its_own_status():
     Y, U = np.zeros((1, y.size)), np.zeros((1, 5))
     for method in ("dop853", "radau"):
         # at t = 1e13 s the time's resolution (1e-14 t = 0.1 s) exceeds the largest step, 1 ms
-        args = (model.p, np.zeros(200), model.p, False, 0.0, 0.0, True, np.zeros(5), y, 1e13, 1e13 + 100.0, rec_t,
+        from srfm_cli.controllers.api import no_law
+
+        args = (model.p, np.zeros(200), no_law.handle(), model.p, False, 0.0, 0.0, True, np.zeros(5), y, 1e13, 1e13 + 100.0, rec_t,
                 Y, U, 1, 1e-6, 1e-8, 1e-3, 100, 1e3, np.zeros(3, np.int64))
         if method == "dop853":
             code, t_reached, y_out, ri = ig.rk_segment(*args, *ig.TABLEAUS["dop853"])

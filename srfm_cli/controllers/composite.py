@@ -19,6 +19,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from functools import lru_cache
+from typing import ClassVar
 
 import numpy as np
 
@@ -189,6 +190,8 @@ class Composite(Controller):
         resumes after the blackout. Zero-order-hold samples restart at each update.
     """
 
+    _framework: ClassVar[bool] = True
+
     slow_model: str = "coupled"
     lqr: bool = True
     fast: str = "reference"
@@ -228,10 +231,11 @@ class Composite(Controller):
         require(self, ("ref_deflection", "ref_base", "ref_attitude_deg", "ref_end_effector", "ref_accel"),
                 lambda v: 1e-9 <= v <= 1e3, "a tolerance in [1e-9, 1e3] [m, deg, m/s^2]")
         require(self, ("lqr_update",), lambda v: v == 0 or 1e-3 <= v, "0 (no update) or a period of at least 1e-3 s")
-        self._validate_slow()
+        self.validate()
 
-    def _validate_slow(self) -> None:
-        """Subclasses check the slow law's parameters here."""
+    def validate(self) -> None:
+        """Subclasses check the law's parameters here (raise ``ValueError`` naming the field:
+        ``"kp: expected a positive gain, got -1"``); the types are checked already."""
 
     @property
     def lqr_enabled(self) -> bool:
@@ -243,7 +247,7 @@ class Composite(Controller):
         return self.lqr and self.fast == "reference"
 
     @property
-    def state_size(self) -> int:
+    def shift_states(self) -> int:
         return L.SHIFT_STATES if self.shifts_reference else 0
 
     def reference_gain(self, design: Design) -> tuple[np.ndarray, list[complex]]:
@@ -264,13 +268,11 @@ class Composite(Controller):
             if lost:
                 notes.append("fast part: uncontrollable mode(s) at " + ", ".join(
                     f"{abs(lam):.3g} rad/s" for lam in lost if lam.imag >= 0) + " (PBH test); they are not damped")
-            cp[L.CP_KGAIN : L.CP_KGAIN + K.size] = K.ravel()
+            gain = L.CP_PRM + int(cp[L.CP_NPRM])
+            cp[gain : gain + K.size] = K.ravel()
         elif self.lqr:
             nf = 2 * design.model.modes
             Q, R = lqr_weights(nf, self.lqr_q_deflection, self.lqr_q_rate, self.lqr_r_base, self.lqr_r_joint)
             K, _ = lqr_gain(design, Q, R)
-            cp[L.CP_KGAIN : L.CP_KGAIN + K.size] = K.ravel()
-        self._fill_slow(cp)
-
-    def _fill_slow(self, cp: np.ndarray) -> None:
-        """Subclasses write the slow law's parameters here."""
+            gain = L.CP_PRM + int(cp[L.CP_NPRM])
+            cp[gain : gain + K.size] = K.ravel()

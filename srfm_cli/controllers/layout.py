@@ -1,15 +1,13 @@
-"""Packed layout of a controller's parameters for the compiled loop.
+"""Packed layout of a controller for the compiled loop.
 
-A controller object (one per module) fills one float vector ``cp`` with this layout;
-the compiled law in :mod:`srfm_cli.controllers.laws` reads it. The LQR gain of the
-fast part sits at the end, row-major: 5 x 4N for the paper's fast part (on fs), 5 x (4N + 10)
-for the reference-shift one (on [q_F, q_F', s, s']).
+A controller fills one float vector ``cp``: a header that the framework of
+:mod:`srfm_cli.controllers.laws` reads (the slow model, the fast part, saturation, the
+trajectory, what the law asks of the framework), then the law's own parameters
+(``cp[CP_PRM : CP_PRM + cp[CP_NPRM]]``, the ``prm`` a law receives, see
+:mod:`srfm_cli.api`), then the fast part's LQR gain, row-major: 5 x 4N for the paper's fast
+part (on fs), 5 x (4N + 10) for the reference-shift one (on [q_F, q_F', s, s']). Nothing here is
+specific to a kind: a new law needs no slot.
 """
-
-SLOW_NONE = 0
-SLOW_NMPC = 1
-SLOW_SMC = 2
-SLOW_PD = 3
 
 MODEL_RIGID = 0
 MODEL_COUPLED = 1
@@ -17,38 +15,25 @@ MODEL_COUPLED = 1
 FAST_PAPER = 0  # LQR torque on the fast subsystem of eqs 93-96, added to the slow input
 FAST_REFERENCE = 1  # LQR on the beams commanding a shift s of the rigid task reference
 
-BOUND_RELATIVE = 0  # SMC eq 91 bounds in relative (dimensionless) form
-BOUND_PRINTED = 1  # SMC eq 91 bounds as printed: products of absolute norms
-
-#: controller states of the reference-shift fast part: z = [s (5), s' (5)]
+#: controller states of the reference-shift fast part: z = [s (5), s' (5)], before the law's own
 SHIFT_STATES = 10
 
-# scalars
-CP_SLOW = 0  # slow law id (SLOW_*)
+CP_LAW = 0  # 1.0: a slow law is evaluated (0.0: none, the input is the fast part's alone or zero)
 CP_MODEL = 1  # slow model id (MODEL_*)
 CP_LQR = 2  # 1.0: fast LQR part on
 CP_EPS = 3  # singular-perturbation eps of the nominal model [sqrt(m/N)]
-CP_TS = 4  # NMPC prediction horizon Ts [s]
-CP_TAUMAX = 5  # SMC tau_Rmax of eq 91 [N, N m]
-CP_PI = 6  # SMC pi_bar of eq 91
-CP_Q2 = 7  # SMC q2_bar
-CP_R2 = 8  # SMC r2_bar
+CP_INVERSE = 4  # 1.0: the law reads M^-1 (computed only then)
+CP_RIGID = 5  # 1.0: the law reads the rigid nominal model (computed only then, for the coupled model)
+CP_NZL = 6  # number of the law's own states
+CP_NPRM = 7  # number of the law's packed parameters
 CP_NF = 9  # number of flexible coordinates 2N
 CP_SHARE = 10  # 1.0: plant = nominal robot x (1 + delta) + object, so one dynamics evaluation serves both
 CP_FAST = 11  # fast part id (FAST_*), read when CP_LQR is on
-CP_BOUND = 12  # SMC bound form (BOUND_*)
-# vectors of five
-CP_QP = 16  # NMPC Qp diagonal
-CP_RP = 21  # NMPC Rp diagonal
-CP_LAMBDA = 26  # SMC Lambda diagonal [1/s]
-CP_ALPHA = 31  # SMC alpha_i
-CP_EPSB = 36  # SMC boundary layer eps_i
-CP_SAT = 41  # actuator limits per input (inf: none)
-CP_KP = 46  # PD proportional gains
-CP_KD = 51  # PD derivative gains
-CP_TRAJ = 56  # quintic trajectory, 12 entries
-CP_KGAIN = 68  # LQR gain: 5 x 2*nf (paper) or 5 x (2*nf + SHIFT_STATES) (reference)
+CP_SAT = 16  # actuator limits per input (inf: none), five
+CP_TRAJ = 21  # quintic trajectory, 12 entries
+CP_PRM = 33  # the law's parameters, then the LQR gain
 
 
-def size(nf: int) -> int:
-    return CP_KGAIN + 5 * (2 * nf + SHIFT_STATES)
+def size(nf: int, nprm: int = 0) -> int:
+    """Length of ``cp`` for 2N = ``nf`` flexible coordinates and ``nprm`` law parameters."""
+    return CP_PRM + nprm + 5 * (2 * nf + SHIFT_STATES)

@@ -1,5 +1,5 @@
-"""Computed-torque PD on the slow task state: a baseline, and the template for a new controller
-(one module: a parameter dataclass, its compiled law in :mod:`laws`, an id in :mod:`layout`)."""
+"""Computed-torque PD on the slow task state: a baseline, and the smallest complete law (the
+template of docs/adding-a-controller.md)."""
 
 from __future__ import annotations
 
@@ -8,9 +8,20 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..params import require
-from . import layout as L
+from .api import law
 from .base import register
 from .composite import Composite
+
+
+@law
+def computed_torque_pd(t, q, qd, z, M, Minv, Cp, a, J, Mr, Cpr, ar, e, ed, pdd, prm, tau, dz, work):
+    """tau = M (p_d'' - Kd e' - Kp e) + C p_s'; prm = [Kp (5), Kd (5)]."""
+    for i in range(5):
+        s = 0.0
+        for j in range(5):
+            s += M[i, j] * (pdd[j] - prm[5 + j] * ed[j] - prm[j] * e[j])
+        tau[i] = s + Cp[i]
+    return True
 
 
 @register
@@ -19,15 +30,14 @@ class ComputedTorquePd(Composite):
     """kp : float  proportional gain [1/s^2]; kd : float  derivative gain [1/s]."""
 
     kind = "pd"
-    slow_law = L.SLOW_PD
+    law = computed_torque_pd
 
     kp: float = 100.0
     kd: float = 20.0
     lqr: bool = False
 
-    def _validate_slow(self) -> None:
+    def validate(self) -> None:
         require(self, ("kp", "kd"), lambda v: v >= 0, "a non-negative gain")
 
-    def _fill_slow(self, cp: np.ndarray) -> None:
-        cp[L.CP_KP : L.CP_KP + 5] = self.kp
-        cp[L.CP_KD : L.CP_KD + 5] = self.kd
+    def law_parameters(self, design) -> np.ndarray:
+        return np.r_[np.full(5, self.kp), np.full(5, self.kd)]

@@ -1,8 +1,71 @@
-"""The decorator of the compiled hot path."""
+"""The decorator of the compiled hot path, and where its compiled code is cached.
+
+Import ``njit`` from here (not from numba) in srfm's modules: importing this module first puts
+srfm's cache locator in front of numba's, so that every cached function of the package is found
+by the package's content, not by where it lies (see :class:`PackageCacheLocator`).
+"""
 
 from __future__ import annotations
 
+import hashlib
+from pathlib import Path
+
 from numba import njit
+from numba.core import caching
+
+PACKAGE = Path(__file__).resolve().parents[1]
+
+__all__ = ["PackageCacheLocator", "njit", "njit_noref"]
+
+
+class PackageCacheLocator(caching._CacheLocator):
+    """numba's cache locator for srfm's own source files: the cache of ``srfm_cli/<dir>/<file>.py``
+    lies in ``<srfm cache>/<source digest>/srfm_cli/<dir>``, keyed on the content of the package's
+    compiled sources (the digest of :func:`srfm_cli._source_digest`) and the file's place in the
+    package, not on its absolute path. numba's own locators key it on the absolute path of the
+    source folder, so that a second checkout, a moved folder or a new virtual environment of the
+    same sources compiled everything again (~2 minutes). Files outside the package (a plug-in's
+    law) keep numba's locators."""
+
+    def __init__(self, py_func, py_file):
+        from .. import compiled_cache_root
+
+        self._py_file = py_file
+        self._lineno = py_func.__code__.co_firstlineno
+        rel = Path(py_file).resolve().relative_to(PACKAGE).parent
+        self._cache_path = str(compiled_cache_root().joinpath("srfm_cli", *rel.parts))
+
+    def get_cache_path(self):
+        return self._cache_path
+
+    def get_source_stamp(self):
+        with open(self._py_file, "rb") as fh:
+            return hashlib.sha256(fh.read()).hexdigest()
+
+    def get_disambiguator(self):
+        return str(self._lineno)
+
+    @classmethod
+    def from_function(cls, py_func, py_file):
+        try:
+            Path(py_file).resolve().relative_to(PACKAGE)
+        except (ValueError, OSError):
+            return None
+        self = cls(py_func, py_file)
+        try:
+            self.ensure_cache_path()
+        except OSError:  # an unwritable cache: numba's other locators (or none: compiled in memory)
+            return None
+        return self
+
+
+def _install_locator() -> None:
+    impl = getattr(caching, "CacheImpl", None) or getattr(caching, "_CacheImpl")
+    if PackageCacheLocator not in impl._locator_classes:
+        impl._locator_classes.insert(0, PackageCacheLocator)
+
+
+_install_locator()
 
 
 def njit_noref(fn=None, **options):
