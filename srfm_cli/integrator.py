@@ -15,11 +15,11 @@ divergence check cover q, q' and z; the quadratures follow and feed nothing back
 from __future__ import annotations
 
 import numpy as np
-from .model.jit import njit, njit_noref
 
 from .controllers import layout as L
 from .controllers.laws import LAW_OK, control_law_hc, control_law_ws, law_workspace, shift_rate, shifts_reference
 from .model import kernel as k
+from .model.jit import njit, njit_noref
 from .model.taskspace import slow_factor_solve
 
 NAUX = 5

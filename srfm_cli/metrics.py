@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+
 from .model.jit import njit
 
 ERROR_CHANNELS = ("e_xb", "e_yb", "e_theta0", "e_xe", "e_ye", "e_xe_actual", "e_ye_actual", "u1_tip", "u2_tip")

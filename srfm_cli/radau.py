@@ -17,7 +17,6 @@ columns (the quadrature columns are zero); the initial step is 1e-4 s.
 from __future__ import annotations
 
 import numpy as np
-from .model.jit import njit, njit_noref
 
 from .controllers.laws import law_workspace
 from .integrator import (
@@ -38,6 +37,7 @@ from .integrator import (
     step_end,
 )
 from .model import kernel as k
+from .model.jit import njit, njit_noref
 from .model.linalg import lu_factor, lu_solve
 
 S6 = 6.0**0.5

@@ -17,7 +17,6 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 import numpy as np
-from .model.jit import njit
 
 from . import integrator as ig
 from .controllers import Controller, Design
@@ -29,6 +28,7 @@ from .errors import KinematicsError, SrfmError
 from .metrics import channel_metrics, energy_residual
 from .model import kernel as k
 from .model.impact import object_momentum, post_impact_robot, velocity_jump
+from .model.jit import njit
 from .model.robot import INPUT_NAMES, SHIFT_NAMES, TASK_NAMES, Model, coordinate_names, initial_state, inverse_kinematics
 from .model.taskspace import rigid_kinematics
 from .params import ImpactParams, RobotParams, ScenarioParams

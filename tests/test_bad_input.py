@@ -8,9 +8,9 @@ import pytest
 from typer.testing import CliRunner
 
 from srfm_cli.cli import app
+from srfm_cli.controllers import REGISTRY
 from srfm_cli.errors import StudyError
 from srfm_cli.simulate import simulate
-from srfm_cli.controllers import REGISTRY
 from srfm_cli.study import _IMPACT_KEYS, _ROBOT_KEYS, _SCENARIO_KEYS, _controller_keys, load_study
 
 cli = CliRunner()

@@ -11,8 +11,8 @@ from scipy.optimize import brentq
 from srfm_cli.analysis import closed_loop_poles
 from srfm_cli.controllers import Design, make_controller
 from srfm_cli.controllers import layout as L
-from srfm_cli.controllers.composite import reference_weights, uncontrollable_modes
 from srfm_cli.controllers import smc_lqr as S
+from srfm_cli.controllers.composite import reference_weights, uncontrollable_modes
 from srfm_cli.controllers.smc_lqr import smc_switching_gain
 from srfm_cli.errors import ParameterError
 from srfm_cli.model.robot import Model, inverse_kinematics

@@ -313,8 +313,8 @@ def test_underflow_is_its_own_status():
         # at t = 1e13 s the time's resolution (1e-14 t = 0.1 s) exceeds the largest step, 1 ms
         from srfm_cli.controllers.api import no_law
 
-        args = (model.p, np.zeros(200), no_law.handle(), model.p, False, 0.0, 0.0, True, np.zeros(5), y, 1e13, 1e13 + 100.0, rec_t,
-                Y, U, 1, 1e-6, 1e-8, 1e-3, 100, 1e3, np.zeros(3, np.int64))
+        args = (model.p, np.zeros(200), no_law.handle(), model.p, False, 0.0, 0.0, True, np.zeros(5), y, 1e13,
+                1e13 + 100.0, rec_t, Y, U, 1, 1e-6, 1e-8, 1e-3, 100, 1e3, np.zeros(3, np.int64))
         if method == "dop853":
             code, t_reached, y_out, ri = ig.rk_segment(*args, *ig.TABLEAUS["dop853"])
         else:

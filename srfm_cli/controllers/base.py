@@ -44,7 +44,8 @@ class Design:
 
 @dataclass(frozen=True)
 class Controller:
-    """Base of every controller (a framework class: its subclasses' new fields are a law's parameters). ``control_period`` [s]: 0 evaluates the law at every
+    """Base of every controller (a framework class: its subclasses' new fields are a law's
+    parameters). ``control_period`` [s]: 0 evaluates the law at every
     integration stage (continuous); > 0 holds it (zero-order hold). ``saturation`` [N, N m]:
     optional actuator limits, one per input or one for all (None: unlimited, as in the paper)."""
 

@@ -8,9 +8,9 @@ the framework and the integrators are compiled once, and a new or edited law com
 from __future__ import annotations
 
 import numpy as np
-from ..model.jit import njit, njit_noref
 
 from ..model import kernel as k
+from ..model.jit import njit, njit_noref
 from ..model.taskspace import (
     quasi_steady_from_rigid,
     rigid_block,

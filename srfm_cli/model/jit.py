@@ -60,7 +60,7 @@ class PackageCacheLocator(caching._CacheLocator):
 
 
 def _install_locator() -> None:
-    impl = getattr(caching, "CacheImpl", None) or getattr(caching, "_CacheImpl")
+    impl = getattr(caching, "CacheImpl", None) or caching._CacheImpl
     if PackageCacheLocator not in impl._locator_classes:
         impl._locator_classes.insert(0, PackageCacheLocator)
 

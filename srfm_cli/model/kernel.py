@@ -22,8 +22,8 @@ which is the Lagrangian form H q'' + c + K q = tau of eq 19.
 from __future__ import annotations
 
 import numpy as np
-from .jit import njit, njit_noref
 
+from .jit import njit, njit_noref
 from .linalg import cholesky_solve
 
 HEADER = 16

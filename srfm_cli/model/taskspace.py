@@ -15,9 +15,9 @@ The functions taking (H, c) let a control law evaluate the dynamics once and reu
 from __future__ import annotations
 
 import numpy as np
-from .jit import njit, njit_noref
 
 from . import kernel as k
+from .jit import njit, njit_noref
 from .linalg import cholesky_factor, cholesky_forward, cholesky_solve_factored, cholesky_solve_vector
 
 
