@@ -331,11 +331,12 @@ def validate(study_file: Annotated[Path, typer.Argument(help="The study's TOML f
     for plugin in study.plugins:
         typer.echo(f"  loads and runs the code of the plug-in {plugin}")
     keys = list(study.sweep_keys)
-    header = f"{'run_id':<17} {'controller':<16} {'kind':<9} {'delta':>8}" + "".join(f" {k:>14}" for k in keys)
+    wk = max([9, *(len(r.kind) for r in study.runs)])
+    header = f"{'run_id':<17} {'controller':<16} {'kind':<{wk}} {'delta':>8}" + "".join(f" {k:>14}" for k in keys)
     typer.echo(header)
     for r in study.runs:
         vals = "".join(f" {str(r.sweep.get(k, '-')):>14}" for k in keys)
-        typer.echo(f"{r.run_id:<17} {r.controller:<16} {r.kind:<9} {r.delta:>8.4g}{vals}")
+        typer.echo(f"{r.run_id:<17} {r.controller:<16} {r.kind:<{wk}} {r.delta:>8.4g}{vals}")
 
 
 @app.command("list")

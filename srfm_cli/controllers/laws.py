@@ -127,7 +127,7 @@ def law_arguments(cp, p_nom, t, q, qd, z):
     n = q.shape[0]
     lw = law_workspace(n, z.shape[0])
     dz = lw[11]
-    st = framework_prelude(cp, p_nom, t, q, qd, z, dz, lw[1][1], lw[1][1], lw[1][2], False,
+    st = framework_prelude(cp, p_nom, t, q, qd, z, dz, lw[0][1], lw[1][1], lw[1][2], False,
                            k.workspace((n - 5) // 2), lw)
     (_Hr, _cr, _H, _c, _f, _qr, _qdr, _Heff, _ceff, JR, _kap, _ps, _psd, M, Minv, Cp, _S, _HFF, _RF,
      MCp) = slow_views(lw)
