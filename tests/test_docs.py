@@ -90,12 +90,43 @@ def _snippets(path: Path) -> list[str]:
     return re.findall(r"```toml\n(.*?)```", path.read_text(), flags=re.S)
 
 
+def _plugin_files(path: Path, folder: Path) -> None:
+    """Write the page's Python blocks that define a plug-in class named by one of its TOML
+    snippets (``kind = "FILE.py:CLASS"``) as FILE.py into ``folder``."""
+    blocks = re.findall(r"```python\n(.*?)```", path.read_text(), flags=re.S)
+    for file, cls in re.findall(r'kind = "([A-Za-z_0-9]+\.py):([A-Za-z_0-9]+)"', path.read_text()):
+        source = [b for b in blocks if re.search(rf"^class {cls}\b", b, flags=re.M)]
+        if source:
+            (folder / file).write_text(source[0])
+
+
 @pytest.mark.parametrize("path", PAGES, ids=lambda p: p.name)
 def test_every_toml_snippet_is_a_valid_study(tmp_path, path):
+    _plugin_files(path, tmp_path)
     for i, text in enumerate(_snippets(path)):
         study = tmp_path / f"{path.stem}_{i}.toml"
         study.write_text(text)
         assert len(load_study(study).runs) >= 1
+
+
+def test_the_plugin_example_runs_as_the_builtin_law(tmp_path):
+    # docs/adding-a-controller.md: the per-axis PD plug-in, copied as a user would, runs its study
+    # and gives the built-in pd's runs to the last bit (the same law on the same path)
+    from srfm_cli.store import StudyStore
+
+    page = ROOT / "docs" / "adding-a-controller.md"
+    _plugin_files(page, tmp_path)
+    study = next(t for t in _snippets(page) if 'name = "per-axis-pd"' in t)
+    (tmp_path / "pd_study.toml").write_text(study)
+    r = CliRunner().invoke(app, ["run", str(tmp_path / "pd_study.toml"), "--results", str(tmp_path / "out"), "-q"])
+    assert r.exit_code == 0, r.output
+    store = StudyStore(tmp_path / "out" / "per-axis-pd")
+    runs = store.runs()
+    assert set(runs.status) == {"ok"} and len(runs) == 4
+    for delta in (0.0, 0.2):
+        pair = {row.controller: row.run_id for row in runs[runs.delta == delta].itertuples()}
+        a, b = (store.timeseries(pair[c]).drop(columns="run_id") for c in ("builtin", "mine"))
+        assert a.equals(b), delta
 
 
 def _commands(path: Path) -> list[list[str]]:
