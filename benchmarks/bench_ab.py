@@ -2,6 +2,7 @@
 
     python benchmarks/bench_ab.py REV [--reps 21] [--kinds none,nmpc_lqr,smc_lqr]
                                       [--old-params JSON] [--new-params JSON]
+    python benchmarks/bench_ab.py --plugin FILE.py:CLASS --kinds nmpc_lqr [--reps 21]
 
 The machines this project is measured on change speed for compiled code by 1.4-2x within
 minutes, so timings from separate processes, even minutes apart, cannot resolve a change of
@@ -18,6 +19,10 @@ against the revision's controller without fast part. ``--fresh-design`` clears a
 cache of fast-part designs before each of its runs (a study shares the design at the initial
 pose between its runs but designs anew at every capture pose; repeated runs of one
 configuration would otherwise find both cached).
+
+With ``--plugin``, both sides are the working tree: the built-in kind (the one of ``--kinds``)
+against the plug-in class with the same parameters (``benchmarks/plugins/nmpc_copy.py`` holds the
+built-in NMPC law copied into a plug-in file), and the runs must agree to the last bit.
 
 The exported copies and their compiled code are kept under ``~/.cache/srfm/ab`` (or
 ``$SRFM_NUMBA_CACHE/ab``), so only the first comparison against a revision compiles it (two to
@@ -87,7 +92,8 @@ def _export(rev: str, root: Path) -> str:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("rev", help="the git revision to compare the working tree with (e.g. HEAD~1)")
+    ap.add_argument("rev", nargs="?", help="the git revision to compare the working tree with (e.g. HEAD~1)")
+    ap.add_argument("--plugin", help="time this plug-in (FILE.py:CLASS) against the built-in kind instead")
     ap.add_argument("--reps", type=int, default=21, help="timed runs per version and controller")
     ap.add_argument("--kinds", default="none,nmpc_lqr,smc_lqr", help="controllers, comma-separated")
     ap.add_argument("--old-params", default='{"lqr": false}', help="controller parameters of REV's runs (JSON)")
@@ -95,6 +101,10 @@ def main() -> None:
     ap.add_argument("--fresh-design", action="store_true", help="design the fast part anew in every run")
     args = ap.parse_args()
     params_of = {"old": json.loads(args.old_params), "new": json.loads(args.new_params)}
+    if args.plugin:
+        return plugin_ab(args, params_of["new"])
+    if not args.rev:
+        ap.error("give a revision (or --plugin)")
     root = _cache_root()
     root.mkdir(parents=True, exist_ok=True)
     old = _export(args.rev, root)
@@ -137,6 +147,37 @@ def main() -> None:
         same = "same" if evals[old] == evals[new] else f"{evals[old]} -> {evals[new]}"
         print(f"{kind:<10} {a.min():>9.1f} {np.median(a):>8.1f} {b.min():>9.1f} {np.median(b):>8.1f} "
               f"{np.median(b / a):>26.3f}  {same}", flush=True)
+
+
+def plugin_ab(args, params: dict) -> None:
+    """The built-in kind against the plug-in ``args.plugin``, interleaved, in the working tree."""
+    sys.path.insert(0, str(ROOT))
+    from srfm_cli.controllers import make_controller
+    from srfm_cli.controllers.plugins import controller_class
+    from srfm_cli.params import RobotParams, ScenarioParams
+    from srfm_cli.simulate import RunConfig, simulate
+
+    kind = args.kinds.split(",")[0]
+    cls = controller_class(args.plugin)
+    cfgs = {"built-in": RunConfig(robot=RobotParams(modes=2), controller=make_controller(kind, **params),
+                                  scenario=ScenarioParams()),
+            "plug-in": RunConfig(robot=RobotParams(modes=2), controller=cls(**params), scenario=ScenarioParams())}
+    blocks, times = {}, {name: [] for name in cfgs}
+    for name, cfg in cfgs.items():
+        t = time.perf_counter()
+        blocks[name] = simulate(cfg).block  # warm-up: loads (or compiles) the code
+        print(f"  {name} {kind}: warm-up {time.perf_counter() - t:.1f} s", flush=True)
+    for rep in range(args.reps):
+        for name in ("built-in", "plug-in") if rep % 2 == 0 else ("plug-in", "built-in"):
+            t = time.perf_counter()
+            simulate(cfgs[name])
+            times[name].append(time.perf_counter() - t)
+    a, b = np.array(times["built-in"]) * 1e3, np.array(times["plug-in"]) * 1e3
+    same = "bit-identical" if np.array_equal(blocks["built-in"], blocks["plug-in"], equal_nan=True) else "DIFFERENT"
+    print(f"{'controller':<10} {'built-in best':>13} {'med':>8} {'plug-in best':>13} {'med':>8} "
+          f"{'plug-in/built-in (median of pairs)':>35}  runs")
+    print(f"{kind:<10} {a.min():>13.1f} {np.median(a):>8.1f} {b.min():>13.1f} {np.median(b):>8.1f} "
+          f"{np.median(b / a):>35.3f}  {same}", flush=True)
 
 
 if __name__ == "__main__":

@@ -122,13 +122,20 @@ def test_force_recomputes(tmp_path):
 def test_results_identical_across_jobs_and_backends(tmp_path):
     from dask.distributed import LocalCluster
 
-    study = load_study(tiny_study(tmp_path))
+    # with a plug-in: every worker process (loky, Dask) loads its file by path
+    import shutil
+    from pathlib import Path
+
+    shutil.copy(Path(__file__).resolve().parents[1] / "examples" / "controllers" / "super_twisting.py", tmp_path)
+    study = load_study(tiny_study(tmp_path, '[controllers.twist]\nkind = "super_twisting.py:SuperTwisting"\n'))
+    assert len(study.runs) == 9 and study.plugins == (str(tmp_path / "super_twisting.py"),)
     run_study(study, tmp_path / "one", jobs=1, progress=False)
     run_study(study, tmp_path / "two", jobs=2, progress=False)  # threads, the default
     run_study(study, tmp_path / "loky", jobs=2, backend="loky", progress=False)
     with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cluster:
         run_study(study, tmp_path / "dask", backend="dask", scheduler=cluster.scheduler_address, progress=False)
     base_runs, base_ts = stored_frame(tmp_path / "one" / "tiny")
+    assert set(base_runs.status) == {"ok"}
     for other in ("two", "loky", "dask"):
         runs, ts = stored_frame(tmp_path / other / "tiny")
         pd.testing.assert_frame_equal(runs, base_runs)

@@ -84,12 +84,14 @@ class Law:
     def dispatcher(self):
         """The compiled law (compiled, or loaded from the cache, on first use)."""
         if self._dispatcher is None:
-            try:
-                self._dispatcher = njit(LAW_SIGNATURE, cache=True, nogil=True)(self.py_func)
-            except Exception as exc:  # numba's typing and lowering errors
-                first = next((line.strip() for line in str(exc).splitlines() if line.strip()), type(exc).__name__)
-                raise LawError(f"{self.__name__} does not compile as a law of the signature "
-                               f"bool({', '.join(LAW_ARGUMENTS)}): {first}") from None
+            try:  # without numba's reference counting (as the hot path is: see jit.njit_noref) ...
+                self._dispatcher = njit(LAW_SIGNATURE, cache=True, nogil=True, _nrt=False)(self.py_func)
+            except Exception:
+                try:  # ... unless the law needs it (it allocates arrays)
+                    self._dispatcher = njit(LAW_SIGNATURE, cache=True, nogil=True)(self.py_func)
+                except Exception as exc:  # numba's typing and lowering errors
+                    raise LawError(f"{self.__name__} does not compile as a law of the signature "
+                                   f"bool({', '.join(LAW_ARGUMENTS)}): {_reason(exc)}") from None
         return self._dispatcher
 
     def handle(self) -> LawHandle:
@@ -104,6 +106,17 @@ class Law:
 
     def __reduce__(self):  # a law travels as the function it wraps (a worker compiles or loads it)
         return (Law, (self.py_func,))
+
+
+def _reason(exc: Exception) -> str:
+    """numba's compile error in one line: its first line that says what is wrong (not the
+    pipeline's headers), and the file and line it points at."""
+    lines = [line.strip() for line in str(exc).splitlines() if line.strip()]
+    what = next((line for line in lines if not line.startswith(("Failed in", "During:", "File ", "^", "<source"))
+                 and not line.startswith(">>>")), type(exc).__name__)
+    where = next((line for line in lines if line.startswith("File ")), "")
+    where = where.replace('File "', "").replace('", line ', ":").rstrip(":") if where else ""
+    return f"{what}" + (f" ({where})" if where else "")
 
 
 class LawHandle(types.WrapperAddressProtocol):

@@ -148,7 +148,7 @@ def control_law_ws(cp, law, p_nom, t, q, qd, z, u, dz, w, lw):
     return control_law_hc(cp, law, p_nom, t, q, qd, z, u, dz, NN[1], NV[1], NV[2], False, w, lw)
 
 
-@njit_noref
+@njit_noref(inline="always")  # (a call level that passes the work arrays costs ~5% of a run)
 def framework_prelude(cp, p_nom, t, q, qd, z, dz, H, c, f, have_full, w, lw):
     """Everything before the law: the rigid model where needed, the slow task model (M, C p_s',
     a = M^-1 C p_s', J_R; M^-1 on request), the singularity check, the reference p_d (+ the shift

@@ -80,7 +80,8 @@ def load_class(path: Path, name: str, label: str | None = None, sha256: str | No
                        and v.__module__ == module.__name__)
         raise ParameterError(f"kind: {label}: no class {name!r} in {path.name}"
                              + (f" (its controller classes: {', '.join(found)})" if found else ""))
-    if not (isinstance(cls, type) and issubclass(cls, Controller) and dataclasses.is_dataclass(cls)):
+    # (a subclass of a dataclass is one by inheritance only: its own annotations are no fields)
+    if not (isinstance(cls, type) and issubclass(cls, Controller) and "__dataclass_fields__" in cls.__dict__):
         raise ParameterError(f"kind: {label}: {name} is not a controller (expected a @dataclass(frozen=True) "
                              "subclass of srfm_cli.api.Composite)")
     law_ = cls.__dict__.get("law", getattr(cls, "law", None))
@@ -144,9 +145,27 @@ def _module(path: Path, digest: str, data: bytes):
 
 def rebuild(source: PluginSource, name: str, values: dict) -> Controller:
     """A plug-in's controller in another process (the inverse of its pickling): load the class
-    from its file, which must be there with the same content."""
-    cls = load_class(Path(source.path), name, sha256=source.sha256)
-    return cls(**values)
+    from its file, which must be there with the same content. If it cannot be, the controller
+    that comes back fails its run with the reason (a worker never breaks on unpickling)."""
+    try:
+        cls = load_class(Path(source.path), name, sha256=source.sha256)
+        return cls(**values)
+    except ParameterError as exc:
+        return UnavailablePlugin(reason=f"{str(exc).removeprefix('kind: ')} (on this worker)")
+
+
+@dataclasses.dataclass(frozen=True)
+class UnavailablePlugin(Controller):
+    """Stands for a plug-in whose file a worker cannot load: the run fails with ``reason``."""
+
+    kind = "unavailable plug-in"
+    reason: str = ""
+
+    def compiled_law(self):
+        raise ParameterError(self.reason)
+
+    def pack(self, design, notes=None):
+        raise ParameterError(self.reason)
 
 
 def smoke_check(config) -> str:

@@ -21,8 +21,8 @@ __all__ = ["PackageCacheLocator", "njit", "njit_noref"]
 class PackageCacheLocator(caching._CacheLocator):
     """numba's cache locator for srfm's own source files: the cache of ``srfm_cli/<dir>/<file>.py``
     lies in ``<srfm cache>/<source digest>/srfm_cli/<dir>``, keyed on the content of the package's
-    compiled sources (the digest of :func:`srfm_cli._source_digest`) and the file's place in the
-    package, not on its absolute path. numba's own locators key it on the absolute path of the
+    compiled sources (the digest of :func:`srfm_cli._source_digest`), its import name and the
+    file's place in the package, not on its absolute path. numba's own locators key it on the absolute path of the
     source folder, so that a second checkout, a moved folder or a new virtual environment of the
     same sources compiled everything again (~2 minutes). Files outside the package (a plug-in's
     law) keep numba's locators."""
@@ -33,7 +33,9 @@ class PackageCacheLocator(caching._CacheLocator):
         self._py_file = py_file
         self._lineno = py_func.__code__.co_firstlineno
         rel = Path(py_file).resolve().relative_to(PACKAGE).parent
-        self._cache_path = str(compiled_cache_root().joinpath("srfm_cli", *rel.parts))
+        # the package's import name too: cached code refers to its modules by name (a copy of the
+        # sources imported under another name, as benchmarks/bench_ab.py does, has its own cache)
+        self._cache_path = str(compiled_cache_root().joinpath(PACKAGE.name, *rel.parts))
 
     def get_cache_path(self):
         return self._cache_path
