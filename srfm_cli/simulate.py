@@ -273,6 +273,11 @@ def warm_up() -> None:
     for method in ("dop853", "radau"):
         simulate(RunConfig(delta=0.1, impact=impact, scenario=ScenarioParams(method=method, **short)))
     closed_loop_poles(RunConfig())
+    from .controllers import REGISTRY
+
+    for cls in REGISTRY.values():  # every built-in law (each is compiled on its own)
+        if cls.law is not None:
+            cls.law.handle()
 
 
 def ensure_compiled(notify=None) -> None:
