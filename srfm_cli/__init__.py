@@ -12,18 +12,20 @@ __version__ = "0.2.0"
 
 
 def _source_digest() -> str:
-    """Hash of every source file that holds compiled code (or the layouts it reads): the
-    compiled-code cache key.
+    """Hash of every source file that holds compiled code (or the layouts it reads), with the
+    versions of srfm, numba and Python: the compiled-code cache key.
 
     numba invalidates a cached function only when its own file changes, not when a function
     it calls (in another module) does; keying the whole cache on these sources prevents stale
     compiled code after an edit or an upgrade.
     """
-    h = hashlib.sha256(__version__.encode())
+    from importlib.metadata import version  # (numba's and Python's: a cache written by another cannot be read)
+
+    h = hashlib.sha256(f"{__version__} {version('numba')} {sys.version_info[:2]}".encode())
     root = Path(__file__).parent
     for path in sorted(root.rglob("*.py")):
         text = path.read_bytes()
-        if b"njit" in text or path.name == "layout.py":
+        if b"njit" in text or b"@law" in text or path.name == "layout.py":
             h.update(str(path.relative_to(root)).encode())
             h.update(text)
     return h.hexdigest()[:16]

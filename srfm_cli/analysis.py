@@ -232,7 +232,9 @@ def closed_loop_poles(config) -> list[PoleSet]:
         H = nominal.mass_matrix(q)
         locked = np.sort(np.sqrt(np.linalg.eigvals(np.linalg.solve(H[5:, 5:], nominal.K_FF)).real))
         gain = cond = None
-        if ctrl.kind == "smc_lqr":
+        from .controllers.smc_lqr import SmcLqr
+
+        if isinstance(ctrl, SmcLqr):
             gain, cond = _smc_gain_at_rest(nominal, q, cp)
         out.append(PoleSet(label, eig, err, _modes(eig, err, vec, n, nz, names, 1.5 * locked[-1], nsh), tuple(notes),
                            locked, ctrl.control_period, gain, cond))

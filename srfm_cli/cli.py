@@ -96,7 +96,10 @@ def simulate(
             cfg = config_from_resolved(json.loads(stored["config_json"]))
         else:
             params = {"control_period": control_period}
-            if controller != "none":
+            from .controllers.composite import Composite
+            from .controllers.plugins import controller_class
+
+            if issubclass(controller_class(controller), Composite):
                 params.update(slow_model=slow_model, lqr=lqr, fast=fast)
             ctrl = make_controller(controller, **params)
             cfg = RunConfig(controller=ctrl, delta=delta, scenario=ScenarioParams(t_end=t_end, method=method))
@@ -108,7 +111,7 @@ def simulate(
     _ensure_compiled()
     result = run_one(cfg)
     ctrl = cfg.controller
-    variant = "" if ctrl.kind == "none" else (
+    variant = "" if not hasattr(ctrl, "slow_model") else (
         f" (slow model {ctrl.slow_model}, fast part {ctrl.fast if ctrl.lqr else 'off'})")
     name = f"{stored['controller']}: {ctrl.kind}" if stored else ctrl.kind
     typer.echo(f"controller {name}{variant}, delta = {cfg.delta:g}")

@@ -4,8 +4,8 @@ the default, and 5(4)) with error control, exact breakpoints and Hairer's stiffn
 and the finite-difference Jacobian that the compiled Radau IIA of :mod:`srfm_cli.radau` uses
 for loops that are stiff.
 
-State y = [q (n), q' (n), z (nz), aux (5)]: z the controller's own states (nz = 0, or 10 for the
-reference-shift fast part: z = [s, s']), aux the audit quadratures
+State y = [q (n), q' (n), z (nz), aux (5)]: z the controller's own states (the reference-shift
+fast part's z = [s, s'] (10) when it is on, then the law's own), aux the audit quadratures
 aux = [work of the inputs, energy dissipated by modal damping, int Fx, int Fy,
 int (tau_b + xb Fy - yb Fx)] [J, J, N s, N s, N m s]. n = 5 + 2N comes from the packed
 parameters (``p[P_N]``), nz = len(y) - 2 n - 5. Error control, stiffness detection and the

@@ -278,6 +278,9 @@ def warm_up() -> None:
     for cls in REGISTRY.values():  # every built-in law (each is compiled on its own)
         if cls.law is not None:
             cls.law.handle()
+    from .controllers.plugins import smoke_check
+
+    smoke_check(RunConfig())  # what srfm validate runs for a plug-in
 
 
 def ensure_compiled(notify=None) -> None:

@@ -306,12 +306,10 @@ def test_a_plugin_copy_of_the_builtin_pd_law_runs_bit_for_bit_as_the_builtin(tmp
 
 
 def _short(text: str) -> str:
-    """examples/controllers/compare.toml, its first second (of the default 10-s move) with an early
-    capture (a 3-s move with a capture at 0.5 s is too much for super-twisting at delta = -0.2)."""
-    long = "[scenario]\nt_end = 12.0\n"
-    assert long in text
-    return text.replace(long, "[scenario]\nt_end = 1.0\nrecord_dt = 0.05\n\n"
-                              "[impact]\nt = 0.5\nduration = 0.1\n")
+    """examples/controllers/compare.toml, its first second (of the default 10-s move) without the
+    capture (an early capture is too much for super-twisting's first-choice gains)."""
+    assert "[scenario]" not in text and "[impact]" not in text  # the example runs the paper's scenario
+    return text + "\n[scenario]\nt_end = 1.0\nrecord_dt = 0.05\n\n[impact]\nenabled = false\n"
 
 
 @pytest.fixture(scope="module")
@@ -336,7 +334,7 @@ def test_loky_workers_run_the_example_plugins_bit_for_bit_as_threads(example_sto
     # class and values): its runs are the same to the bit as those of this process's threads
     study, stores = example_stores
     ids = sorted(r.run_id for r in study.runs)
-    assert len(ids) == 8 and {r.kind for r in study.runs} >= {"adaptive.py:AdaptiveComputedTorque",
+    assert len(ids) == 12 and {r.kind for r in study.runs} >= {"adaptive.py:AdaptiveComputedTorque",
                                                              "super_twisting.py:SuperTwisting"}
     tables = {}
     for backend, store in stores.items():
@@ -497,7 +495,9 @@ def test_no_name_in_a_study_file_can_lead_outside_the_results_root(tmp_path, old
 def test_the_compiled_kernels_are_found_from_a_checkout_at_another_path(tmp_path):
     # the cache of srfm's kernels is keyed on the package's content, not its path: a copy of the
     # package elsewhere loads every kernel from the same cache and compiles none (a compile
-    # of the integrator alone takes minutes)
+    # of the integrator alone takes minutes); and a new plug-in, compiled there for the first
+    # time, compiles alone: no dispatcher of srfm misses its cache
+    (tmp_path / "clock.py").write_text(CLOCK)
     simulate(RunConfig(scenario=ScenarioParams(t_end=0.05, move=(0.0, 0.05)), impact=ImpactParams(enabled=False)))
     copy = tmp_path / "elsewhere"
     shutil.copytree(ROOT / "srfm_cli", copy / "srfm_cli", ignore=shutil.ignore_patterns("__pycache__"))
@@ -507,12 +507,22 @@ def test_the_compiled_kernels_are_found_from_a_checkout_at_another_path(tmp_path
         from srfm_cli import integrator
         from srfm_cli.params import ImpactParams, ScenarioParams
         from srfm_cli.simulate import RunConfig, simulate
+        import sys
+        from numba.core.registry import CPUDispatcher
+        from srfm_cli.controllers.plugins import controller_class
         r = simulate(RunConfig(scenario=ScenarioParams(t_end=0.05, move=(0.0, 0.05)),
                                impact=ImpactParams(enabled=False)))
+        plug = controller_class("clock.py:Clock")
+        r2 = simulate(RunConfig(controller=plug(), scenario=ScenarioParams(t_end=0.05, move=(0.0, 3.0)),
+                                impact=ImpactParams(enabled=False)))
         st = integrator.rk_segment.stats
-        print(json.dumps({"file": srfm_cli.__file__, "status": r.status, "digest": srfm_cli._source_digest(),
-                          "cache": st.cache_path, "hits": sum(st.cache_hits.values()),
-                          "misses": sum(st.cache_misses.values())}))
+        own = {id(v): v for name, m in list(sys.modules.items()) if name.startswith("srfm_cli")
+               for v in vars(m).values() if isinstance(v, CPUDispatcher) and v._cache_hits is not None}
+        missed = [v.__name__ for v in own.values() if sum(v.stats.cache_misses.values())]
+        print(json.dumps({"file": srfm_cli.__file__, "status": [r.status, r2.status],
+                          "digest": srfm_cli._source_digest(), "cache": st.cache_path,
+                          "hits": sum(st.cache_hits.values()), "misses": sum(st.cache_misses.values()),
+                          "missed": missed, "checked": len(own)}))
         """)
     env = {**os.environ, "PYTHONPATH": str(copy)}
     p = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, env=env, capture_output=True, text=True,
@@ -520,6 +530,115 @@ def test_the_compiled_kernels_are_found_from_a_checkout_at_another_path(tmp_path
     assert p.returncode == 0, p.stderr
     out = json.loads(p.stdout.strip().splitlines()[-1])
     assert Path(out["file"]) == copy / "srfm_cli" / "__init__.py"  # the copy ran, not this checkout
-    assert out["status"] == "ok" and out["digest"] == srfm_cli._source_digest()
+    assert out["status"] == ["ok", "ok"] and out["digest"] == srfm_cli._source_digest()
     assert Path(out["cache"]).is_relative_to(srfm_cli.compiled_cache_root())
     assert out["hits"] >= 1 and out["misses"] == 0, out
+    assert out["checked"] >= 5 and out["missed"] == [], out
+
+
+CLOCK = f"""\
+from dataclasses import dataclass
+
+from srfm_cli.api import Composite, law
+
+
+@law
+def clock({ARGS}):
+    for i in range(5):  # computed-torque PD, so that the arm moves as usual
+        s = 0.0
+        for j in range(5):
+            s += M[i, j] * (pdd[j] - 20.0 * ed[j] - 100.0 * e[j])
+        tau[i] = s + Cp[i]
+    dz[0] = 1.0 + t  # a state whose rate is the sampling instant's clock
+    return True
+
+
+@dataclass(frozen=True)
+class Clock(Composite):
+    lqr: bool = False
+    law = clock
+    law_states = 1
+    state_names = ("clock",)
+"""
+
+
+@pytest.mark.parametrize("period", [0.0, 0.01])
+def test_a_law_state_integrates_its_rate_continuously_or_held_between_samples(tmp_path, period):
+    # continuous: z = t + t^2 / 2; under a zero-order hold of period Tc the rate is sampled with
+    # the input and held: z(k Tc) = sum_{j<k} Tc (1 + j Tc), the forward-Euler sum (they differ by
+    # Tc t / 2, 2.5e-3 at 0.5 s)
+    (tmp_path / "clock.py").write_text(CLOCK)
+    cls = controller_class("clock.py:Clock", tmp_path)
+    r = simulate(RunConfig(controller=cls(control_period=period), impact=ImpactParams(enabled=False),
+                           scenario=ScenarioParams(t_end=0.5, move=(0.0, 3.0), record_dt=0.01)))
+    assert r.status == "ok", r.reason
+    ts = r.timeseries
+    t, z = ts["t"].to_numpy(), ts["z_clock"].to_numpy()
+    if period == 0.0:
+        expected = t + t**2 / 2
+        tol = 1e-9
+    else:
+        k = np.rint(t / period)
+        expected = period * k + period**2 * k * (k - 1) / 2
+        tol = 1e-12
+    np.testing.assert_allclose(z, expected, atol=tol, rtol=0)
+    assert abs(z[-1] - (0.5 + 0.125)) > 2e-3 if period else True  # the two are told apart
+
+
+def test_the_poles_of_a_sampled_loop_with_law_states(tmp_path):
+    # the clock state does not feed back: under a hold its eigenvalue is that of a held integrator,
+    # mu = 1 (ln mu / Tc = 0 within the estimate), and the rest of the loop is the built-in pd's
+    from srfm_cli.analysis import closed_loop_poles
+
+    (tmp_path / "clock.py").write_text(CLOCK)
+    cls = controller_class("clock.py:Clock", tmp_path)
+    sc = ScenarioParams(move=(0.0, 3.0))
+    mine = closed_loop_poles(RunConfig(controller=cls(control_period=0.005), scenario=sc))
+    builtin = closed_loop_poles(RunConfig(controller=make_controller("pd", control_period=0.005), scenario=sc))
+    for a, b in zip(mine, builtin, strict=True):
+        assert len(a.eigenvalues) == len(b.eigenvalues) + 1
+        i = int(np.argmin(np.abs(a.eigenvalues)))
+        assert abs(a.eigenvalues[i]) < 1e-6, a.eigenvalues[i]
+        rest = np.sort_complex(np.delete(a.eigenvalues, i))
+        np.testing.assert_allclose(rest, np.sort_complex(b.eigenvalues), rtol=1e-6, atol=1e-6)
+
+
+def test_simulate_runs_a_plugin_by_its_kind(tmp_path, monkeypatch):
+    # srfm simulate FILE.py:CLASS, FILE relative to the current folder, with the composite's options
+    (tmp_path / "clock.py").write_text(CLOCK)
+    monkeypatch.chdir(tmp_path)
+    r = cli.invoke(app, ["simulate", "clock.py:Clock", "--no-lqr", "--t-end", "6.0"])
+    assert r.exit_code == 0, r.output
+    assert "controller clock.py:Clock (slow model coupled, fast part off)" in r.output and "status: ok" in r.output
+
+
+@pytest.mark.parametrize("body, message", [
+    # compiled code checks no bounds: the smoke call hands the law views of longer buffers
+    ("for i in range(5):\n    tau[i] = 0.0\ndz[0] = 0.0\ndz[1] = 1.0\nreturn True\n", "wrote past its outputs"),
+    ("for i in range(5):\n    tau[i] = prm[3 + i]\nreturn True\n", "non-finite inputs"),
+], ids=["writes past dz", "reads past prm"])
+def test_a_law_that_steps_outside_its_arrays_is_refused(tmp_path, body, message):
+    # one state (dz has one entry); prm = [kp, kd, 3 weights]
+    plugin = with_body(body).replace("    law = damped\n", "    law = damped\n    law_states = 1\n")
+    study = write_case(tmp_path, plugin)
+    r = cli.invoke(app, ["validate", str(study)])
+    assert r.exit_code == 2 and message in r.stderr and len(r.stderr.splitlines()) == 1, r.output
+
+
+def test_an_imported_or_inheriting_class_is_refused(tmp_path):
+    # naming a class the file imports would rebind the built-in kind; a subclass of a built-in
+    # kind that adds parameters would not pack them (it inherits law_parameters)
+    (tmp_path / "law.py").write_text("from srfm_cli.controllers.nmpc_lqr import NmpcLqr\n")
+    r = cli.invoke(app, ["validate", str(write_case(tmp_path, None, "law.py:NmpcLqr"))])
+    assert r.exit_code == 2 and "is not defined in law.py" in r.stderr, r.output
+    assert make_controller("nmpc_lqr").kind == "nmpc_lqr"
+    (tmp_path / "law.py").write_text(textwrap.dedent("""\
+        from dataclasses import dataclass
+        from srfm_cli.controllers.nmpc_lqr import NmpcLqr
+
+        @dataclass(frozen=True)
+        class More(NmpcLqr):
+            extra: float = 1.0
+        """))
+    r = cli.invoke(app, ["validate", str(write_case(tmp_path, None, "law.py:More"))])
+    assert r.exit_code == 2 and "inherits law_parameters from NmpcLqr" in r.stderr, r.output

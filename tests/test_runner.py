@@ -120,14 +120,14 @@ def test_force_recomputes(tmp_path):
 
 @pytest.mark.slow
 def test_results_identical_across_jobs_and_backends(tmp_path):
-    from dask.distributed import LocalCluster
-
     # with a plug-in: every worker process (loky, Dask) loads its file by path
     import shutil
     from pathlib import Path
 
+    from dask.distributed import LocalCluster
+
     shutil.copy(Path(__file__).resolve().parents[1] / "examples" / "controllers" / "super_twisting.py", tmp_path)
-    study = load_study(tiny_study(tmp_path, '[controllers.twist]\nkind = "super_twisting.py:SuperTwisting"\n'))
+    study = load_study(tiny_study(tmp_path, '[controllers.twist]\nkind = "super_twisting.py:SuperTwisting"\nlqr = false\n'))
     assert len(study.runs) == 9 and study.plugins == (str(tmp_path / "super_twisting.py"),)
     run_study(study, tmp_path / "one", jobs=1, progress=False)
     run_study(study, tmp_path / "two", jobs=2, progress=False)  # threads, the default

@@ -71,7 +71,8 @@ def adaptive_computed_torque(t, q, qd, z, M, Minv, Cp, a, J, Mr, Cpr, ar, e, ed,
 class AdaptiveComputedTorque(Composite):
     """lambda_ : float  sliding-surface slope Lambda [1/s]
     k : float  feedback gain K on the sliding variable [1/s]
-    gamma : [float, float]  adaptation gains of d_sigma [1/(N s)] and of d_m [kg/(N s)] (Gamma)
+    gamma : [float, float]  adaptation gains Gamma of d_sigma [1/J] and of d_m [kg^2/J]
+        ((1 + d_sigma) Y_0^T J^-1 s and d_m Y_1^T J^-1 s are powers [W])
     """
 
     lambda_: float = 1.0

@@ -4,8 +4,8 @@ A plug-in controller of srfm (docs/adding-a-controller.md). With the sliding var
 sigma = e' + Lambda e and tau = M tau* + ... (the nominal slow model inverted as the built-in SMC
 does), the closed loop is sigma' = -k1 phi(sigma) + w + d, w' = -k2 sgn(sigma): the
 super-twisting algorithm, which brings sigma (and sigma') to zero in finite time against a
-disturbance d of bounded rate |d'| <= L when k2 > L and k1 >= 1.5 sqrt(L) (Levant's classic
-choice), without switching the input itself: the discontinuity is in w', so the input is
+disturbance d of bounded rate |d'| <= L for large enough gains (a common choice: k2 = 1.1 L,
+k1 = 1.5 sqrt(L)), without switching the input itself: the discontinuity is in w', so the input is
 continuous.
 
 phi(sigma) = |sigma|^(1/2) sgn(sigma); ``boundary`` > 0 replaces sgn(x) by x / (|x| + boundary)

@@ -78,8 +78,11 @@ class Controller:
             self._validate()
         except ParameterError:
             raise
-        except (ValueError, TypeError) as exc:  # a plug-in's own check, in plain Python
-            raise ParameterError(str(exc)) from None
+        except Exception as exc:  # a plug-in's own check, in plain Python
+            if not isinstance(exc, ValueError | TypeError) and "_plugin" not in type(self).__dict__:
+                raise  # (srfm's own checks raise ParameterError: anything else is a defect)
+            detail = str(exc) if isinstance(exc, ValueError | TypeError) else f"validate raised {type(exc).__name__}: {exc}"
+            raise ParameterError(detail) from None
 
     def _validate(self) -> None:
         """Subclasses check their own parameters here."""
@@ -132,8 +135,10 @@ class Controller:
         nf = 2 * design.model.modes
         try:
             prm = np.asarray(self.law_parameters(design), dtype=float).ravel()
-        except (ValueError, TypeError) as exc:
-            raise ParameterError(f"{self.kind}: law_parameters: {exc}") from None
+        except Exception as exc:  # a plug-in's packing, in plain Python
+            if not isinstance(exc, ValueError | TypeError) and "_plugin" not in type(self).__dict__:
+                raise
+            raise ParameterError(f"{self.kind}: law_parameters raised {type(exc).__name__}: {exc}") from None
         cp = np.zeros(L.size(nf, prm.size))
         cp[L.CP_LAW] = 1.0 if type(self).law is not None else 0.0
         cp[L.CP_INVERSE] = 1.0 if self.inverse_model else 0.0

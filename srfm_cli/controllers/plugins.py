@@ -23,7 +23,7 @@ from pathlib import Path
 
 from ..errors import ParameterError
 from .api import Law, LawError
-from .base import REGISTRY, Controller
+from .base import REGISTRY, Controller, own_fields
 
 _LOCK = threading.Lock()
 _LOADED: dict[tuple[str, str], object] = {}  # (absolute path, sha256) -> module
@@ -75,6 +75,9 @@ def load_class(path: Path, name: str, label: str | None = None, sha256: str | No
                              f"(SHA-256 {digest[:12]}, expected {sha256[:12]})")
     module = _module(path, digest, data)
     cls = getattr(module, name, None)
+    if cls is not None and getattr(cls, "__module__", None) != module.__name__:
+        raise ParameterError(f"kind: {label}: {name} is not defined in {path.name} (it is imported there: name the "
+                             "class where it is defined, or subclass it)")
     if cls is None:
         found = sorted(k for k, v in vars(module).items() if isinstance(v, type) and issubclass(v, Controller)
                        and v.__module__ == module.__name__)
@@ -94,6 +97,19 @@ def load_class(path: Path, name: str, label: str | None = None, sha256: str | No
             law_ = Law(law_)
         except LawError as exc:
             raise ParameterError(f"kind: {label}: law: {exc}") from None
+    reserved = {"law", "law_states", "state_names", "inverse_model", "rigid_model", "kind"}
+    clash = sorted(reserved & {f.name for f in dataclasses.fields(cls)})
+    if clash:
+        raise ParameterError(f"kind: {label}: {', '.join(clash)}: a class attribute of the API, not a parameter "
+                             "(write it without a type annotation)")
+    own = {f.name for f in own_fields(cls)}
+    packer = next(c for c in cls.__mro__ if "law_parameters" in c.__dict__)
+    if packer is not cls and not packer.__dict__.get("_framework", False):
+        inherited = {f.name for f in dataclasses.fields(packer)}
+        if own - inherited:
+            raise ParameterError(f"kind: {label}: {name} adds the parameters {', '.join(sorted(own - inherited))} but "
+                                 f"inherits law_parameters from {packer.__name__}, which does not pack them: "
+                                 "define law_parameters")
     cls.law = law_
     try:
         law_.dispatcher  # noqa: B018  (compile, or load from the cache, now: errors name the plug-in)
@@ -125,6 +141,8 @@ def _module(path: Path, digest: str, data: bytes):
         module = importlib.util.module_from_spec(spec)
         previous = sys.modules.get(name)
         sys.modules[name] = module
+        bytecode = sys.dont_write_bytecode
+        sys.dont_write_bytecode = True  # nothing written next to the user's file
         try:
             spec.loader.exec_module(module)
         except Exception as exc:
@@ -139,6 +157,8 @@ def _module(path: Path, digest: str, data: bytes):
                     where = f" (line {tb.tb_lineno})"
                 tb = tb.tb_next
             raise ParameterError(f"kind: plug-in file {path} failed to load{where}: {type(exc).__name__}: {exc}") from None
+        finally:
+            sys.dont_write_bytecode = bytecode
         _LOADED[key] = module
         return module
 
@@ -188,21 +208,33 @@ def smoke_check(config) -> str:
         cp = ctrl.pack(Design(model, q.copy(), traj))
     except ParameterError as exc:
         return f"the design at the initial state failed: {str(exc).removeprefix(ctrl.kind + ': ')}"
+    except Exception as exc:  # a plug-in's law_parameters, in plain Python
+        return f"law_parameters raised {type(exc).__name__}: {exc}"
     z = np.zeros(ctrl.state_size)
     st, M, Minv, Cp, a, J, Mr, Cpr, ar, e, ed, pdd, zl = law_arguments(cp, model.p, 0.0, q, qd, z)
     if st != 0:
         return "the task-space model is singular at the initial state"
-    prm = np.ascontiguousarray(cp[L.CP_PRM : L.CP_PRM + int(cp[L.CP_NPRM])])
-    tau = np.zeros(5)
-    dz = np.zeros(ctrl.law_states)
+    # the law's arrays as views of longer buffers: a read past prm's end finds NaN (the input is
+    # then not finite), a write past tau's or dz's end changes the guard (compiled code does not
+    # check bounds)
+    pad, guard = 64, 1.2345e300
+    nprm = int(cp[L.CP_NPRM])
+    prm_buf = np.full(nprm + pad, np.nan)
+    prm_buf[:nprm] = cp[L.CP_PRM : L.CP_PRM + nprm]
+    out = np.full(5 + ctrl.law_states + pad, guard)
+    out[: 5 + ctrl.law_states] = 0.0
+    tau, dz = out[:5], out[5 : 5 + ctrl.law_states]
     work = np.zeros((LAW_SCRATCH, 5, 5))
     try:
-        ok = type(ctrl).law(0.0, q, qd, zl, M, Minv, Cp, a, J, Mr, Cpr, ar, e, ed, pdd, prm, tau, dz, work)
+        ok = type(ctrl).law(0.0, q, qd, zl, M, Minv, Cp, a, J, Mr, Cpr, ar, e, ed, pdd, prm_buf[:nprm], tau, dz, work)
     except Exception as exc:  # the user's code: whatever it raises is its problem, told in one line
         first = next((line.strip() for line in str(exc).splitlines() if line.strip()), "")
         return f"the law raised {type(exc).__name__} at the initial state" + (f": {first}" if first else "")
     if not ok:
         return "the law returned False at the initial state"
+    if np.any(out[5 + ctrl.law_states :] != guard):
+        return (f"the law wrote past its outputs at the initial state (tau has 5 entries, dz {ctrl.law_states}: "
+                "check law_states)")
     if not np.all(np.isfinite(tau)):
         return f"the law gave non-finite inputs at the initial state: tau = {tau.tolist()}"
     if not np.all(np.isfinite(dz)):
