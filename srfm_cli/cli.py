@@ -268,7 +268,8 @@ def run(
     parts = ", ".join(f"{n} {s}" for s, n in sorted(report.statuses.items()))
     typer.echo(
         f"{study.name}: {report.total} runs ({parts}); computed {report.computed}, "
-        f"kept {report.skipped} already stored; {report.wall_s:.1f} s; results in {report.folder}"
+        f"kept {report.skipped} already stored" + (f", reused {report.reused} from other studies" if report.reused else "")
+        + f"; {report.wall_s:.1f} s; results in {report.folder}"
     )
     errors = report.statuses.get("error", 0)
     if errors:
@@ -340,6 +341,35 @@ def validate(study_file: Annotated[Path, typer.Argument(help="The study's TOML f
     for r in study.runs:
         vals = "".join(f" {str(r.sweep.get(k, '-')):>14}" for k in keys)
         typer.echo(f"{r.run_id:<17} {r.controller:<16} {r.kind:<{wk}} {r.delta:>8.4g}{vals}")
+
+
+@app.command()
+def query(
+    sql: Annotated[str, typer.Argument(help="An SQL query over the views runs and timeseries (DuckDB).",
+                                       show_default=False)],
+    results: ResultsOpt = None,
+    all_versions: Annotated[bool, typer.Option("--all", help=(
+        "Include the runs of earlier versions of a study (in_study = false).")) ] = False,
+    csv: Annotated[bool, typer.Option("--csv", help="Print CSV (for a script) instead of a table.")] = False,
+):
+    """Query every study of the results root as one database: the views runs (one row per run)
+    and timeseries (one row per sample, with run_id and study).
+
+    Example: srfm query "SELECT controller, median(e_xb_median) FROM runs GROUP BY 1"
+    """
+    from .query import query as run_query
+    from .store import results_root
+
+    try:
+        df = run_query(results_root(results), sql, all_versions)
+    except SrfmError as exc:
+        _fail(exc)
+    if csv:
+        typer.echo(df.to_csv(index=False), nl=False)
+    elif df.empty:
+        typer.echo(f"(no rows; columns: {', '.join(df.columns)})")
+    else:
+        typer.echo(df.to_string(index=False))
 
 
 @app.command("list")

@@ -29,7 +29,7 @@ from pathlib import Path
 from . import __version__
 from .errors import StudyError
 from .simulate import simulate
-from .store import StudyStore
+from .store import SUMMARY_DIR, StudyStore
 from .study import ResolvedRun, Study
 
 BACKENDS = ("threads", "loky", "dask")
@@ -45,6 +45,7 @@ class RunReport:
     skipped: int
     statuses: dict[str, int]
     wall_s: float
+    reused: int = 0  # runs taken from another study of the results root (the same run id)
 
     @property
     def all_ok(self) -> bool:
@@ -80,8 +81,15 @@ def _run_one(store: StudyStore, study: str, run: ResolvedRun) -> tuple[str, str]
 
 
 def _run_batch(folder: str, study: str, runs: list[ResolvedRun]) -> list[tuple[str, str]]:
+    """A batch of runs in a worker process (loky, Dask): each with one BLAS thread, whatever the
+    worker was started with (a Dask worker without a nanny, say, lets BLAS use every core), so
+    that the fast part's designs and with them the runs are equal to the bit on every worker."""
+    import scipy.linalg  # noqa: F401 - its own OpenBLAS, loaded now so that the limit covers it
+    from threadpoolctl import threadpool_limits
+
     store = StudyStore(folder)
-    return [_run_one(store, study, run) for run in runs]
+    with threadpool_limits(limits=1, user_api="blas"):
+        return [_run_one(store, study, run) for run in runs]
 
 
 def _batches(runs: list[ResolvedRun], jobs: int) -> list[list[ResolvedRun]]:
@@ -162,6 +170,9 @@ def _run_locked(study: Study, store: StudyStore, n_jobs: int, backend: str, forc
     stored = store.stored_ids()
     todo = [r for r in study.runs if r.run_id not in stored]
     skipped = len(study.runs) - len(todo)
+    reused = 0
+    if todo and not force:  # a run another study of the root has computed is not computed again
+        todo, reused = _reuse(store, study.name, todo)
     counts: Counter = Counter()
     bar = None
     if progress:
@@ -183,7 +194,35 @@ def _run_locked(study: Study, store: StudyStore, n_jobs: int, backend: str, forc
         index = store.rebuild_index()
     wanted = set(ids)
     statuses = Counter(row.get("status") for row in index if row.get("run_id") in wanted)
-    return RunReport(store.folder, len(ids), len(todo), skipped, dict(statuses), time.perf_counter() - t0)
+    return RunReport(store.folder, len(ids), len(todo), skipped, dict(statuses), time.perf_counter() - t0, reused)
+
+
+def _identity(study: str, run: ResolvedRun) -> dict:
+    """What names a run in its study, in its row of runs.parquet (see :func:`summary_row`)."""
+    return {"run_id": run.run_id, "study": study, "controller": run.controller, "kind": run.kind, "delta": run.delta,
+            **{key: (list(v) if isinstance(v, tuple) else v) for key, v in run.sweep.items()},
+            "config_json": json.dumps(run.resolved, sort_keys=True)}
+
+
+def _reuse(store: StudyStore, name: str, todo: list[ResolvedRun]) -> tuple[list[ResolvedRun], int]:
+    """Take the runs of ``todo`` that another study of the results root holds complete; returns
+    the runs still to compute and the number taken."""
+    others = [StudyStore(p) for p in sorted(store.folder.parent.iterdir())
+              if p != store.folder and (p / SUMMARY_DIR).is_dir()]
+    if not others:
+        return todo, 0
+    held = {}
+    for other in others:
+        for path in (other.folder / SUMMARY_DIR).glob("*.json"):
+            held.setdefault(path.stem, other)
+    left, taken = [], 0
+    for run in todo:
+        other = held.get(run.run_id)
+        if other is not None and store.adopt(other, run.run_id, _identity(name, run)):
+            taken += 1
+        else:
+            left.append(run)
+    return left, taken
 
 
 def _execute(store: StudyStore, name: str, todo: list[ResolvedRun], n_jobs: int,

@@ -239,6 +239,38 @@ class StudyStore:
             out.add(path.stem)
         return out
 
+    def complete_summary(self, run_id: str) -> dict | None:
+        """The stored summary of ``run_id`` if the run is complete (its summary reads and its time
+        series, if any, opens), else None."""
+        try:
+            summary = json.loads(self.summary_path(run_id).read_text())
+            if summary.get("timeseries") is not None:
+                pq.read_metadata(self.folder / summary["timeseries"])
+        except Exception:  # noqa: BLE001 - missing, torn or being rewritten: not there
+            return None
+        return summary
+
+    def adopt(self, other: StudyStore, run_id: str, identity: dict) -> bool:
+        """Take run ``run_id`` as ``other`` (another study of the results root) stored it: the same
+        run id is the same configuration, so its time series and results are this study's too.
+        ``identity`` replaces what names the run in its study (study, sweep values, ...); keys of
+        the other study's sweep (dotted) are dropped. False (nothing written) if the run is not
+        complete there or cannot be copied."""
+        summary = other.complete_summary(run_id)
+        if summary is None:
+            return False
+        try:
+            if summary.get("timeseries") is not None:
+                data = (other.folder / summary["timeseries"]).read_bytes()
+                _atomic_write_bytes(self.timeseries_path(run_id), data)
+            else:
+                self.timeseries_path(run_id).unlink(missing_ok=True)
+            row = {k: v for k, v in summary.items() if "." not in k} | identity
+            _atomic_write_bytes(self.summary_path(run_id), json.dumps(_json_safe(row)).encode())
+        except OSError:
+            return False
+        return True
+
     def forget(self, run_ids) -> None:
         for rid in run_ids:
             self.summary_path(rid).unlink(missing_ok=True)

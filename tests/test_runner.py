@@ -267,3 +267,28 @@ def test_a_study_run_does_not_load_pandas(tmp_path):
     out = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, check=True).stdout
     assert out.strip().splitlines()[-1] == "[]"
     assert len(pd.read_parquet(tmp_path / "r" / "tiny" / "runs.parquet")) == 6
+
+
+def test_a_worker_batch_runs_with_one_blas_thread_whatever_the_process_allows(tmp_path, monkeypatch):
+    # a Dask worker started without a nanny lets BLAS use every core, and a multi-threaded LAPACK
+    # changes the fast part's design in its last bits (1.2e-9 in every run, measured): the batch
+    # a worker runs limits BLAS to one thread itself
+    import scipy.linalg  # noqa: F401
+    from threadpoolctl import threadpool_info, threadpool_limits
+
+    from srfm_cli import runner
+
+    seen = []
+
+    def spy(config):
+        seen.append(max((p["num_threads"] for p in threadpool_info() if p["user_api"] == "blas"), default=1))
+        raise RuntimeError("stop here")  # nothing to store: the spy only looks
+
+    study = load_study(tiny_study(tmp_path))
+    monkeypatch.setattr(runner, "simulate", spy)
+    with threadpool_limits(limits=2, user_api="blas"):
+        before = max(p["num_threads"] for p in threadpool_info() if p["user_api"] == "blas")
+        with pytest.raises(RuntimeError):
+            runner._run_batch(str(tmp_path / "store"), "tiny", list(study.runs[:1]))
+    assert seen == [1]
+    assert before == 2 or os.cpu_count() == 1  # the limit the batch overrode (where BLAS can have two)

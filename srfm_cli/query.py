@@ -1,0 +1,67 @@
+"""The results root as one database: DuckDB views over every study's files (``srfm query``).
+
+Two views:
+
+* ``runs``: one row per run of every study in the root (runs.parquet of each study folder, its
+  columns united by name: a study's sweep keys are NULL in the others);
+* ``timeseries``: one row per recorded sample of those runs, with the columns ``run_id`` and
+  ``study``.
+
+Runs of an earlier version of a study (``in_study = false``) are left out unless
+``all_versions``; the views ``runs_all`` and ``timeseries_all`` always hold every stored run.
+The files are read in place, nothing is copied or written.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from .errors import StoreError
+from .store import RUNS_FILE, list_studies
+
+
+def _sql_list(paths: list[str]) -> str:
+    return "[" + ", ".join("'" + p.replace("'", "''") + "'" for p in paths) + "]"
+
+
+def connect(root: Path, all_versions: bool = False):
+    """An in-memory DuckDB connection with the views of the module's docstring over ``root``."""
+    try:
+        import duckdb
+    except ImportError:  # pragma: no cover - a dependency of srfm
+        raise StoreError("srfm query needs duckdb: pip install duckdb") from None
+    studies = list_studies(root)
+    if not studies:
+        raise StoreError(f"{root}: no studies in the results root (srfm run STUDY.toml writes one)")
+    con = duckdb.connect()
+    con.execute(f"CREATE VIEW runs_all AS SELECT * FROM read_parquet({_sql_list([str(s / RUNS_FILE) for s in studies])}, "
+                "union_by_name = true)")
+    columns = {row[0] for row in con.execute("DESCRIBE runs_all").fetchall()}
+    current = "WHERE in_study" if "in_study" in columns and not all_versions else ""
+    con.execute(f"CREATE VIEW runs AS SELECT * FROM runs_all {current}")
+    globs = [str(s / "timeseries" / "*.parquet") for s in studies if any((s / "timeseries").glob("*.parquet"))]
+    if globs:
+        # the study is the folder above timeseries/ (a run id may be stored by two studies)
+        con.execute(f"CREATE VIEW timeseries_all AS SELECT * EXCLUDE (filename), "
+                    f"regexp_extract(filename, '([^/\\\\]+)[/\\\\]timeseries[/\\\\][^/\\\\]+$', 1) AS study "
+                    f"FROM read_parquet({_sql_list(globs)}, union_by_name = true, filename = true)")
+    else:
+        con.execute("CREATE VIEW timeseries_all AS SELECT NULL::VARCHAR AS run_id, NULL::VARCHAR AS study LIMIT 0")
+    con.execute("CREATE VIEW timeseries AS SELECT * FROM timeseries_all t "
+                "WHERE (t.study, t.run_id) IN (SELECT study, run_id FROM runs)")
+    return con
+
+
+def query(root: Path, sql: str, all_versions: bool = False):
+    """The result of ``sql`` over the views of :func:`connect`, as a pandas DataFrame. A bad
+    query raises StoreError with DuckDB's message."""
+    import duckdb
+
+    con = connect(root, all_versions)
+    try:
+        return con.execute(sql).df()
+    except duckdb.Error as exc:
+        first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        raise StoreError(f"query: {first}") from None
+    finally:
+        con.close()

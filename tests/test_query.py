@@ -1,0 +1,84 @@
+"""srfm query: every study of a results root as one DuckDB database (views runs, timeseries)."""
+
+import io
+
+import pandas as pd
+import pyarrow.parquet as pq
+from typer.testing import CliRunner
+
+from srfm_cli.cli import app
+
+from .test_runner import tiny_study
+
+cli = CliRunner()
+
+
+def _csv(args):
+    r = cli.invoke(app, ["query", *args, "--csv"])
+    assert r.exit_code == 0, r.output
+    return pd.read_csv(io.StringIO(r.stdout))
+
+
+def test_a_query_spans_the_studies_of_the_root_and_leaves_out_earlier_versions(tmp_path):
+    root = tmp_path / "results"
+    for name in ("tiny", "other"):
+        r = cli.invoke(app, ["run", str(tiny_study(tmp_path, name=name)), "--results", str(root), "-q"])
+        assert r.exit_code == 0, r.output
+    # an earlier version of "other": its first delta dropped, so two of its six runs leave the study
+    text = (tmp_path / "other.toml").read_text().replace("delta = [-0.1, 0.0, 0.1]", "delta = [0.0, 0.1]")
+    (tmp_path / "other.toml").write_text(text)
+    assert cli.invoke(app, ["run", str(tmp_path / "other.toml"), "--results", str(root), "-q"]).exit_code == 0
+    base = ["--results", str(root)]
+    counts = _csv(["SELECT study, count(*) AS n FROM runs GROUP BY 1 ORDER BY 1", *base])
+    assert counts.to_dict("list") == {"study": ["other", "tiny"], "n": [4, 6]}
+    every = _csv(["SELECT study, count(*) AS n FROM runs GROUP BY 1 ORDER BY 1", *base, "--all"])
+    assert every.to_dict("list") == {"study": ["other", "tiny"], "n": [6, 6]}
+    # the samples: as many rows per run as its file holds, tagged with the study
+    ts = _csv(["SELECT study, run_id, count(*) AS n FROM timeseries GROUP BY 1, 2 ORDER BY 1, 2", *base])
+    assert len(ts) == 10 and set(ts.study) == {"other", "tiny"}
+    for row in ts.itertuples():
+        assert row.n == pq.read_metadata(root / row.study / "timeseries" / f"{row.run_id}.parquet").num_rows
+    # a join of the two views, as the README's example does
+    peak = _csv(["SELECT r.controller, max(abs(t.u1_tip)) AS peak FROM runs r JOIN timeseries t "
+                 "USING (study, run_id) GROUP BY 1 ORDER BY 1", *base])
+    assert list(peak.controller) == ["nmpc", "smc"] and (peak.peak > 0).all()
+
+
+def test_a_bad_query_or_an_empty_root_is_one_line(tmp_path):
+    r = cli.invoke(app, ["query", "SELECT 1", "--results", str(tmp_path / "none")])
+    assert r.exit_code == 2 and r.stderr.count("\n") == 1 and "no studies" in r.stderr, r.output
+    root = tmp_path / "results"
+    assert cli.invoke(app, ["run", str(tiny_study(tmp_path)), "--results", str(root), "-q"]).exit_code == 0
+    r = cli.invoke(app, ["query", "SELECT nonsense FROM runs", "--results", str(root)])
+    assert r.exit_code == 2 and r.stderr.count("\n") == 1 and "query:" in r.stderr and "nonsense" in r.stderr, r.output
+
+
+def test_a_run_computed_by_another_study_of_the_root_is_reused_not_recomputed(tmp_path):
+    # the same run id is the same configuration: "other" (the tiny study under another name, so
+    # that its runs' ids differ only where the controller tables do) takes the runs it shares
+    # with "tiny" from tiny's store, and computes only its own
+    from srfm_cli.store import StudyStore
+    from srfm_cli.study import load_study
+
+    root = tmp_path / "results"
+    r = cli.invoke(app, ["run", str(tiny_study(tmp_path)), "--results", str(root), "-q"])
+    assert r.exit_code == 0, r.output
+    # the same runs plus one more delta
+    other = tiny_study(tmp_path, name="other")
+    other.write_text(other.read_text().replace("delta = [-0.1, 0.0, 0.1]", "delta = [-0.1, 0.0, 0.1, 0.2]"))
+    r = cli.invoke(app, ["run", str(other), "--results", str(root), "-q"])
+    assert r.exit_code == 0, r.output
+    assert "computed 2, kept 0 already stored, reused 6 from other studies" in r.output, r.output
+    mine, theirs = StudyStore(root / "other"), StudyStore(root / "tiny")
+    rows = mine.runs().set_index("run_id")
+    assert len(rows) == 8 and set(rows.study) == {"other"} and set(rows.status) == {"ok"}
+    shared = set(theirs.runs().run_id)
+    assert shared <= set(rows.index) and len(shared) == 6
+    for rid in shared:  # the reused runs are those runs, to the bit, and named as this study's
+        assert mine.timeseries(rid).equals(theirs.timeseries(rid))
+        assert rows.loc[rid, "config_json"] == theirs.runs().set_index("run_id").loc[rid, "config_json"]
+    # and a run that only "other" has was computed here
+    assert {r.run_id for r in load_study(other).runs} - shared == set(rows.index) - shared
+    # --force computes every run again, reusing none
+    r = cli.invoke(app, ["run", str(other), "--results", str(root), "-q", "--force"])
+    assert r.exit_code == 0 and "computed 8" in r.output and "reused" not in r.output, r.output
