@@ -15,6 +15,7 @@ run is ever computed twice at once.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import os
@@ -27,7 +28,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from . import __version__
-from .errors import StudyError
+from .errors import SrfmError, StudyError
 from .simulate import simulate
 from .store import SUMMARY_DIR, StudyStore
 from .study import ResolvedRun, Study
@@ -188,10 +189,15 @@ def _run_locked(study: Study, store: StudyStore, n_jobs: int, backend: str, forc
                     failed = sum(v for k, v in counts.items() if k != "ok")
                     bar.set_postfix(failed=failed, refresh=False)
                     bar.update(len(status_list))
-    finally:
+    except BaseException:  # (a full disk, Ctrl-C): index what is stored, then the first error goes on
         if bar is not None:
             bar.close()
-        index = store.rebuild_index()
+        with contextlib.suppress(SrfmError):
+            store.rebuild_index()
+        raise
+    if bar is not None:
+        bar.close()
+    index = store.rebuild_index()
     wanted = set(ids)
     statuses = Counter(row.get("status") for row in index if row.get("run_id") in wanted)
     return RunReport(store.folder, len(ids), len(todo), skipped, dict(statuses), time.perf_counter() - t0, reused)

@@ -53,10 +53,25 @@ def _atomic_write_bytes(path: Path, data: bytes) -> None:
     # included; no fsync (it cost ~20 ms per run here): after a power loss a truncated file
     # is caught by stored_ids(), which parses every summary and opens every time series, and
     # that run is computed again
+    def write(tmp):
+        with open(tmp, "wb") as fh:
+            fh.write(data)
+
+    _written(path, write)
+
+
+def _written(path: Path, write) -> None:
+    """``write(tmp)`` to a temporary file beside ``path``, then rename it to ``path``. A failure (a
+    full disk, a read-only root) leaves neither a torn file nor the temporary one, and raises
+    StoreError naming the path and the cause."""
     tmp = _temporary(path)
-    with open(tmp, "wb") as fh:
-        fh.write(data)
-    os.replace(tmp, path)
+    try:
+        write(tmp)
+        os.replace(tmp, path)
+    except OSError as exc:  # (pyarrow's IO errors are OSErrors too)
+        with contextlib.suppress(OSError):
+            tmp.unlink(missing_ok=True)
+        raise StoreError(f"{path}: cannot write ({getattr(exc, 'strerror', None) or exc})") from None
 
 
 def _temporary(path: Path) -> Path:
@@ -65,9 +80,7 @@ def _temporary(path: Path) -> Path:
 
 
 def _atomic_write_table(path: Path, table: pa.Table, dictionary=True) -> None:
-    tmp = _temporary(path)
-    pq.write_table(table, tmp, compression="zstd", use_dictionary=dictionary)
-    os.replace(tmp, path)
+    _written(path, lambda tmp: pq.write_table(table, tmp, compression="zstd", use_dictionary=dictionary))
 
 
 # pyarrow's array() from Python lists or numpy arrays imports pandas (~0.5 s a process); the

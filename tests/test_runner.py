@@ -292,3 +292,42 @@ def test_a_worker_batch_runs_with_one_blas_thread_whatever_the_process_allows(tm
             runner._run_batch(str(tmp_path / "store"), "tiny", list(study.runs[:1]))
     assert seen == [1]
     assert before == 2 or os.cpu_count() == 1  # the limit the batch overrode (where BLAS can have two)
+
+
+def test_a_full_disk_is_one_line_leaves_nothing_torn_and_a_rerun_completes(tmp_path, monkeypatch):
+    # the disk fills after three time series: one line naming the file and the cause, exit 2;
+    # no temporary or torn file; the runs stored so far stay readable and a rerun after space is
+    # freed computes only the rest
+    import errno
+
+    from srfm_cli import store as store_mod
+    from srfm_cli.simulate import ensure_compiled
+
+    ensure_compiled()  # (so that the once-per-installation notice is not a line of this run's output)
+
+    real = store_mod.pq.write_table
+    calls = {"n": 0}
+
+    def filling(table, where, **kw):
+        calls["n"] += 1
+        if calls["n"] > 3:
+            with open(where, "wb") as fh:  # a partial file, as a full disk leaves it
+                fh.write(b"PAR1")
+            raise OSError(errno.ENOSPC, "No space left on device")
+        return real(table, where, **kw)
+
+    study = tiny_study(tmp_path)
+    root = tmp_path / "results"
+    monkeypatch.setattr(store_mod.pq, "write_table", filling)
+    r = CliRunner().invoke(app, ["run", str(study), "--results", str(root), "-q", "--jobs", "1"])
+    assert r.exit_code == 2, r.output
+    lines = r.stderr.splitlines()
+    assert len(lines) == 1 and "No space left on device" in lines[0] and str(root / "tiny") in lines[0], r.stderr
+    assert not list(root.rglob("*.tmp"))
+    stored = StudyStore(root / "tiny").stored_ids()
+    assert len(stored) == 3
+    for rid in stored:
+        assert len(StudyStore(root / "tiny").timeseries(rid)) > 0
+    monkeypatch.setattr(store_mod.pq, "write_table", real)
+    r = CliRunner().invoke(app, ["run", str(study), "--results", str(root), "-q"])
+    assert r.exit_code == 0 and "computed 3, kept 3 already stored" in r.output, r.output
