@@ -404,6 +404,9 @@ def list_(results: ResultsOpt = None):
         text = ", ".join(f"{n} {s}" for s, n in sorted(counts.items()))
         if stale:
             text += f" (and {stale} of an earlier version of the study, kept but not reported)"
+        writer = store.writer()
+        if writer:
+            text += f"; being written by a `srfm run` ({writer}): counts as of its last index"
         typer.echo(f"{folder.name:<24} {len(df):>6}  {text}")
 
 
@@ -461,7 +464,13 @@ def report(
         if not folders:
             _fail(f"no studies in {root} (run `srfm run STUDY.toml` first, or give --results)")
     code = 0
+    from .store import StudyStore
+
     for folder in folders:
+        writer = StudyStore(folder).writer()
+        if writer:
+            typer.echo(f"srfm: {folder}: a `srfm run` is writing this study ({writer}): the report shows the runs "
+                       "stored when it read them", err=True)
         try:
             res = write_report(folder, progress=not quiet, svg=svg)
         except SrfmError as exc:

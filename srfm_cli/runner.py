@@ -166,9 +166,9 @@ def _run_locked(study: Study, store: StudyStore, n_jobs: int, backend: str, forc
                 t0: float) -> RunReport:
     store.prepare(study.text, study.resolved_document())
     ids = [r.run_id for r in study.runs]
-    if force:
-        store.forget(ids)
-    stored = store.stored_ids()
+    # --force: every run again, each stored over its old files as it finishes (atomic renames), so
+    # that a report or a query meanwhile reads whole runs, never a run whose files were deleted
+    stored = set() if force else store.stored_ids()
     todo = [r for r in study.runs if r.run_id not in stored]
     skipped = len(study.runs) - len(todo)
     reused = 0

@@ -228,9 +228,27 @@ class StudyStore:
             _atomic_write_table(self.timeseries_path(run_id), pa.table(table), dictionary=["run_id"])
             summary = {**summary, "timeseries": f"{TS_DIR}/{run_id}.parquet"}
         else:
-            self.timeseries_path(run_id).unlink(missing_ok=True)
             summary = {**summary, "timeseries": None}
         _atomic_write_bytes(self.summary_path(run_id), json.dumps(_json_safe(summary)).encode())
+        if block is None or not len(block):  # (after the summary that no longer names it)
+            self.timeseries_path(run_id).unlink(missing_ok=True)
+
+    def writer(self) -> str | None:
+        """Who is writing this study now: the line of the ``srfm run`` that holds its lock (whose
+        process is alive on this machine), or None. Reading it takes no lock, so it never makes a
+        starting ``srfm run`` refuse."""
+        try:
+            text = (self.folder / LOCK_FILE).read_text().strip()
+        except OSError:
+            return None
+        try:
+            pid = int(text.split(",")[0].removeprefix("pid").strip())
+            os.kill(pid, 0)
+        except (ValueError, ProcessLookupError):
+            return None  # a lock file left by a process that has ended
+        except PermissionError:
+            pass  # alive, another user's
+        return text
 
     def stored_ids(self) -> set[str]:
         """Ids of runs whose summary is complete and whose time series (if any) opens."""
@@ -283,11 +301,6 @@ class StudyStore:
         except OSError:
             return False
         return True
-
-    def forget(self, run_ids) -> None:
-        for rid in run_ids:
-            self.summary_path(rid).unlink(missing_ok=True)
-            self.timeseries_path(rid).unlink(missing_ok=True)
 
     def rebuild_index(self) -> list[dict]:
         """Rebuild runs.parquet from the run summaries on disk, in the study's run order, and

@@ -331,3 +331,42 @@ def test_a_full_disk_is_one_line_leaves_nothing_torn_and_a_rerun_completes(tmp_p
     monkeypatch.setattr(store_mod.pq, "write_table", real)
     r = CliRunner().invoke(app, ["run", str(study), "--results", str(root), "-q"])
     assert r.exit_code == 0 and "computed 3, kept 3 already stored" in r.output, r.output
+
+
+def test_a_forced_rerun_never_shows_a_reader_a_run_half_there(tmp_path, monkeypatch):
+    # --force stores each run over its old files as it finishes: before every run of the rewrite,
+    # every run the index lists opens whole (the report and srfm query read the same way)
+    from srfm_cli import runner
+
+    study = load_study(tiny_study(tmp_path))
+    run_study(study, tmp_path, jobs=1, progress=False)
+    store = StudyStore(tmp_path / "tiny")
+    seen = []
+    real = runner._run_one
+
+    def checking(st, name, run):
+        rows = store.runs()
+        seen.append(sum(len(store.timeseries(rid)) > 0 for rid in rows.run_id))
+        return real(st, name, run)
+
+    monkeypatch.setattr(runner, "_run_one", checking)
+    report = run_study(study, tmp_path, jobs=1, force=True, progress=False)
+    assert report.computed == 6 and seen == [6] * 6
+
+
+def test_report_and_list_say_when_a_run_is_writing_the_study(tmp_path):
+    # a live `srfm run` holds the study's lock file (its pid): report and list say so in one line;
+    # a lock file left by a process that has ended says nothing
+    root = tmp_path / "results"
+    assert CliRunner().invoke(app, ["run", str(tiny_study(tmp_path)), "--results", str(root), "-q"]).exit_code == 0
+    lock = root / "tiny" / ".lock"
+    lock.write_text(f"pid {os.getpid()}, since 2026-12-17T10:00:00\n")
+    r = CliRunner().invoke(app, ["report", str(root / "tiny"), "-q"])
+    assert r.exit_code == 0 and "a `srfm run` is writing this study" in r.stderr, r.output
+    assert r.stderr.count("\n") == 1
+    r = CliRunner().invoke(app, ["list", "--results", str(root)])
+    assert "being written by a `srfm run`" in r.output, r.output
+    dead = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True, text=True)
+    lock.write_text(f"pid {int(dead.stdout)}, since 2026-12-17T10:00:00\n")
+    r = CliRunner().invoke(app, ["list", "--results", str(root)])
+    assert "being written" not in r.output, r.output
