@@ -30,14 +30,17 @@ def connect(root: Path, all_versions: bool = False):
         import duckdb
     except ImportError:  # pragma: no cover - a dependency of srfm
         raise StoreError("srfm query needs duckdb: pip install duckdb") from None
-    studies = list_studies(root)
+    import pyarrow.parquet as pq
+
+    # (an index without columns, of a study interrupted before its first run, holds nothing)
+    studies = [s for s in list_studies(root) if len(pq.read_schema(s / RUNS_FILE).names)]
     if not studies:
         raise StoreError(f"{root}: no studies in the results root (srfm run STUDY.toml writes one)")
     con = duckdb.connect()
     con.execute(f"CREATE VIEW runs_all AS SELECT * FROM read_parquet({_sql_list([str(s / RUNS_FILE) for s in studies])}, "
                 "union_by_name = true)")
     columns = {row[0] for row in con.execute("DESCRIBE runs_all").fetchall()}
-    current = "WHERE in_study" if "in_study" in columns and not all_versions else ""
+    current = "WHERE in_study IS NOT FALSE" if "in_study" in columns and not all_versions else ""
     con.execute(f"CREATE VIEW runs AS SELECT * FROM runs_all {current}")
     globs = [str(s / "timeseries" / "*.parquet") for s in studies if any((s / "timeseries").glob("*.parquet"))]
     if globs:
@@ -57,11 +60,17 @@ def query(root: Path, sql: str, all_versions: bool = False):
     query raises StoreError with DuckDB's message."""
     import duckdb
 
-    con = connect(root, all_versions)
+    try:
+        con = connect(root, all_versions)
+    except duckdb.Error as exc:  # the studies' files do not form the views (e.g. one column's types differ)
+        raise StoreError(f"{root}: the studies' run indexes cannot be read as one table ({_first(exc)})") from None
     try:
         return con.execute(sql).df()
     except duckdb.Error as exc:
-        first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
-        raise StoreError(f"query: {first}") from None
+        raise StoreError(f"query: {_first(exc)}") from None
     finally:
         con.close()
+
+
+def _first(exc: Exception) -> str:
+    return str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__

@@ -88,9 +88,15 @@ def _run_batch(folder: str, study: str, runs: list[ResolvedRun]) -> list[tuple[s
     import scipy.linalg  # noqa: F401 - its own OpenBLAS, loaded now so that the limit covers it
     from threadpoolctl import threadpool_limits
 
+    global _BLAS_LIMITED
+    if not _BLAS_LIMITED:  # for the worker's whole life: batches on threads of one worker overlap
+        threadpool_limits(limits=1, user_api="blas")
+        _BLAS_LIMITED = True
     store = StudyStore(folder)
-    with threadpool_limits(limits=1, user_api="blas"):
-        return [_run_one(store, study, run) for run in runs]
+    return [_run_one(store, study, run) for run in runs]
+
+
+_BLAS_LIMITED = False
 
 
 def _batches(runs: list[ResolvedRun], jobs: int) -> list[list[ResolvedRun]]:
@@ -168,19 +174,24 @@ def _run_locked(study: Study, store: StudyStore, n_jobs: int, backend: str, forc
     ids = [r.run_id for r in study.runs]
     # --force: every run again, each stored over its old files as it finishes (atomic renames), so
     # that a report or a query meanwhile reads whole runs, never a run whose files were deleted
+    # (a --force that was interrupted leaves its marker: the runs it had not redone yet count as
+    # not stored, so that a later plain run redoes them instead of keeping the old ones)
+    if force:
+        store.mark_force()
     stored = set() if force else store.stored_ids()
     todo = [r for r in study.runs if r.run_id not in stored]
     skipped = len(study.runs) - len(todo)
     reused = 0
-    if todo and not force:  # a run another study of the root has computed is not computed again
-        todo, reused = _reuse(store, study.name, todo)
     counts: Counter = Counter()
     bar = None
-    if progress:
-        from tqdm import tqdm
-
-        bar = tqdm(total=len(study.runs), initial=skipped, unit="run", desc=study.name, dynamic_ncols=True)
     try:
+        if todo and not force:  # a run another study of the root has computed is not computed again
+            todo, reused = _reuse(store, study.name, todo)
+        if progress:
+            from tqdm import tqdm
+
+            bar = tqdm(total=len(study.runs), initial=skipped + reused, unit="run", desc=study.name,
+                       dynamic_ncols=True)
         if todo:
             for status_list in _execute(store, study.name, todo, n_jobs, backend):
                 for _, status in status_list:
@@ -198,6 +209,7 @@ def _run_locked(study: Study, store: StudyStore, n_jobs: int, backend: str, forc
     if bar is not None:
         bar.close()
     index = store.rebuild_index()
+    store.clear_force()
     wanted = set(ids)
     statuses = Counter(row.get("status") for row in index if row.get("run_id") in wanted)
     return RunReport(store.folder, len(ids), len(todo), skipped, dict(statuses), time.perf_counter() - t0, reused)
@@ -224,7 +236,7 @@ def _reuse(store: StudyStore, name: str, todo: list[ResolvedRun]) -> tuple[list[
     left, taken = [], 0
     for run in todo:
         other = held.get(run.run_id)
-        if other is not None and store.adopt(other, run.run_id, _identity(name, run)):
+        if other is not None and store.adopt(other, run.run_id, _identity(name, run), __version__):
             taken += 1
         else:
             left.append(run)

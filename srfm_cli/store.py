@@ -39,6 +39,7 @@ RUNS_FILE = "runs.parquet"
 TS_DIR = "timeseries"
 SUMMARY_DIR = "runs"
 LOCK_FILE = ".lock"
+FORCE_FILE = ".force"  # a `srfm run --force` under way (or interrupted): older runs are to be redone
 
 
 def results_root(option: str | Path | None = None) -> Path:
@@ -68,10 +69,12 @@ def _written(path: Path, write) -> None:
     try:
         write(tmp)
         os.replace(tmp, path)
-    except OSError as exc:  # (pyarrow's IO errors are OSErrors too)
+    except BaseException as exc:  # (pyarrow's IO errors are OSErrors too; Ctrl-C leaves no temporary file)
         with contextlib.suppress(OSError):
             tmp.unlink(missing_ok=True)
-        raise StoreError(f"{path}: cannot write ({getattr(exc, 'strerror', None) or exc})") from None
+        if isinstance(exc, OSError):
+            raise StoreError(f"{path}: cannot write ({getattr(exc, 'strerror', None) or exc})") from None
+        raise
 
 
 def _temporary(path: Path) -> Path:
@@ -169,6 +172,7 @@ class StudyStore:
             raise StoreError(f"{root}: the results root is a file, not a folder (give --results a folder)")
         path = self.folder / LOCK_FILE
         fh = None
+        held = False  # only the holder removes the lock file (a refused run leaves it to the holder)
         try:
             for _ in range(10):
                 try:
@@ -181,9 +185,12 @@ class StudyStore:
                 except OSError:
                     fh.seek(0)
                     holder = fh.read().strip() or "another process"
+                    fh.close()
+                    fh = None
                     raise StoreError(f"{self.folder}: another `srfm run` of this study is writing it ({holder}); "
                                      "wait for it to finish (its runs will then be kept)") from None
                 if _same_file(fh, path):
+                    held = True
                     break
                 fh.close()  # the holder removed the file between our open and our lock: take the new one
                 fh = None
@@ -197,7 +204,7 @@ class StudyStore:
         finally:
             if fh is not None:
                 with contextlib.suppress(OSError):
-                    if _same_file(fh, path):
+                    if held and _same_file(fh, path):
                         path.unlink()  # no lock file names a process that has ended
                 fh.close()  # releases the lock
 
@@ -230,8 +237,8 @@ class StudyStore:
         else:
             summary = {**summary, "timeseries": None}
         _atomic_write_bytes(self.summary_path(run_id), json.dumps(_json_safe(summary)).encode())
-        if block is None or not len(block):  # (after the summary that no longer names it)
-            self.timeseries_path(run_id).unlink(missing_ok=True)
+        # a run that has no time series now keeps its old file until the index no longer names
+        # it (rebuild_index removes it): a reader of the index meanwhile finds what it names
 
     def writer(self) -> str | None:
         """Who is writing this study now: the line of the ``srfm run`` that holds its lock (whose
@@ -250,14 +257,30 @@ class StudyStore:
             pass  # alive, another user's
         return text
 
+    def mark_force(self) -> None:
+        """Mark the start of a ``--force`` rerun: until :meth:`clear_force`, a run stored before
+        it does not count as stored (an interrupted ``--force`` is completed by the next run)."""
+        _atomic_write_bytes(self.folder / FORCE_FILE, datetime.now().isoformat().encode())
+
+    def clear_force(self) -> None:
+        with contextlib.suppress(OSError):
+            (self.folder / FORCE_FILE).unlink(missing_ok=True)
+
     def stored_ids(self) -> set[str]:
-        """Ids of runs whose summary is complete and whose time series (if any) opens."""
+        """Ids of runs whose summary is complete and whose time series (if any) opens (and, after
+        an interrupted ``--force``, that were stored since it began)."""
         out = set()
         folder = self.folder / SUMMARY_DIR
         if not folder.is_dir():
             return out
+        try:
+            since = (self.folder / FORCE_FILE).stat().st_mtime_ns
+        except OSError:
+            since = None
         for path in folder.glob("*.json"):
             try:
+                if since is not None and path.stat().st_mtime_ns < since:
+                    continue
                 summary = json.loads(path.read_text())
             except (OSError, ValueError):
                 continue
@@ -281,25 +304,27 @@ class StudyStore:
             return None
         return summary
 
-    def adopt(self, other: StudyStore, run_id: str, identity: dict) -> bool:
+    def adopt(self, other: StudyStore, run_id: str, identity: dict, version: str) -> bool:
         """Take run ``run_id`` as ``other`` (another study of the results root) stored it: the same
-        run id is the same configuration, so its time series and results are this study's too.
-        ``identity`` replaces what names the run in its study (study, sweep values, ...); keys of
-        the other study's sweep (dotted) are dropped. False (nothing written) if the run is not
-        complete there or cannot be copied."""
+        run id is the same configuration, so its time series and results are this study's too, if
+        this ``version`` of srfm computed it and it is no srfm defect (status ``error``), and no
+        ``srfm run`` is writing ``other`` now. ``identity`` replaces what names the run in its study
+        (study, controller, sweep values, configuration: first, in the order of a computed row);
+        keys of the other study's sweep (dotted) are dropped. False if the run is not taken (the
+        copy is atomic: a failure leaves no file, but a full disk raises StoreError)."""
+        if other.writer() is not None:
+            return False
         summary = other.complete_summary(run_id)
-        if summary is None:
+        if summary is None or summary.get("version") != version or summary.get("status") == "error":
             return False
         try:
-            if summary.get("timeseries") is not None:
-                data = (other.folder / summary["timeseries"]).read_bytes()
-                _atomic_write_bytes(self.timeseries_path(run_id), data)
-            else:
-                self.timeseries_path(run_id).unlink(missing_ok=True)
-            row = {k: v for k, v in summary.items() if "." not in k} | identity
-            _atomic_write_bytes(self.summary_path(run_id), json.dumps(_json_safe(row)).encode())
+            data = (other.folder / summary["timeseries"]).read_bytes() if summary.get("timeseries") else None
         except OSError:
             return False
+        if data is not None:
+            _atomic_write_bytes(self.timeseries_path(run_id), data)
+        row = {**identity, **{k: v for k, v in summary.items() if "." not in k and k not in identity}}
+        _atomic_write_bytes(self.summary_path(run_id), json.dumps(_json_safe(row)).encode())
         return True
 
     def rebuild_index(self) -> list[dict]:
@@ -326,6 +351,10 @@ class StudyStore:
         except (pa.ArrowInvalid, pa.ArrowTypeError) as exc:
             raise StoreError(f"{self.folder}/{SUMMARY_DIR}: run summaries that do not form one table ({exc})") from None
         _atomic_write_table(self.runs_path, table)
+        for row in rows:  # time series that no summary names any more (a run that now has none)
+            if row.get("timeseries") is None and row.get("run_id"):
+                with contextlib.suppress(OSError):
+                    self.timeseries_path(str(row["run_id"])).unlink(missing_ok=True)
         return rows
 
     # ------------------------------------------------------------------ reading

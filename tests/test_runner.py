@@ -370,3 +370,44 @@ def test_report_and_list_say_when_a_run_is_writing_the_study(tmp_path):
     lock.write_text(f"pid {int(dead.stdout)}, since 2026-12-17T10:00:00\n")
     r = CliRunner().invoke(app, ["list", "--results", str(root)])
     assert "being written" not in r.output, r.output
+
+
+def test_an_interrupted_force_is_completed_by_the_next_run(tmp_path, monkeypatch):
+    # --force redoes runs over their old files; interrupted after two runs, the next plain run
+    # must redo the other four (not keep them as "already stored"), then the marker goes
+    from srfm_cli import runner
+
+    study = load_study(tiny_study(tmp_path))
+    run_study(study, tmp_path, jobs=1, progress=False)
+    real = runner._run_one
+    done = []
+
+    def interrupted(st, name, run):
+        if len(done) == 2:
+            raise KeyboardInterrupt
+        done.append(run.run_id)
+        return real(st, name, run)
+
+    monkeypatch.setattr(runner, "_run_one", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        run_study(study, tmp_path, jobs=1, force=True, progress=False)
+    monkeypatch.setattr(runner, "_run_one", real)
+    report = run_study(study, tmp_path, jobs=1, progress=False)
+    assert report.computed == 4 and report.skipped == 2
+    assert not (tmp_path / "tiny" / ".force").exists()
+    assert run_study(study, tmp_path, jobs=1, progress=False).computed == 0
+
+
+def test_a_refused_second_run_leaves_the_holders_lock_in_place(tmp_path):
+    # the holder's lock file names it while it writes: a second `srfm run` refused meanwhile
+    # must not remove it (report and list read it; a third run must still be refused)
+    from srfm_cli.errors import StoreError
+
+    store = StudyStore(tmp_path / "tiny")
+    with store.lock():
+        for _ in range(2):
+            with pytest.raises(StoreError, match="another `srfm run`"):
+                with StudyStore(tmp_path / "tiny").lock():
+                    pass
+            assert (tmp_path / "tiny" / ".lock").exists() and store.writer() is not None
+    assert not (tmp_path / "tiny" / ".lock").exists() and store.writer() is None
