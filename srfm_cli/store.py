@@ -281,16 +281,10 @@ class StudyStore:
             try:
                 if since is not None and path.stat().st_mtime_ns < since:
                     continue
-                summary = json.loads(path.read_text())
-            except (OSError, ValueError):
+            except OSError:
                 continue
-            ts = summary.get("timeseries")
-            if ts is not None:
-                try:
-                    pq.read_metadata(self.folder / ts)
-                except Exception:  # noqa: BLE001 - unreadable: compute the run again
-                    continue
-            out.add(path.stem)
+            if self.complete_summary(path.stem) is not None:  # unreadable: compute the run again
+                out.add(path.stem)
         return out
 
     def complete_summary(self, run_id: str) -> dict | None:

@@ -82,3 +82,20 @@ def test_a_run_computed_by_another_study_of_the_root_is_reused_not_recomputed(tm
     # --force computes every run again, reusing none
     r = cli.invoke(app, ["run", str(other), "--results", str(root), "-q", "--force"])
     assert r.exit_code == 0 and "computed 8" in r.output and "reused" not in r.output, r.output
+
+
+def test_a_run_of_another_version_or_a_defect_is_not_reused(tmp_path):
+    # the run id leaves out srfm's version: a run another study stored under another version (or
+    # with status error, a defect of srfm) is computed again, not copied
+    import json
+
+    from srfm_cli.store import StudyStore
+
+    root = tmp_path / "results"
+    assert cli.invoke(app, ["run", str(tiny_study(tmp_path)), "--results", str(root), "-q"]).exit_code == 0
+    summaries = sorted((root / "tiny" / "runs").glob("*.json"))
+    for path, change in zip(summaries[:2], ({"version": "0.0.1"}, {"status": "error"}), strict=True):
+        path.write_text(json.dumps({**json.loads(path.read_text()), **change}))
+    r = cli.invoke(app, ["run", str(tiny_study(tmp_path, name="other")), "--results", str(root), "-q"])
+    assert r.exit_code == 0 and "computed 2, kept 0 already stored, reused 4 from other studies" in r.output, r.output
+    assert set(StudyStore(root / "other").runs().status) == {"ok"}
