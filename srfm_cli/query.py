@@ -17,7 +17,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from .errors import StoreError
-from .store import RUNS_FILE, list_studies
+from .store import RUNS_FILE, TS_DIR, list_studies
 
 
 def _sql_list(paths: list[str]) -> str:
@@ -42,16 +42,22 @@ def connect(root: Path, all_versions: bool = False):
     columns = {row[0] for row in con.execute("DESCRIBE runs_all").fetchall()}
     current = "WHERE in_study IS NOT FALSE" if "in_study" in columns and not all_versions else ""
     con.execute(f"CREATE VIEW runs AS SELECT * FROM runs_all {current}")
-    globs = [str(s / "timeseries" / "*.parquet") for s in studies if any((s / "timeseries").glob("*.parquet"))]
-    if globs:
-        # the study is the folder above timeseries/ (a run id may be stored by two studies)
-        con.execute(f"CREATE VIEW timeseries_all AS SELECT * EXCLUDE (filename), "
-                    f"regexp_extract(filename, '([^/\\\\]+)[/\\\\]timeseries[/\\\\][^/\\\\]+$', 1) AS study "
-                    f"FROM read_parquet({_sql_list(globs)}, union_by_name = true, filename = true)")
+    files = [str(p) for s in studies for p in sorted((s / TS_DIR).glob("*.parquet"))]
+    # a sample belongs to the run whose index row names its file (a batch may still hold an older
+    # summary's samples of a run stored again since); the study is the one the index names
+    if files and "timeseries" in columns:
+        keys = "run_id, study" + (", in_study" if "in_study" in columns else "")
+        con.execute(f"CREATE VIEW _files_all AS SELECT {keys}, "
+                    f"regexp_replace(filename, '[^/\\\\]+$', '') || timeseries AS _file "
+                    f"FROM read_parquet({_sql_list([str(s / RUNS_FILE) for s in studies])}, union_by_name = true, "
+                    f"filename = true) WHERE timeseries IS NOT NULL")
+        for name, where in (("timeseries_all", ""), ("timeseries", current)):
+            con.execute(f"CREATE VIEW {name} AS SELECT t.* EXCLUDE (filename), f.study "
+                        f"FROM read_parquet({_sql_list(files)}, union_by_name = true, filename = true) t "
+                        f"JOIN (SELECT * FROM _files_all {where}) f ON t.run_id = f.run_id AND t.filename = f._file")
     else:
-        con.execute("CREATE VIEW timeseries_all AS SELECT NULL::VARCHAR AS run_id, NULL::VARCHAR AS study LIMIT 0")
-    con.execute("CREATE VIEW timeseries AS SELECT * FROM timeseries_all t "
-                "WHERE (t.study, t.run_id) IN (SELECT study, run_id FROM runs)")
+        for name in ("timeseries_all", "timeseries"):
+            con.execute(f"CREATE VIEW {name} AS SELECT NULL::VARCHAR AS run_id, NULL::VARCHAR AS study LIMIT 0")
     return con
 
 

@@ -29,7 +29,6 @@ from pathlib import Path
 
 from . import __version__
 from .errors import SrfmError, StudyError
-from .simulate import simulate
 from .store import SUMMARY_DIR, StudyStore
 from .study import ResolvedRun, Study
 
@@ -75,16 +74,20 @@ def summary_row(study: str, run: ResolvedRun, result) -> dict:
     return row
 
 
-def _run_one(store: StudyStore, study: str, run: ResolvedRun) -> tuple[str, str]:
+def _compute(study: str, run: ResolvedRun) -> tuple:
+    """One run, as it goes to the store: (run id, status, summary row, columns, block)."""
+    from .simulate import simulate  # (the compiled code: not loaded by a run that computes nothing)
+
     result = simulate(run.config)
-    store.write_run(run.run_id, summary_row(study, run, result), result.columns, result.block)
-    return run.run_id, result.status
+    return run.run_id, result.status, summary_row(study, run, result), result.columns, result.block
 
 
-def _run_batch(folder: str, study: str, runs: list[ResolvedRun]) -> list[tuple[str, str]]:
-    """A batch of runs in a worker process (loky, Dask): each with one BLAS thread, whatever the
-    worker was started with (a Dask worker without a nanny, say, lets BLAS use every core), so
-    that the fast part's designs and with them the runs are equal to the bit on every worker."""
+def _run_batch(study: str, runs: list[ResolvedRun]) -> list[tuple]:
+    """A batch of runs in a worker process (loky, Dask), returned to the study's process, which
+    stores them (a worker needs no access to the results root). Each run has one BLAS thread,
+    whatever the worker was started with (a Dask worker without a nanny, say, lets BLAS use
+    every core), so that the fast part's designs and with them the runs are equal to the bit on
+    every worker."""
     import scipy.linalg  # noqa: F401 - its own OpenBLAS, loaded now so that the limit covers it
     from threadpoolctl import threadpool_limits
 
@@ -92,8 +95,7 @@ def _run_batch(folder: str, study: str, runs: list[ResolvedRun]) -> list[tuple[s
     if not _BLAS_LIMITED:  # for the worker's whole life: batches on threads of one worker overlap
         threadpool_limits(limits=1, user_api="blas")
         _BLAS_LIMITED = True
-    store = StudyStore(folder)
-    return [_run_one(store, study, run) for run in runs]
+    return [_compute(study, run) for run in runs]
 
 
 _BLAS_LIMITED = False
@@ -185,21 +187,22 @@ def _run_locked(study: Study, store: StudyStore, n_jobs: int, backend: str, forc
     counts: Counter = Counter()
     bar = None
     try:
-        if todo and not force:  # a run another study of the root has computed is not computed again
-            todo, reused = _reuse(store, study.name, todo)
-        if progress:
-            from tqdm import tqdm
+        with store.batches() as writer:  # (its last batch is written however the loop ends)
+            if todo and not force:  # a run another study of the root has computed is not computed again
+                todo, reused = _reuse(store, study.name, todo, writer)
+            if progress:
+                from tqdm import tqdm
 
-            bar = tqdm(total=len(study.runs), initial=skipped + reused, unit="run", desc=study.name,
-                       dynamic_ncols=True)
-        if todo:
-            for status_list in _execute(store, study.name, todo, n_jobs, backend):
-                for _, status in status_list:
+                bar = tqdm(total=len(study.runs), initial=skipped + reused, unit="run", desc=study.name,
+                           dynamic_ncols=True)
+            for computed in _execute(study.name, todo, n_jobs, backend) if todo else ():
+                for run_id, status, row, columns, block in computed:
+                    writer.add(run_id, row, columns, block)
                     counts[status] += 1
                 if bar is not None:
                     failed = sum(v for k, v in counts.items() if k != "ok")
                     bar.set_postfix(failed=failed, refresh=False)
-                    bar.update(len(status_list))
+                    bar.update(len(computed))
     except BaseException:  # (a full disk, Ctrl-C): index what is stored, then the first error goes on
         if bar is not None:
             bar.close()
@@ -211,7 +214,8 @@ def _run_locked(study: Study, store: StudyStore, n_jobs: int, backend: str, forc
     index = store.rebuild_index()
     store.clear_force()
     wanted = set(ids)
-    statuses = Counter(row.get("status") for row in index if row.get("run_id") in wanted)
+    statuses = Counter(s for r, s in zip(index.column("run_id").to_pylist(), index.column("status").to_pylist(),
+                                         strict=True) if r in wanted) if index.num_rows else Counter()
     return RunReport(store.folder, len(ids), len(todo), skipped, dict(statuses), time.perf_counter() - t0, reused)
 
 
@@ -222,36 +226,33 @@ def _identity(study: str, run: ResolvedRun) -> dict:
             "config_json": json.dumps(run.resolved, sort_keys=True)}
 
 
-def _reuse(store: StudyStore, name: str, todo: list[ResolvedRun]) -> tuple[list[ResolvedRun], int]:
-    """Take the runs of ``todo`` that another study of the results root holds complete; returns
-    the runs still to compute and the number taken."""
+def _reuse(store: StudyStore, name: str, todo: list[ResolvedRun], writer) -> tuple[list[ResolvedRun], int]:
+    """Take the runs of ``todo`` that another study of the results root holds complete (into
+    ``writer``); returns the runs still to compute and the number taken."""
     others = [StudyStore(p) for p in sorted(store.folder.parent.iterdir())
               if p != store.folder and (p / SUMMARY_DIR).is_dir()]
-    if not others:
-        return todo, 0
-    held = {}
+    wanted = {run.run_id: run for run in todo}
     for other in others:
-        for path in (other.folder / SUMMARY_DIR).glob("*.json"):
-            held.setdefault(path.stem, other)
-    left, taken = [], 0
-    for run in todo:
-        other = held.get(run.run_id)
-        if other is not None and store.adopt(other, run.run_id, _identity(name, run), __version__):
-            taken += 1
-        else:
-            left.append(run)
-    return left, taken
+        if not wanted:
+            break
+        rows = other.latest_rows()
+        hits = {rid: _identity(name, wanted[rid]) for rid in rows.keys() & wanted.keys()}
+        if hits:
+            for rid in store.adopt(other, rows, hits, __version__, writer):
+                del wanted[rid]
+    left = [run for run in todo if run.run_id in wanted]
+    return left, len(todo) - len(left)
 
 
-def _execute(store: StudyStore, name: str, todo: list[ResolvedRun], n_jobs: int,
-             backend: str) -> Iterator[list[tuple[str, str]]]:
+def _execute(name: str, todo: list[ResolvedRun], n_jobs: int, backend: str) -> Iterator[list[tuple]]:
+    """The computed runs of ``todo`` (see :func:`_compute`), in lists as they finish."""
     if backend == "threads" or n_jobs == 1 and backend == "loky":
-        yield from _threads(lambda run: _run_one(store, name, run), todo, n_jobs)
+        yield from _threads(lambda run: _compute(name, run), todo, n_jobs)
         return
     from joblib import Parallel, delayed, parallel_config
 
     batches = _batches(todo, n_jobs)
-    tasks = (delayed(_run_batch)(str(store.folder), name, b) for b in batches)
+    tasks = (delayed(_run_batch)(name, b) for b in batches)
     if backend == "loky":
         yield from Parallel(n_jobs=n_jobs, backend="loky", return_as="generator_unordered")(tasks)
     else:
@@ -259,8 +260,8 @@ def _execute(store: StudyStore, name: str, todo: list[ResolvedRun], n_jobs: int,
             yield from Parallel(n_jobs=-1, return_as="generator_unordered")(tasks)
 
 
-def _threads(work: Callable[[ResolvedRun], tuple[str, str]], todo: list[ResolvedRun],
-             n_jobs: int) -> Iterator[list[tuple[str, str]]]:
+def _threads(work: Callable[[ResolvedRun], tuple], todo: list[ResolvedRun],
+             n_jobs: int) -> Iterator[list[tuple]]:
     """Runs on ``n_jobs`` threads of this process, one run per task, results as they finish.
 
     On Ctrl-C (or when the consumer stops early) the runs not started are cancelled and the
@@ -276,8 +277,8 @@ def _threads(work: Callable[[ResolvedRun], tuple[str, str]], todo: list[Resolved
         yield from _thread_pool(work, todo, n_jobs)
 
 
-def _thread_pool(work: Callable[[ResolvedRun], tuple[str, str]], todo: list[ResolvedRun],
-                 n_jobs: int) -> Iterator[list[tuple[str, str]]]:
+def _thread_pool(work: Callable[[ResolvedRun], tuple], todo: list[ResolvedRun],
+                 n_jobs: int) -> Iterator[list[tuple]]:
     if n_jobs == 1:
         for run in todo:
             yield [work(run)]

@@ -6,22 +6,35 @@ One folder per study under the results root::
         study.toml          the study file as given
         resolved.json       the expanded runs, their ids and configurations, the package version
         runs.parquet        the run index: one row per run (rebuilt from runs/ after every change)
-        runs/<id>.json      one run's summary row (written last: its presence marks the run done)
-        timeseries/<id>.parquet   one run's time series (a ``run_id`` column, SI units, radians)
+        runs/<batch>.parquet        the summary rows of a batch of runs (written last: the batch's
+                                    completion mark)
+        timeseries/<batch>.parquet  the batch's time series: a ``run_id`` column, each run's
+                                    samples contiguous, row groups of whole runs
 
+Runs are stored in batches (up to :data:`BATCH_RUNS` runs, or :data:`BATCH_SECONDS` of work,
+whichever comes first), so that a study of 100,000 runs is a few thousand files, not 200,000.
 Every file is written to a temporary name in the same folder and renamed into place, so a
-study killed at any instant leaves only complete files (and stray ``*.tmp`` files that are
-removed on the next run). A writer holds ``<study>/.lock`` (an advisory lock, released when its
-process ends, however it ends): a second writer of the same study is refused.
+study killed at any instant leaves only complete files (and stray ``*.tmp`` files and time
+series that no summary names, removed on the next run); a killed run loses the runs of the
+batch it had not written yet. A run stored twice (``--force``) is the one of the later batch;
+a batch none of whose runs is current any more is removed once the index no longer names it.
+A writer holds ``<study>/.lock`` (an advisory lock, released when its process ends, however it
+ends): a second writer of the same study is refused.
+
+Stores of srfm 0.3 and earlier (one ``runs/<id>.json`` and one ``timeseries/<id>.parquet`` per
+run) are read as they are, and converted to batches by the next ``srfm run`` of the study.
 """
 
 from __future__ import annotations
 
 import contextlib
+import itertools
 import json
 import math
 import os
 import threading
+import time
+from collections import OrderedDict
 from datetime import datetime
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -41,6 +54,13 @@ SUMMARY_DIR = "runs"
 LOCK_FILE = ".lock"
 FORCE_FILE = ".force"  # a `srfm run --force` under way (or interrupted): older runs are to be redone
 
+BATCH_RUNS = 100  # runs per batch (two files: at most one file per 50 runs)
+BATCH_SECONDS = 30.0  # a batch is written once its first run has waited this long (what a kill can lose)
+BATCH_SAMPLES = 400_000  # or once it holds this many samples (its memory: ~60 columns x 8 bytes each)
+GROUP_SAMPLES = 1024  # a row group closes after the run that brings it to this many samples
+# where a run's samples are in its batch file (null in a store of srfm 0.3: a file per run)
+LOCATION = ("timeseries_group", "timeseries_offset", "timeseries_rows")
+
 
 def results_root(option: str | Path | None = None) -> Path:
     """The results root: the option, else $SRFM_RESULTS, else ./results."""
@@ -51,9 +71,8 @@ def results_root(option: str | Path | None = None) -> Path:
 
 def _atomic_write_bytes(path: Path, data: bytes) -> None:
     # rename makes the file appear whole or not at all to any reader, a killed process
-    # included; no fsync (it cost ~20 ms per run here): after a power loss a truncated file
-    # is caught by stored_ids(), which parses every summary and opens every time series, and
-    # that run is computed again
+    # included; no fsync (it cost ~20 ms per file here): after a power loss a truncated file
+    # is caught by stored_ids(), which opens every batch file, and its runs are computed again
     def write(tmp):
         with open(tmp, "wb") as fh:
             fh.write(data)
@@ -95,13 +114,23 @@ def _float_array(values: np.ndarray) -> pa.Array:
     return pa.Array.from_buffers(pa.float64(), len(values), [None, pa.py_buffer(values)])
 
 
-def _repeated_string(value: str, n: int) -> pa.Array:
-    """A string Arrow array of ``n`` copies of ``value`` (64-bit offsets past 2^31 bytes)."""
-    data = value.encode()
-    small = n * len(data) < 2**31
-    offsets = np.arange(n + 1, dtype=np.int32 if small else np.int64) * len(data)
+def _int_array(values: np.ndarray) -> pa.Array:
+    """An int64 Arrow array over ``values``."""
+    values = np.ascontiguousarray(values, dtype=np.int64)
+    return pa.Array.from_buffers(pa.int64(), len(values), [None, pa.py_buffer(values)])
+
+
+def _run_id_array(ids: list[str], counts: list[int]) -> pa.Array:
+    """A string Arrow array of ``counts[i]`` copies of ``ids[i]``, one id after the other."""
+    data = [s.encode() for s in ids]
+    lengths = np.repeat(np.array([len(d) for d in data], dtype=np.int64), counts)
+    offsets = np.zeros(len(lengths) + 1, dtype=np.int64)
+    np.cumsum(lengths, out=offsets[1:])
+    small = offsets[-1] < 2**31
     kind = pa.string() if small else pa.large_string()
-    return pa.Array.from_buffers(kind, n, [None, pa.py_buffer(offsets), pa.py_buffer(data * n)])
+    body = b"".join(d * c for d, c in zip(data, counts, strict=True))
+    return pa.Array.from_buffers(kind, len(lengths), [None, pa.py_buffer(offsets.astype(np.int32) if small else offsets),
+                                                      pa.py_buffer(body)])
 
 
 def _rows_table(rows: list[dict]) -> pa.Table:
@@ -120,7 +149,7 @@ def _rows_table(rows: list[dict]) -> pa.Table:
     values = {k: [row[k] for row in rows if row.get(k) is not None] for k in keys}
     text = [k for k, v in values.items() if v and all(isinstance(x, str) for x in v)]
     schema = pa.schema([(k, pa.string()) for k in text])
-    data = "\n".join(json.dumps(row) for row in rows).encode() + b"\n"
+    data = "\n".join(json.dumps(_json_safe(row)) for row in rows).encode() + b"\n"
     table = pj.read_json(io.BytesIO(data), read_options=pj.ReadOptions(block_size=min(len(data) + 1, 2**30)),
                          parse_options=pj.ParseOptions(explicit_schema=schema))
     return table.select(list(keys))  # the reader puts the explicitly typed columns first
@@ -144,21 +173,42 @@ def _json_safe(v):
     return v
 
 
+def _read(path: Path, columns: list[str] | None = None) -> pa.Table:
+    """A whole Parquet file (pq.read_table imports pyarrow.dataset: ~0.8 s a process)."""
+    with pq.ParquetFile(path) as fh:
+        return fh.read(columns=columns)
+
+
+def _concat(tables: list[pa.Table]) -> pa.Table:
+    """Summary tables of several batches as one (columns united by name; a column null in one
+    batch takes the type of the others, ints among floats become float64)."""
+    tables = [t for t in tables if t.num_columns]
+    if not tables:
+        return pa.table({})
+    try:
+        return pa.concat_tables(tables, promote_options="permissive")
+    except (pa.ArrowInvalid, pa.ArrowTypeError):
+        # e.g. a sweep key that holds numbers in one batch and lists in another: as rows
+        return _rows_table([row for t in tables for row in t.to_pylist()])
+
+
 class StudyStore:
     """Read and write one study's folder."""
 
     def __init__(self, folder: str | Path):
         self.folder = Path(folder)
+        self._where: dict[str, tuple] | None = None  # run id -> (file, group, offset, rows), from the index
+        self._groups: OrderedDict = OrderedDict()  # the last row groups read (the report reads runs of a group)
+        self._guard = threading.Lock()
 
     @property
     def runs_path(self) -> Path:
         return self.folder / RUNS_FILE
 
-    def timeseries_path(self, run_id: str) -> Path:
-        return self.folder / TS_DIR / f"{run_id}.parquet"
-
-    def summary_path(self, run_id: str) -> Path:
-        return self.folder / SUMMARY_DIR / f"{run_id}.json"
+    def _batches(self, kind: str) -> list[Path]:
+        """The batch files of ``runs/`` or ``timeseries/``, oldest first (batch names sort by time)."""
+        folder = self.folder / (SUMMARY_DIR if kind == "runs" else TS_DIR)
+        return sorted(p for p in folder.glob("b*.parquet")) if folder.is_dir() else []
 
     # ------------------------------------------------------------------ writing
     @contextlib.contextmanager
@@ -209,36 +259,71 @@ class StudyStore:
                 fh.close()  # releases the lock
 
     def prepare(self, study_text: str, resolved: dict) -> None:
-        """Create the folder, keep the study file as given and its resolved form; drop stray temp files."""
+        """Create the folder, keep the study file as given and its resolved form; drop stray
+        temporary files and time-series batches that no summary batch names (a run killed
+        between the two); convert a store of srfm 0.3 (a file per run) to batches. Under the
+        lock."""
         try:
             (self.folder / TS_DIR).mkdir(parents=True, exist_ok=True)
             (self.folder / SUMMARY_DIR).mkdir(parents=True, exist_ok=True)
             for tmp in self.folder.rglob("*.tmp"):
                 tmp.unlink(missing_ok=True)
+            named = {p.name for p in self._batches("runs")}
+            for path in self._batches("timeseries"):
+                if path.name not in named:
+                    path.unlink(missing_ok=True)
             _atomic_write_bytes(self.folder / "study.toml", study_text.encode())
-            _atomic_write_bytes(self.folder / "resolved.json", json.dumps(_json_safe(resolved), indent=1).encode())
+            _atomic_write_bytes(self.folder / "resolved.json", json.dumps(_json_safe(resolved)).encode())
         except OSError as exc:
             raise StoreError(f"{self.folder}: cannot write the study folder ({exc.strerror or exc})") from None
+        self._convert_per_run_files()
+
+    def _convert_per_run_files(self) -> int:
+        """Move the runs of a store of srfm 0.3 (``runs/<id>.json``, ``timeseries/<id>.parquet``)
+        into batches, then remove their files; returns the runs moved. Killed part-way, the files
+        not removed yet are moved again next time (the later batch wins)."""
+        summaries = sorted((self.folder / SUMMARY_DIR).glob("*.json"))
+        if not summaries:
+            return 0
+        since = self._force_since()
+        moved = []
+        with self.batches() as writer:
+            for path in summaries:
+                try:
+                    if since is not None and path.stat().st_mtime_ns < since:
+                        continue  # stored before an interrupted --force: to be computed again
+                    row = json.loads(path.read_text())
+                    series = row.pop("timeseries", None)
+                    columns, block = (), None
+                    if series is not None:
+                        table = _read(self.folder / series)
+                        columns = tuple(c for c in table.column_names if c != "run_id")
+                        block = np.column_stack([table.column(c).to_numpy() for c in columns]) if columns else None
+                except Exception:  # noqa: BLE001 - torn or unreadable: that run is computed again
+                    continue
+                writer.add(path.stem, row, columns, block)
+                moved.append(path)
+        for path in summaries:
+            with contextlib.suppress(OSError):
+                path.unlink()
+                (self.folder / TS_DIR / f"{path.stem}.parquet").unlink(missing_ok=True)
+        return len(moved)
+
+    @contextlib.contextmanager
+    def batches(self):
+        """A :class:`BatchWriter` of this study, whose last batch is written when the context
+        ends (also on an exception: the runs computed are kept)."""
+        writer = BatchWriter(self)
+        try:
+            yield writer
+        finally:
+            writer.flush()
 
     def write_run(self, run_id: str, summary: dict, columns: tuple[str, ...] = (),
                   block: np.ndarray | None = None) -> None:
-        """Store one run: its time series first (``block``, shape (samples, len(columns)),
-        best column-major: pyarrow then takes every column as it is), then its summary row
-        (the completion mark)."""
-        if block is not None and len(block):
-            if block.ndim != 2 or block.shape[1] != len(columns):
-                raise ValueError(f"run {run_id}: {len(columns)} column names for a block of shape {block.shape}")
-            table = {"run_id": _repeated_string(run_id, len(block))}
-            block = np.asfortranarray(block, dtype=float)
-            table.update({c: _float_array(block[:, i]) for i, c in enumerate(columns)})
-            # float samples do not repeat: dictionary-encode only the run id (smaller and faster)
-            _atomic_write_table(self.timeseries_path(run_id), pa.table(table), dictionary=["run_id"])
-            summary = {**summary, "timeseries": f"{TS_DIR}/{run_id}.parquet"}
-        else:
-            summary = {**summary, "timeseries": None}
-        _atomic_write_bytes(self.summary_path(run_id), json.dumps(_json_safe(summary)).encode())
-        # a run that has no time series now keeps its old file until the index no longer names
-        # it (rebuild_index removes it): a reader of the index meanwhile finds what it names
+        """Store one run as a batch of its own (tests, a single run)."""
+        with self.batches() as writer:
+            writer.add(run_id, summary, columns, block)
 
     def writer(self) -> str | None:
         """Who is writing this study now: the line of the ``srfm run`` that holds its lock (whose
@@ -266,90 +351,132 @@ class StudyStore:
         with contextlib.suppress(OSError):
             (self.folder / FORCE_FILE).unlink(missing_ok=True)
 
-    def stored_ids(self) -> set[str]:
-        """Ids of runs whose summary is complete and whose time series (if any) opens (and, after
-        an interrupted ``--force``, that were stored since it began)."""
-        out = set()
-        folder = self.folder / SUMMARY_DIR
-        if not folder.is_dir():
-            return out
+    def _force_since(self) -> int | None:
         try:
-            since = (self.folder / FORCE_FILE).stat().st_mtime_ns
+            return (self.folder / FORCE_FILE).stat().st_mtime_ns
         except OSError:
-            since = None
-        for path in folder.glob("*.json"):
+            return None
+
+    def _summaries(self, since: int | None = None) -> list[tuple[Path, pa.Table]]:
+        """Every summary batch that reads and whose time-series batch (if it names one) opens with
+        the row groups it names, oldest first (after an interrupted ``--force``, only those
+        written since it began)."""
+        out = []
+        for path in self._batches("runs"):
             try:
                 if since is not None and path.stat().st_mtime_ns < since:
                     continue
-            except OSError:
+                table = _read(path)
+                if "timeseries" in table.column_names:
+                    names = {x for x in table.column("timeseries").to_pylist() if x is not None}
+                    groups = (max((g for g in table.column(LOCATION[0]).to_pylist() if g is not None), default=-1)
+                              if LOCATION[0] in table.column_names else -1)
+                    for name in names:
+                        if pq.read_metadata(self.folder / name).num_row_groups <= groups:
+                            raise ValueError("fewer row groups than named")
+            except Exception:  # noqa: BLE001 - torn or unreadable (a power loss): its runs are computed again
                 continue
-            if self.complete_summary(path.stem) is not None:  # unreadable: compute the run again
-                out.add(path.stem)
+            out.append((path, table))
+        return out
+
+    def stored_ids(self) -> set[str]:
+        """Ids of the runs stored complete (their summary batch reads and their time series
+        opens; after an interrupted ``--force``, stored since it began)."""
+        return {rid for _, table in self._summaries(self._force_since()) for rid in table.column("run_id").to_pylist()}
+
+    def latest_rows(self) -> dict[str, tuple[Path, int]]:
+        """Run id -> (summary batch, row) of its latest stored summary."""
+        out = {}
+        for path, table in self._summaries():
+            for i, rid in enumerate(table.column("run_id").to_pylist()):
+                out[rid] = (path, i)
         return out
 
     def complete_summary(self, run_id: str) -> dict | None:
-        """The stored summary of ``run_id`` if the run is complete (its summary reads and its time
-        series, if any, opens), else None."""
-        try:
-            summary = json.loads(self.summary_path(run_id).read_text())
-            if summary.get("timeseries") is not None:
-                pq.read_metadata(self.folder / summary["timeseries"])
-        except Exception:  # noqa: BLE001 - missing, torn or being rewritten: not there
+        """The latest stored summary of ``run_id`` if it is stored complete, else None."""
+        where = self.latest_rows().get(run_id)
+        if where is None:
             return None
-        return summary
+        return _read(where[0]).slice(where[1], 1).to_pylist()[0]
 
-    def adopt(self, other: StudyStore, run_id: str, identity: dict, version: str) -> bool:
-        """Take run ``run_id`` as ``other`` (another study of the results root) stored it: the same
-        run id is the same configuration, so its time series and results are this study's too, if
-        this ``version`` of srfm computed it and it is no srfm defect (status ``error``), and no
-        ``srfm run`` is writing ``other`` now. ``identity`` replaces what names the run in its study
-        (study, controller, sweep values, configuration: first, in the order of a computed row);
-        keys of the other study's sweep (dotted) are dropped. False if the run is not taken (the
-        copy is atomic: a failure leaves no file, but a full disk raises StoreError)."""
+    def adopt(self, other: StudyStore, rows: dict[str, tuple[Path, int]], identities: dict[str, dict],
+              version: str, writer: BatchWriter) -> set[str]:
+        """Take the runs ``identities`` names as ``other`` (another study of the results root)
+        stored them (``rows``: its :meth:`latest_rows`): the same run id is the same
+        configuration, so its time series and results are this study's too, if this ``version``
+        of srfm computed it, it is no srfm defect (status ``error``), and no ``srfm run`` is
+        writing ``other`` now. A run's identity replaces what names it in its study (study,
+        controller, sweep values, configuration: first, in the order of a computed row); keys of
+        the other study's sweep (dotted) are dropped. Returns the ids taken (into ``writer``)."""
         if other.writer() is not None:
-            return False
-        summary = other.complete_summary(run_id)
-        if summary is None or summary.get("version") != version or summary.get("status") == "error":
-            return False
-        try:
-            data = (other.folder / summary["timeseries"]).read_bytes() if summary.get("timeseries") else None
-        except OSError:
-            return False
-        if data is not None:
-            _atomic_write_bytes(self.timeseries_path(run_id), data)
-        row = {**identity, **{k: v for k, v in summary.items() if "." not in k and k not in identity}}
-        _atomic_write_bytes(self.summary_path(run_id), json.dumps(_json_safe(row)).encode())
-        return True
+            return set()
+        taken = set()
+        tables: dict[Path, pa.Table] = {}
+        for run_id, identity in identities.items():
+            where = rows.get(run_id)
+            if where is None:
+                continue
+            try:
+                if where[0] not in tables:
+                    tables[where[0]] = _read(where[0])
+                summary = tables[where[0]].slice(where[1], 1).to_pylist()[0]
+                if summary.get("version") != version or summary.get("status") == "error":
+                    continue
+                columns, block = (), None
+                if summary.get("timeseries") is not None:
+                    table = other._series_table(summary, None)
+                    columns = tuple(c for c in table.column_names if c != "run_id")
+                    block = np.column_stack([table.column(c).to_numpy() for c in columns])
+            except (OSError, StoreError, pa.ArrowException):
+                continue
+            row = {**identity, **{k: v for k, v in summary.items()
+                                  if "." not in k and k not in identity and k != "timeseries" and k not in LOCATION}}
+            writer.add(run_id, row, columns, block)
+            taken.add(run_id)
+        return taken
 
-    def rebuild_index(self) -> list[dict]:
-        """Rebuild runs.parquet from the run summaries on disk, in the study's run order, and
-        return its rows; the column ``in_study`` tells the current study's runs from those of
-        earlier versions (which stay on disk and in the index: reports show the current
-        study's runs only). Built with pyarrow alone: `srfm run` never imports pandas."""
-        rows = []
+    def rebuild_index(self) -> pa.Table:
+        """Rebuild runs.parquet from the summary batches on disk (a run's latest summary), in the
+        study's run order, and return it; the column ``in_study`` tells the current study's runs
+        from those of earlier versions (which stay on disk and in the index: reports show the
+        current study's runs only). Then remove the batches that hold no run the index names.
+        Built with pyarrow alone: `srfm run` never imports pandas."""
+        import pyarrow.compute as pc
+
         order = {}
         resolved = self.folder / "resolved.json"
         if resolved.exists():
             order = {r["run_id"]: i for i, r in enumerate(json.loads(resolved.read_text())["runs"])}
-        for path in (self.folder / SUMMARY_DIR).glob("*.json"):
-            try:
-                rows.append(json.loads(path.read_text()))
-            except (OSError, ValueError):
-                continue
-        rows.sort(key=lambda r: (order.get(r.get("run_id"), len(order)), str(r.get("run_id"))))
-        names = [*dict.fromkeys(k for row in rows for k in row if k != "in_study"), "in_study"]
-        rows = [{k: row.get(k) for k in names[:-1]} | {"in_study": row.get("run_id") in order if order else True}
-                for row in rows]
+        batches = self._summaries()
+        tables = []
+        for b, (_, table) in enumerate(batches):
+            table = table.drop_columns([c for c in ("in_study",) if c in table.column_names])
+            tables.append(table.append_column("_batch", _int_array(np.full(table.num_rows, b))))
         try:
-            table = _rows_table(rows)
+            table = _concat(tables)
         except (pa.ArrowInvalid, pa.ArrowTypeError) as exc:
             raise StoreError(f"{self.folder}/{SUMMARY_DIR}: run summaries that do not form one table ({exc})") from None
+        if table.num_rows:
+            # a run's latest summary: the last row of its id (batches oldest first), in the study's order
+            ids = table.column("run_id").to_pylist()
+            last = {rid: i for i, rid in enumerate(ids)}
+            keep = sorted(last.values(), key=lambda i: (order.get(ids[i], len(order)), str(ids[i])))
+            table = table.take(_int_array(np.array(keep, dtype=np.int64)))
+            live = set(table.column("_batch").to_pylist())
+            table = table.drop_columns(["_batch"])
+            known = _run_id_array(list(order), [1] * len(order))
+            in_study = pc.is_in(table.column("run_id"), value_set=known) if order else pc.is_valid(table.column("run_id"))
+            table = table.append_column("in_study", in_study)
+        else:
+            live = set()
         _atomic_write_table(self.runs_path, table)
-        for row in rows:  # time series that no summary names any more (a run that now has none)
-            if row.get("timeseries") is None and row.get("run_id"):
+        self._where = None
+        for b, (path, _) in enumerate(batches):  # batches whose every run has a later summary
+            if b not in live:
                 with contextlib.suppress(OSError):
-                    self.timeseries_path(str(row["run_id"])).unlink(missing_ok=True)
-        return rows
+                    path.unlink()
+                    (self.folder / TS_DIR / path.name).unlink(missing_ok=True)
+        return table
 
     # ------------------------------------------------------------------ reading
     def runs_columns(self) -> list[str]:
@@ -366,20 +493,74 @@ class StudyStore:
         try:
             schema = pq.read_schema(self.runs_path)
             cols = None if columns is None else [c for c in columns if c in schema.names]
-            return pq.read_table(self.runs_path, columns=cols).to_pandas()
+            return _read(self.runs_path, columns=cols).to_pandas()
         except Exception as exc:  # noqa: BLE001
             raise StoreError(f"{self.runs_path}: unreadable run index ({exc})") from None
+
+    def _locations(self, reload: bool = False) -> dict[str, tuple]:
+        """Run id -> (time-series file, row group, offset, rows) from the run index (the group
+        None for a file per run); read once, again with ``reload``."""
+        with self._guard:
+            if self._where is None or reload:
+                self._require_index()
+                try:
+                    names = pq.read_schema(self.runs_path).names
+                    cols = ["run_id", "timeseries", *[c for c in LOCATION if c in names]]
+                    t = _read(self.runs_path, columns=[c for c in cols if c in names])
+                except Exception as exc:  # noqa: BLE001
+                    raise StoreError(f"{self.runs_path}: unreadable run index ({exc})") from None
+                lists = [t.column(c).to_pylist() if c in t.column_names else [None] * t.num_rows for c in cols]
+                self._where = {rid: rest for rid, *rest in zip(*lists, strict=True)}
+            return self._where
+
+    def _series_table(self, where: dict | None, run_id: str | None, columns: list[str] | None = None) -> pa.Table:
+        """One run's time series as an Arrow table: from its summary row ``where`` (timeseries,
+        group, offset, rows), else looked up in the index by ``run_id`` (and looked up again
+        once if the file it names has gone: a ``srfm run`` rewrote the study meanwhile)."""
+        for attempt in (0, 1):
+            if where is None:
+                loc = self._locations(reload=attempt == 1).get(run_id)
+                if loc is None:
+                    self._require_study()
+                    raise StoreError(f"{self.folder}: no run {run_id!r} in this study folder")
+                name, group, offset, rows = (list(loc) + [None] * 4)[:4]
+            else:
+                name, group, offset, rows = (where.get(k) for k in ("timeseries", *LOCATION))
+            if name is None:
+                raise StoreError(f"{self.folder}: run {run_id or where.get('run_id')} has no time series "
+                                 "(it failed before its first sample)")
+            path = self.folder / name
+            try:
+                if group is None:  # a file per run (a store of srfm 0.3)
+                    return _read(path, columns=columns)
+                return self._row_group(path, int(group), columns).slice(int(offset), int(rows))
+            except FileNotFoundError:
+                if where is not None or attempt == 1:
+                    raise StoreError(f"{path}: missing time series of run {run_id}") from None
+            except Exception as exc:  # noqa: BLE001
+                raise StoreError(f"{path}: unreadable time series ({exc})") from None
+        raise AssertionError("unreachable")
+
+    def _row_group(self, path: Path, group: int, columns: list[str] | None) -> pa.Table:
+        """A row group of a batch file, kept among the last few read (the runs of a report's
+        group often share one)."""
+        key = (path, group, None if columns is None else tuple(columns))
+        with self._guard:
+            hit = self._groups.get(key)
+            if hit is not None:
+                self._groups.move_to_end(key)
+                return hit
+        table = pq.ParquetFile(path).read_row_group(group, columns=columns)
+        with self._guard:
+            self._groups[key] = table
+            while len(self._groups) > 8:
+                self._groups.popitem(last=False)
+        return table
 
     def timeseries_arrays(self, run_id: str, columns: list[str]) -> dict[str, np.ndarray]:
         """Columns of one run's time series as numpy arrays (no DataFrame: the report reads
         hundreds of runs one group at a time)."""
-        path = self.timeseries_path(run_id)
-        try:
-            table = pq.read_table(path, columns=columns)
-        except FileNotFoundError:
-            raise StoreError(f"{path}: missing time series of run {run_id}") from None
-        except Exception as exc:  # noqa: BLE001
-            raise StoreError(f"{path}: unreadable time series ({exc})") from None
+        table = self._series_table(None, run_id, columns)
         return {c: table.column(c).to_numpy() for c in columns}
 
     def _require_index(self) -> None:
@@ -392,25 +573,125 @@ class StudyStore:
             self._require_index()
 
     def run_row(self, run_id: str) -> dict:
-        """One run's row of the index, from its summary file."""
-        path = self.summary_path(run_id)
-        try:
-            return json.loads(path.read_text())
-        except FileNotFoundError:
+        """One run's row: from the run index, else (a run stored since the index was last built)
+        from its latest summary batch."""
+        if self.runs_path.exists():
+            try:
+                import pyarrow.compute as pc
+
+                table = _read(self.runs_path)
+                hit = table.filter(pc.equal(table.column("run_id"), run_id))
+            except Exception as exc:  # noqa: BLE001
+                raise StoreError(f"{self.runs_path}: unreadable run index ({exc})") from None
+            if hit.num_rows:
+                return hit.slice(0, 1).to_pylist()[0]
+        row = self.complete_summary(run_id)
+        if row is None:
             self._require_study()
-            raise StoreError(f"{self.folder}: no run {run_id!r} in this study folder") from None
-        except (OSError, ValueError) as exc:
-            raise StoreError(f"{path}: unreadable run summary ({exc})") from None
+            raise StoreError(f"{self.folder}: no run {run_id!r} in this study folder")
+        return row
 
     def timeseries(self, run_id: str, columns: list[str] | None = None) -> pd.DataFrame:
         """One run's time series (only ``columns`` if given)."""
-        path = self.timeseries_path(run_id)
-        try:
-            return pq.read_table(path, columns=columns).to_pandas()
-        except FileNotFoundError:
-            raise StoreError(f"{path}: missing time series of run {run_id}") from None
-        except Exception as exc:  # noqa: BLE001
-            raise StoreError(f"{path}: unreadable time series ({exc})") from None
+        return self._series_table(None, run_id, columns).to_pandas()
+
+
+class BatchWriter:
+    """Collects finished runs and writes them in batches: the time series of a batch in one
+    Parquet file (runs with the same columns together; row groups of whole runs, up to
+    :data:`GROUP_SAMPLES` samples), then its summary rows in another, the batch's completion
+    mark. Not thread-safe: one thread adds (the study's main thread)."""
+
+    _names = itertools.count()
+
+    def __init__(self, store: StudyStore):
+        self.store = store
+        self.pending: dict[tuple[str, ...], list] = {}  # column names -> [(run id, summary, block)]
+        self.samples = 0
+        self.since = None  # when the oldest pending run was added
+        self.runs = 0
+        existing = store._batches("runs")
+        self._last = int(existing[-1].name[1:17], 16) if existing else 0
+
+    def add(self, run_id: str, summary: dict, columns: tuple[str, ...] = (), block: np.ndarray | None = None) -> None:
+        """Keep one finished run: ``block`` of shape (samples, len(columns)), best column-major
+        (each column goes to pyarrow as it is), or None without a time series."""
+        if block is not None and len(block):
+            if block.ndim != 2 or block.shape[1] != len(columns):
+                raise ValueError(f"run {run_id}: {len(columns)} column names for a block of shape {block.shape}")
+            key = tuple(columns)
+            self.samples += len(block)
+        else:
+            key, block = (), None
+        self.pending.setdefault(key, []).append((run_id, summary, block))
+        self.runs += 1
+        if self.since is None:
+            self.since = time.monotonic()
+        if self.runs >= BATCH_RUNS or self.samples >= BATCH_SAMPLES or time.monotonic() - self.since >= BATCH_SECONDS:
+            self.flush()
+
+    def flush(self) -> None:
+        """Write what is pending (a batch per set of columns)."""
+        pending, self.pending = self.pending, {}
+        self.samples, self.since, self.runs = 0, None, 0
+        for key, entries in pending.items():
+            self._write(key, entries)
+
+    def _name(self) -> str:
+        # batch names sort in the order they were written: the time in ns (later than every
+        # batch already there), the process, a counter
+        self._last = max(time.time_ns(), self._last + 1)
+        return f"b{self._last:016x}-{os.getpid()}-{next(self._names)}.parquet"
+
+    def _write(self, columns: tuple[str, ...], entries: list) -> None:
+        name = self._name()
+        rows = []
+        if columns:
+            rel = f"{TS_DIR}/{name}"
+            locations = self._write_series(self.store.folder / rel, columns, entries)
+            for (run_id, summary, _), loc in zip(entries, locations, strict=True):
+                rows.append({**summary, "run_id": run_id, "timeseries": rel, **dict(zip(LOCATION, loc, strict=True))})
+        else:
+            rows = [{**summary, "run_id": run_id, "timeseries": None, **dict.fromkeys(LOCATION)}
+                    for run_id, summary, _ in entries]
+        # the run id first, as in a row of the index
+        rows = [{"run_id": r["run_id"], **{k: v for k, v in r.items() if k != "run_id"}} for r in rows]
+        _atomic_write_table(self.store.folder / SUMMARY_DIR / name, _rows_table(rows))
+
+    @staticmethod
+    def _write_series(path: Path, columns: tuple[str, ...], entries: list) -> list[tuple[int, int, int]]:
+        """The runs' blocks into one file, row groups of whole runs; each run's (group, offset, rows)."""
+        groups, current, size = [], [], 0
+        for entry in entries:
+            current.append(entry)
+            size += len(entry[2])
+            if size >= GROUP_SAMPLES:
+                groups.append(current)
+                current, size = [], 0
+        if current:
+            groups.append(current)
+        schema = pa.schema([("run_id", pa.string()), *[(c, pa.float64()) for c in columns]])
+        locations = []
+
+        def write(tmp):
+            # float samples do not repeat: dictionary-encode only the run id; byte-stream split
+            # takes the floats' bytes apart for zstd (-10% here); statistics for the run id only
+            # (min/max of a float column per group would cost ~55 bytes a column and a group)
+            with pq.ParquetWriter(tmp, schema, compression="zstd", use_dictionary=["run_id"],
+                                  write_statistics=["run_id"], use_byte_stream_split=list(columns)) as out:
+                for g, group in enumerate(groups):
+                    counts = [len(b) for _, _, b in group]
+                    arrays = [_run_id_array([rid for rid, _, _ in group], counts)]
+                    for i in range(len(columns)):
+                        arrays.append(_float_array(np.concatenate([b[:, i] for _, _, b in group])))
+                    out.write_table(pa.Table.from_arrays(arrays, schema=schema), row_group_size=sum(counts))
+                    offset = 0
+                    for n in counts:
+                        locations.append((g, offset, n))
+                        offset += n
+
+        _written(path, write)
+        return locations
 
 
 def list_studies(root: Path) -> list[Path]:

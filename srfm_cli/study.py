@@ -487,6 +487,15 @@ def load_study(path: str | Path, before_plugins=None) -> Study:
                         where = f"{key} (sweep cell: {cell})" if cell else key
                     raise ctx.error(where, message)
                 checked.add((rb, sc, im))
+            common = {  # (what every delta of this combination shares, built once)
+                "controller_name": cname,
+                "controller": {**ctrl.params(), "kind": cspec["kind"]},
+                "robot": _plain(rb),
+                "scenario": _plain(sc),
+                "impact": _plain(im),
+            }
+            if plugin is not None:  # the file's content is part of the run; its path is not
+                common["plugin"] = {"path": plugin.path, "sha256": plugin.sha256}
             for delta in deltas:
                 config = RunConfig(robot=rb, delta=delta, impact=im, scenario=sc, controller=ctrl)
                 if (rb, delta) not in checked:
@@ -494,16 +503,7 @@ def load_study(path: str | Path, before_plugins=None) -> Study:
                     if problem:
                         raise ctx.error("uncertainty.delta", problem)
                     checked.add((rb, delta))
-                resolved = {
-                    "controller_name": cname,
-                    "controller": {**ctrl.params(), "kind": cspec["kind"]},
-                    "delta": delta,
-                    "robot": _plain(rb),
-                    "scenario": _plain(sc),
-                    "impact": _plain(im),
-                }
-                if plugin is not None:  # the file's content is part of the run; its path is not
-                    resolved["plugin"] = {"path": plugin.path, "sha256": plugin.sha256}
+                resolved = {**common, "delta": delta}
                 rid = run_id_of(resolved)
                 if rid in seen:
                     continue  # the same run listed twice (e.g. a repeated delta) runs once
