@@ -172,7 +172,7 @@ def run_study(
 
 def _run_locked(study: Study, store: StudyStore, n_jobs: int, backend: str, force: bool, progress: bool,
                 t0: float) -> RunReport:
-    store.prepare(study.text, study.resolved_document())
+    changed = store.prepare(study.text, study.resolved_document())
     ids = [r.run_id for r in study.runs]
     # --force: every run again, each stored over its old files as it finishes (atomic renames), so
     # that a report or a query meanwhile reads whole runs, never a run whose files were deleted
@@ -195,14 +195,17 @@ def _run_locked(study: Study, store: StudyStore, n_jobs: int, backend: str, forc
 
                 bar = tqdm(total=len(study.runs), initial=skipped + reused, unit="run", desc=study.name,
                            dynamic_ncols=True)
-            for computed in _execute(study.name, todo, n_jobs, backend) if todo else ():
-                for run_id, status, row, columns, block in computed:
-                    writer.add(run_id, row, columns, block)
-                    counts[status] += 1
+            def keep(computed: tuple) -> str:  # (on a run's thread, or on this one for loky and Dask)
+                run_id, status, row, columns, block = computed
+                writer.add(run_id, row, columns, block)
+                return status
+
+            for statuses in _execute(study.name, todo, n_jobs, backend, keep) if todo else ():
+                counts.update(statuses)
                 if bar is not None:
                     failed = sum(v for k, v in counts.items() if k != "ok")
                     bar.set_postfix(failed=failed, refresh=False)
-                    bar.update(len(computed))
+                    bar.update(len(statuses))
     except BaseException:  # (a full disk, Ctrl-C): index what is stored, then the first error goes on
         if bar is not None:
             bar.close()
@@ -211,7 +214,8 @@ def _run_locked(study: Study, store: StudyStore, n_jobs: int, backend: str, forc
         raise
     if bar is not None:
         bar.close()
-    index = store.rebuild_index()
+    # the index as it was if nothing changed (every run stored, the same study file)
+    index = store.rebuild_index() if changed or writer.added or force else store.index_table()
     store.clear_force()
     wanted = set(ids)
     statuses = Counter(s for r, s in zip(index.column("run_id").to_pylist(), index.column("status").to_pylist(),
@@ -244,24 +248,29 @@ def _reuse(store: StudyStore, name: str, todo: list[ResolvedRun], writer) -> tup
     return left, len(todo) - len(left)
 
 
-def _execute(name: str, todo: list[ResolvedRun], n_jobs: int, backend: str) -> Iterator[list[tuple]]:
-    """The computed runs of ``todo`` (see :func:`_compute`), in lists as they finish."""
+def _execute(name: str, todo: list[ResolvedRun], n_jobs: int, backend: str,
+             keep: Callable[[tuple], str]) -> Iterator[list[str]]:
+    """Compute the runs of ``todo``, hand each to ``keep`` (see :func:`_compute`) and yield their
+    statuses in lists as they finish. On threads, each run's thread hands it over itself, so that
+    the runs under way when the study is interrupted are kept too."""
     if backend == "threads" or n_jobs == 1 and backend == "loky":
-        yield from _threads(lambda run: _compute(name, run), todo, n_jobs)
+        yield from _threads(lambda run: keep(_compute(name, run)), todo, n_jobs)
         return
     from joblib import Parallel, delayed, parallel_config
 
     batches = _batches(todo, n_jobs)
     tasks = (delayed(_run_batch)(name, b) for b in batches)
     if backend == "loky":
-        yield from Parallel(n_jobs=n_jobs, backend="loky", return_as="generator_unordered")(tasks)
+        results = Parallel(n_jobs=n_jobs, backend="loky", return_as="generator_unordered")(tasks)
+        for computed in results:
+            yield [keep(c) for c in computed]
     else:
         with parallel_config(backend="dask"):
-            yield from Parallel(n_jobs=-1, return_as="generator_unordered")(tasks)
+            for computed in Parallel(n_jobs=-1, return_as="generator_unordered")(tasks):
+                yield [keep(c) for c in computed]
 
 
-def _threads(work: Callable[[ResolvedRun], tuple], todo: list[ResolvedRun],
-             n_jobs: int) -> Iterator[list[tuple]]:
+def _threads(work: Callable[[ResolvedRun], str], todo: list[ResolvedRun], n_jobs: int) -> Iterator[list[str]]:
     """Runs on ``n_jobs`` threads of this process, one run per task, results as they finish.
 
     On Ctrl-C (or when the consumer stops early) the runs not started are cancelled and the
@@ -277,8 +286,8 @@ def _threads(work: Callable[[ResolvedRun], tuple], todo: list[ResolvedRun],
         yield from _thread_pool(work, todo, n_jobs)
 
 
-def _thread_pool(work: Callable[[ResolvedRun], tuple], todo: list[ResolvedRun],
-                 n_jobs: int) -> Iterator[list[tuple]]:
+def _thread_pool(work: Callable[[ResolvedRun], str], todo: list[ResolvedRun],
+                 n_jobs: int) -> Iterator[list[str]]:
     if n_jobs == 1:
         for run in todo:
             yield [work(run)]

@@ -206,9 +206,11 @@ class StudyStore:
         return self.folder / RUNS_FILE
 
     def _batches(self, kind: str) -> list[Path]:
-        """The batch files of ``runs/`` or ``timeseries/``, oldest first (batch names sort by time)."""
+        """The batch files of ``runs/`` or ``timeseries/``, oldest first (batch names sort by time).
+        A batch name has dashes (see :meth:`BatchWriter._name`); a run id has none, so the file of
+        a run of srfm 0.3 whose id starts with "b" (``timeseries/b1f....parquet``) is no batch."""
         folder = self.folder / (SUMMARY_DIR if kind == "runs" else TS_DIR)
-        return sorted(p for p in folder.glob("b*.parquet")) if folder.is_dir() else []
+        return sorted(p for p in folder.glob("b*-*.parquet")) if folder.is_dir() else []
 
     # ------------------------------------------------------------------ writing
     @contextlib.contextmanager
@@ -258,11 +260,13 @@ class StudyStore:
                         path.unlink()  # no lock file names a process that has ended
                 fh.close()  # releases the lock
 
-    def prepare(self, study_text: str, resolved: dict) -> None:
+    def prepare(self, study_text: str, resolved: dict) -> bool:
         """Create the folder, keep the study file as given and its resolved form; drop stray
         temporary files and time-series batches that no summary batch names (a run killed
         between the two); convert a store of srfm 0.3 (a file per run) to batches. Under the
-        lock."""
+        lock. Returns whether the index is to be rebuilt even if no run is stored now (the study
+        file's runs changed, a file was removed or converted, or there is no index)."""
+        changed = not self.runs_path.exists()
         try:
             (self.folder / TS_DIR).mkdir(parents=True, exist_ok=True)
             (self.folder / SUMMARY_DIR).mkdir(parents=True, exist_ok=True)
@@ -272,11 +276,19 @@ class StudyStore:
             for path in self._batches("timeseries"):
                 if path.name not in named:
                     path.unlink(missing_ok=True)
-            _atomic_write_bytes(self.folder / "study.toml", study_text.encode())
-            _atomic_write_bytes(self.folder / "resolved.json", json.dumps(_json_safe(resolved)).encode())
+                    changed = True
+            for name, data in (("study.toml", study_text.encode()),
+                               ("resolved.json", json.dumps(_json_safe(resolved)).encode())):
+                try:
+                    same = (self.folder / name).read_bytes() == data
+                except OSError:
+                    same = False
+                if not same:
+                    _atomic_write_bytes(self.folder / name, data)
+                    changed = True
         except OSError as exc:
             raise StoreError(f"{self.folder}: cannot write the study folder ({exc.strerror or exc})") from None
-        self._convert_per_run_files()
+        return self._convert_per_run_files() > 0 or changed
 
     def _convert_per_run_files(self) -> int:
         """Move the runs of a store of srfm 0.3 (``runs/<id>.json``, ``timeseries/<id>.parquet``)
@@ -357,16 +369,20 @@ class StudyStore:
         except OSError:
             return None
 
-    def _summaries(self, since: int | None = None) -> list[tuple[Path, pa.Table]]:
+    def _summaries(self, since: int | None = None, columns: list[str] | None = None) -> list[tuple[Path, pa.Table]]:
         """Every summary batch that reads and whose time-series batch (if it names one) opens with
         the row groups it names, oldest first (after an interrupted ``--force``, only those
-        written since it began)."""
+        written since it began; only ``columns`` and the location's if given)."""
         out = []
         for path in self._batches("runs"):
             try:
                 if since is not None and path.stat().st_mtime_ns < since:
                     continue
-                table = _read(path)
+                if columns is None:
+                    table = _read(path)
+                else:
+                    names = pq.read_schema(path).names
+                    table = _read(path, [c for c in dict.fromkeys([*columns, "timeseries", *LOCATION]) if c in names])
                 if "timeseries" in table.column_names:
                     names = {x for x in table.column("timeseries").to_pylist() if x is not None}
                     groups = (max((g for g in table.column(LOCATION[0]).to_pylist() if g is not None), default=-1)
@@ -382,12 +398,13 @@ class StudyStore:
     def stored_ids(self) -> set[str]:
         """Ids of the runs stored complete (their summary batch reads and their time series
         opens; after an interrupted ``--force``, stored since it began)."""
-        return {rid for _, table in self._summaries(self._force_since()) for rid in table.column("run_id").to_pylist()}
+        return {rid for _, table in self._summaries(self._force_since(), ["run_id"])
+                for rid in table.column("run_id").to_pylist()}
 
     def latest_rows(self) -> dict[str, tuple[Path, int]]:
         """Run id -> (summary batch, row) of its latest stored summary."""
         out = {}
-        for path, table in self._summaries():
+        for path, table in self._summaries(columns=["run_id"]):
             for i, rid in enumerate(table.column("run_id").to_pylist()):
                 out[rid] = (path, i)
         return out
@@ -478,6 +495,15 @@ class StudyStore:
                     (self.folder / TS_DIR / path.name).unlink(missing_ok=True)
         return table
 
+    def index_table(self, columns: tuple[str, ...] = ("run_id", "status")) -> pa.Table:
+        """The run index's ``columns`` as it is (rebuilt if it does not read)."""
+        try:
+            names = pq.read_schema(self.runs_path).names
+            return _read(self.runs_path, [c for c in columns if c in names])
+        except Exception:  # noqa: BLE001 - missing or unreadable: build it again
+            table = self.rebuild_index()
+            return table.select([c for c in columns if c in table.column_names])
+
     # ------------------------------------------------------------------ reading
     def runs_columns(self) -> list[str]:
         """Column names of the run index (reads only its schema)."""
@@ -516,11 +542,14 @@ class StudyStore:
     def _series_table(self, where: dict | None, run_id: str | None, columns: list[str] | None = None) -> pa.Table:
         """One run's time series as an Arrow table: from its summary row ``where`` (timeseries,
         group, offset, rows), else looked up in the index by ``run_id`` (and looked up again
-        once if the file it names has gone: a ``srfm run`` rewrote the study meanwhile)."""
+        once if the run is not in the index as read, or the file it names has gone: a ``srfm
+        run`` rewrote the study meanwhile)."""
         for attempt in (0, 1):
             if where is None:
                 loc = self._locations(reload=attempt == 1).get(run_id)
                 if loc is None:
+                    if attempt == 0:
+                        continue  # a run stored since the index was read (a later `srfm run`): read it again
                     self._require_study()
                     raise StoreError(f"{self.folder}: no run {run_id!r} in this study folder")
                 name, group, offset, rows = (list(loc) + [None] * 4)[:4]
@@ -600,7 +629,7 @@ class BatchWriter:
     """Collects finished runs and writes them in batches: the time series of a batch in one
     Parquet file (runs with the same columns together; row groups of whole runs, up to
     :data:`GROUP_SAMPLES` samples), then its summary rows in another, the batch's completion
-    mark. Not thread-safe: one thread adds (the study's main thread)."""
+    mark. Threads may add at once (a lock; the one whose run fills a batch writes it)."""
 
     _names = itertools.count()
 
@@ -610,6 +639,8 @@ class BatchWriter:
         self.samples = 0
         self.since = None  # when the oldest pending run was added
         self.runs = 0
+        self.added = 0  # runs added in all
+        self._lock = threading.Lock()
         existing = store._batches("runs")
         self._last = int(existing[-1].name[1:17], 16) if existing else 0
 
@@ -620,18 +651,26 @@ class BatchWriter:
             if block.ndim != 2 or block.shape[1] != len(columns):
                 raise ValueError(f"run {run_id}: {len(columns)} column names for a block of shape {block.shape}")
             key = tuple(columns)
-            self.samples += len(block)
         else:
             key, block = (), None
-        self.pending.setdefault(key, []).append((run_id, summary, block))
-        self.runs += 1
-        if self.since is None:
-            self.since = time.monotonic()
-        if self.runs >= BATCH_RUNS or self.samples >= BATCH_SAMPLES or time.monotonic() - self.since >= BATCH_SECONDS:
-            self.flush()
+        with self._lock:
+            self.pending.setdefault(key, []).append((run_id, summary, block))
+            self.samples += 0 if block is None else len(block)
+            self.runs += 1
+            self.added += 1
+            if self.since is None:
+                self.since = time.monotonic()
+            full = (self.runs >= BATCH_RUNS or self.samples >= BATCH_SAMPLES
+                    or time.monotonic() - self.since >= BATCH_SECONDS)
+            if full:
+                self._flush()
 
     def flush(self) -> None:
         """Write what is pending (a batch per set of columns)."""
+        with self._lock:
+            self._flush()
+
+    def _flush(self) -> None:
         pending, self.pending = self.pending, {}
         self.samples, self.since, self.runs = 0, None, 0
         for key, entries in pending.items():

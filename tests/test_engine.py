@@ -4,7 +4,6 @@ the thread backend (interrupt, lock), the integrator choice "auto", the compile 
 import os
 import signal
 import subprocess
-import sys
 import textwrap
 import time
 
@@ -23,7 +22,7 @@ from srfm_cli.simulate import RunConfig, simulate
 from srfm_cli.store import StudyStore
 from srfm_cli.study import load_study
 
-from .test_runner import tiny_study
+from .test_runner import batch_names, logged_runs, srfm_command, tiny_study
 
 BASE = """
 [study]
@@ -121,24 +120,25 @@ def test_a_second_writer_of_a_study_is_refused(tmp_path):
 
 def test_two_concurrent_runs_never_compute_a_run_twice(tmp_path):
     # a second `srfm run` of a study that another process is running is refused at once, and
-    # the first completes every run once
+    # the first completes every run once (both log every run they compute)
     extra = "\n[sweep]\n'impact.mass' = [1.0, 1.5, 2.0, 2.5]\n"
     path = tiny_study(tmp_path, extra)
     path.write_text(path.read_text().replace("t_end = 2.0", "t_end = 20.0"))  # 24 runs of ~0.1 s: seconds
     results = tmp_path / "results"
     env = {**os.environ, "SRFM_RESULTS": str(results)}
-    first = subprocess.Popen([sys.executable, "-m", "srfm_cli", "run", str(path), "--jobs", "1", "-q"], env=env,
+    log = tmp_path / "computed.log"
+    first = subprocess.Popen(srfm_command("run", path, "--jobs", "1", "-q", log=log), env=env,
                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    summaries = results / "tiny" / "runs"
     deadline = time.time() + 120
-    while time.time() < deadline and (not summaries.is_dir() or not list(summaries.glob("*.json"))):
+    while time.time() < deadline and not logged_runs(log):  # the first has finished a run
         time.sleep(0.02)
-    second = subprocess.run([sys.executable, "-m", "srfm_cli", "run", str(path), "-q"], env=env, capture_output=True,
-                            text=True)
+    assert first.poll() is None and len(logged_runs(log)) < 24, "the second must start while the first runs"
+    second = subprocess.run(srfm_command("run", path, "-q", log=log), env=env, capture_output=True, text=True)
     assert first.wait(timeout=300) == 0
     assert second.returncode == 2 and "another `srfm run` of this study is writing it" in second.stderr
     runs = pd.read_parquet(results / "tiny" / "runs.parquet")
     assert len(runs) == runs.run_id.nunique() == 24
+    assert sorted(logged_runs(log)) == sorted(runs.run_id)  # each computed once, by the first
 
 
 def test_ctrl_c_stops_a_threaded_study_promptly_and_keeps_what_finished(tmp_path):
@@ -146,24 +146,33 @@ def test_ctrl_c_stops_a_threaded_study_promptly_and_keeps_what_finished(tmp_path
     path = tiny_study(tmp_path, extra)
     results = tmp_path / "results"
     env = {**os.environ, "SRFM_RESULTS": str(results)}
-    proc = subprocess.Popen([sys.executable, "-m", "srfm_cli", "run", str(path), "--jobs", "2", "--backend", "threads",
-                             "-q"], env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    summaries = results / "tiny" / "runs"
+    log = tmp_path / "computed.log"  # a line per run computed
+    proc = subprocess.Popen(srfm_command("run", path, "--jobs", "2", "--backend", "threads", "-q", log=log), env=env,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    folder = results / "tiny"
     deadline = time.time() + 120
-    while time.time() < deadline and (not summaries.is_dir() or len(list(summaries.glob("*.json"))) < 4):
+    while time.time() < deadline and len(logged_runs(log)) < 6:
         time.sleep(0.01)
+    finished = len(logged_runs(log))
+    # nothing stored yet: 48 runs are less than a batch (100), so what the interrupt keeps is the
+    # batch pending in memory, written as the study stops
+    assert not list((folder / "runs").glob("*.parquet"))
     t0 = time.time()
     proc.send_signal(signal.SIGINT)
     out, err = proc.communicate(timeout=30)
     stopped = time.time() - t0
-    done = len(list(summaries.glob("*.json")))
+    done = len(StudyStore(folder).stored_ids())
     assert proc.returncode == 130, (out, err)
     assert stopped < 3.0, stopped
     assert "interrupted" in err and "Traceback" not in err
-    assert 4 <= done < 48, "the interrupt must land mid-study"
-    for p in (results / "tiny" / "timeseries").glob("*.parquet"):
+    # the runs that had finished are kept (but for those of the two threads whose results the
+    # interrupt caught on their way to the study's thread)
+    assert 4 <= finished - 2 <= done < 48, ("the interrupt must land mid-study", finished, done)
+    summaries, series = batch_names(folder)
+    assert summaries == series and len(summaries) == 1, (summaries, series)  # the pending batch, whole
+    for p in (folder / "timeseries").glob("*.parquet"):
         pq.read_table(p)  # every stored file readable
-    assert len(pd.read_parquet(results / "tiny" / "runs.parquet")) == done
+    assert len(pd.read_parquet(folder / "runs.parquet")) == done
     report = run_study(load_study(path), results, jobs=2, progress=False)
     assert report.skipped == done and report.computed == 48 - done and report.statuses == {"ok": 48}
 

@@ -16,7 +16,7 @@ from srfm_cli.runner import run_study
 from srfm_cli.store import StudyStore
 from srfm_cli.study import load_study
 
-from .test_runner import tiny_study
+from .test_runner import samples, tiny_study
 
 
 @pytest.fixture(scope="module")
@@ -74,7 +74,7 @@ def test_summary_table_matches_numbers_recomputed_from_parquet(store):
     ok = runs[runs.status == "ok"]
     assert set(summary.controller) == {"nmpc", "smc"}
     for _, r in ok.iterrows():
-        ts = pd.read_parquet(store / "timeseries" / f"{r.run_id}.parquet")
+        ts = samples(store, r)  # (pyarrow alone, where the run index says)
         after = ts[ts.t >= 1.1 - 1e-9]  # impact at 1.0 s, blackout 0.1 s
         for ch, scale in (("e_xb", 1.0), ("e_theta0", 180 / np.pi), ("u2_tip", 1e3)):
             x = np.abs(after[ch].to_numpy()) * scale
@@ -96,7 +96,7 @@ def test_paired_comparison_is_the_per_delta_ratio_over_the_grid(store):
     runs = pd.read_parquet(store / "runs.parquet")
     per_run = {}
     for _, r in runs[(runs.status == "ok") & (runs["scenario.divergence_bound"] == 1000.0)].iterrows():
-        ts = pd.read_parquet(store / "timeseries" / f"{r.run_id}.parquet", columns=["t", "e_xe"])
+        ts = samples(store, r, columns=["t", "e_xe"])
         per_run[(r.controller, r.delta)] = np.median(np.abs(ts.e_xe[ts.t >= 1.1 - 1e-9]))
     ratios = [per_run[("smc", d)] / per_run[("nmpc", d)] for d in (-0.1, 0.0, 0.1)]
     row = comp[(comp.metric == "e_xe median") & (comp.cell == "scenario.divergence_bound = 1000")].iloc[0]
@@ -315,8 +315,9 @@ def test_worst_case_table_names_the_run_with_the_largest_max(swept):
     runs = pd.read_parquet(swept / "runs.parquet")
     for controller in ("nmpc", "smc"):
         best, best_id = -1.0, None
-        for rid in runs.loc[(runs.controller == controller) & (runs.status == "ok"), "run_id"]:
-            ts = pd.read_parquet(swept / "timeseries" / f"{rid}.parquet", columns=["t", "u1_tip"])
+        for _, r in runs[(runs.controller == controller) & (runs.status == "ok")].iterrows():
+            rid = r.run_id
+            ts = samples(swept, r, columns=["t", "u1_tip"])
             m = np.abs(ts.u1_tip[ts.t >= 1.1 - 1e-9]).max() * 1e3
             if m > best:
                 best, best_id = m, rid

@@ -1,6 +1,7 @@
 """Running studies: the store, resume after a kill, identical results across engines."""
 
 import json
+import math
 import os
 import signal
 import subprocess
@@ -10,18 +11,20 @@ import time
 
 import numpy as np
 import pandas as pd
+import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
 from typer.testing import CliRunner
 
 from srfm_cli.cli import app
 from srfm_cli.runner import run_study
-from srfm_cli.store import StudyStore
+from srfm_cli.store import LOCATION, StudyStore
 from srfm_cli.study import load_study
 
 from .test_study import TINY
 
 TIMING = ["wall_s"]
+WHERE = ["timeseries", *LOCATION]  # where a run's samples lie (batch names differ from store to store)
 
 
 def tiny_study(tmp_path, extra="", name="tiny"):
@@ -31,9 +34,60 @@ def tiny_study(tmp_path, extra="", name="tiny"):
 
 
 def stored_frame(folder):
-    runs = pd.read_parquet(folder / "runs.parquet").drop(columns=TIMING).sort_values("run_id").reset_index(drop=True)
-    ts = {p.stem: pd.read_parquet(p) for p in sorted((folder / "timeseries").glob("*.parquet"))}
+    """The run index (timings and where the samples lie aside), and every stored run's time series."""
+    index = pd.read_parquet(folder / "runs.parquet")
+    runs = index.drop(columns=TIMING + WHERE).sort_values("run_id").reset_index(drop=True)
+    store = StudyStore(folder)
+    ts = {rid: store.timeseries(rid) for rid in sorted(index.run_id[index.timeseries.notna()])}
     return runs, ts
+
+
+def samples(folder, row, columns=None):
+    """A run's samples read with pyarrow alone, where its summary row (or index row) says they are:
+    a row group of the batch file, from an offset, so many rows."""
+    group = pq.ParquetFile(folder / row["timeseries"]).read_row_group(int(row["timeseries_group"]), columns=columns)
+    return group.slice(int(row["timeseries_offset"]), int(row["timeseries_rows"])).to_pandas()
+
+
+def batch_names(folder):
+    """The names of the summary batches and of the time-series batches of a study folder."""
+    return ([p.name for p in sorted((folder / "runs").iterdir())],
+            [p.name for p in sorted((folder / "timeseries").iterdir())])
+
+
+# `srfm run` in a process of its own, as the command line runs it; argv: batch size (0: the
+# store's), a file that gets a line per computed run ("" for none), then srfm's arguments
+SPIED = textwrap.dedent("""
+    import sys
+    import srfm_cli.cli  # (first: it limits BLAS before numpy loads)
+    from srfm_cli import runner, store
+    batch, log = int(sys.argv[1]), sys.argv[2]
+    if batch:
+        store.BATCH_RUNS = batch
+    if log:
+        compute = runner._compute
+
+        def logged(study, run):
+            out = compute(study, run)
+            with open(log, "a") as fh:
+                fh.write(run.run_id + "\\n")
+            return out
+
+        runner._compute = logged
+    srfm_cli.cli.app(prog_name="srfm", args=sys.argv[3:])
+""")
+
+
+def srfm_command(*args, batch_runs=0, log=""):
+    return [sys.executable, "-c", SPIED, str(batch_runs), str(log), *map(str, args)]
+
+
+def logged_runs(log):
+    """The run ids a SPIED process computed, in order (a run computed twice is there twice)."""
+    try:
+        return log.read_text().split()
+    except FileNotFoundError:
+        return []
 
 
 def test_run_writes_a_complete_store(tmp_path):
@@ -47,13 +101,30 @@ def test_run_writes_a_complete_store(tmp_path):
     runs = pd.read_parquet(folder / "runs.parquet")
     assert list(runs.run_id) == [r.run_id for r in study.runs]
     for col in ("controller", "kind", "delta", "status", "error", "config_json", "version",
-                "e_xb_max", "audit_energy", "wall_s"):
+                "e_xb_max", "audit_energy", "wall_s", *WHERE):
         assert col in runs.columns
-    ts = pd.read_parquet(folder / "timeseries" / f"{study.runs[0].run_id}.parquet")
+    # six runs of the same columns: one batch, its summaries (runs/) and its time series
+    # (timeseries/) under the same name, no file per run
+    summaries, series = batch_names(folder)
+    assert summaries == series and len(summaries) == 1 and summaries[0].startswith("b"), (summaries, series)
+    assert set(runs.timeseries) == {f"timeseries/{series[0]}"}
+    # the batch holds the six runs' samples and nothing else, each run's contiguous, in row
+    # groups of whole runs
+    meta = pq.read_metadata(folder / "timeseries" / series[0])
+    assert meta.num_rows == runs.timeseries_rows.sum()
+    for group, rows in runs.groupby("timeseries_group"):
+        rows = rows.sort_values("timeseries_offset")
+        assert list(rows.timeseries_offset) == [0, *np.cumsum(rows.timeseries_rows)[:-1]]
+        assert meta.row_group(int(group)).num_rows == rows.timeseries_rows.sum()
+    store = StudyStore(folder)
+    for row in runs.to_dict("records"):
+        ts = store.timeseries(row["run_id"])
+        assert len(ts) == row["timeseries_rows"] > 0 and (ts.run_id == row["run_id"]).all()
+        pd.testing.assert_frame_equal(ts, samples(folder, row), check_exact=True)  # what pyarrow alone reads there
+    ts = store.timeseries(study.runs[0].run_id)
     for col in ("run_id", "t", "xb", "d2_2", "xb_dot", "xe", "xe_rigid", "xe_d", "e_xb", "e_xe_actual",
                 "u1_tip", "Fx", "tau_2"):
         assert col in ts.columns
-    assert (ts.run_id == study.runs[0].run_id).all()
     # a second run keeps everything: nothing is computed again
     again = run_study(study, tmp_path / "results", jobs=1, progress=False)
     assert again.computed == 0 and again.skipped == 6
@@ -75,43 +146,59 @@ def test_failed_runs_are_stored_with_reason_and_the_study_goes_on(tmp_path):
 
 
 def test_killed_study_resumes_without_recomputing(tmp_path):
+    # a kill loses the runs of the batch not written yet, never a batch written: batches of 4
+    # runs here (not 100), so that the kill lands after some
     extra = "\n[sweep]\n'impact.mass' = [1.0, 1.5, 2.0, 2.5]\n"  # 24 runs of ~0.1 s
     path = tiny_study(tmp_path, extra)
     results = tmp_path / "results"
     env = {**os.environ, "SRFM_RESULTS": str(results)}
-    proc = subprocess.Popen([sys.executable, "-m", "srfm_cli", "run", str(path), "--jobs", "1", "-q"],
+    proc = subprocess.Popen(srfm_command("run", path, "--jobs", "1", "-q", batch_runs=4),
                             env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
     summaries = results / "tiny" / "runs"
     deadline = time.time() + 120
-    while time.time() < deadline and (not summaries.is_dir() or len(list(summaries.glob("*.json"))) < 3):
+    while time.time() < deadline and (not summaries.is_dir() or len(list(summaries.glob("b*.parquet"))) < 2):
         time.sleep(0.02)
     os.killpg(proc.pid, signal.SIGKILL)
     proc.wait()
-    before = {p.name: p.stat().st_mtime_ns for p in summaries.glob("*.json")}
-    assert 3 <= len(before) < 24, "the kill must land mid-study"
+    before = {p.name: p.stat().st_mtime_ns for p in summaries.glob("b*.parquet")}
+    stored = StudyStore(results / "tiny").stored_ids()
+    assert 2 <= len(before) < 6, "the kill must land mid-study"
+    assert len(stored) == 4 * len(before)  # every batch written whole, the runs after it lost
     study = load_study(path)
     report = run_study(study, results, jobs=1, progress=False)
-    assert report.skipped == len(before) and report.computed == 24 - len(before)
-    after = {p.name: p.stat().st_mtime_ns for p in summaries.glob("*.json")}
-    assert all(after[name] == mtime for name, mtime in before.items())  # none computed twice
-    assert len(after) == 24
+    assert report.skipped == len(stored) and report.computed == 24 - len(stored)
+    after = {p.name: p.stat().st_mtime_ns for p in summaries.glob("b*.parquet")}
+    assert all(after.get(name) == mtime for name, mtime in before.items())  # kept as they were
+    assert len(after) == len(before) + 1  # the rest in one batch (of up to 100)
+    index = pd.read_parquet(results / "tiny" / "runs.parquet")
+    assert len(index) == index.run_id.nunique() == 24 and set(index.status) == {"ok"}
+    # the runs stored before the kill are still those batches' (none computed twice)
+    assert {name.split("/")[-1] for name in index.timeseries[index.run_id.isin(stored)]} <= before.keys()
     for p in (results / "tiny" / "timeseries").glob("*.parquet"):
         pq.read_table(p)  # every file readable
     assert not list((results / "tiny").rglob("*.tmp"))
-    assert len(pd.read_parquet(results / "tiny" / "runs.parquet")) == 24
+    # no time series left that no summary names (a kill between a batch's two files leaves one)
+    assert batch_names(results / "tiny")[0] == batch_names(results / "tiny")[1]
 
 
 def test_force_recomputes(tmp_path):
     study = load_study(tiny_study(tmp_path))
     run_study(study, tmp_path / "r", jobs=1, progress=False)
     folder = tmp_path / "r" / "tiny"
-    files = [*(folder / "runs").glob("*.json"), *(folder / "timeseries").glob("*.parquet")]
+    files = [*(folder / "runs").glob("*.parquet"), *(folder / "timeseries").glob("*.parquet")]
     before = {p: p.stat().st_mtime_ns for p in files}
     runs_before, ts_before = stored_frame(folder)
     time.sleep(0.01)  # a rewritten file gets a later modification time
     report = run_study(study, tmp_path / "r", jobs=1, force=True, progress=False)
     assert report.computed == 6 and report.skipped == 0
-    assert len(before) == 12 and all(p.stat().st_mtime_ns > m for p, m in before.items())  # every file rewritten
+    # every run stored again, in a later batch; the earlier batch, none of whose runs is current
+    # any more, is gone
+    assert len(before) == 2 and not any(p.exists() for p in before)
+    later = [*(folder / "runs").glob("*.parquet"), *(folder / "timeseries").glob("*.parquet")]
+    assert len(later) == 2 and all(p.stat().st_mtime_ns > max(before.values()) for p in later)
+    assert min(p.name for p in later) > max(p.name for p in before)  # batch names sort by write time
+    assert set(pd.read_parquet(folder / "runs.parquet").timeseries) == {
+        f"timeseries/{p.name}" for p in later if p.parent.name == "timeseries"}
     runs_after, ts_after = stored_frame(folder)  # with the same results (timings aside)
     pd.testing.assert_frame_equal(runs_after, runs_before)
     for rid, frame in ts_before.items():
@@ -204,16 +291,19 @@ def test_run_index_equals_what_pandas_builds_from_the_same_summaries(tmp_path):
         "c": {"run_id": "c", "status": "ok", "delta": 0.5, "steps": 4, "e_max": 2.5, "flag": False,
               "cell": None, "error": "é", "tail": None, "label": "x"},  # a run of an earlier study version
     }
-    for rid, row in rows.items():
+    for rid, row in rows.items():  # each a batch of its own, a, b, c
         store.write_run(rid, row)
     out = store.rebuild_index()
-    assert [r["run_id"] for r in out] == ["b", "a", "c"]  # the study's order, then the others
+    assert out.column("run_id").to_pylist() == ["b", "a", "c"]  # the study's order, then the others
     got = pd.read_parquet(store.runs_path)
-    want = pd.DataFrame([{**rows[r], "timeseries": None} for r in ("b", "a", "c")])
+    stored = {rid: {**row, "timeseries": None, **dict.fromkeys(LOCATION)} for rid, row in rows.items()}
+    want = pd.DataFrame([stored[r] for r in ("b", "a", "c")])
+    # the columns in the order of the rows' keys as the batches hold them, oldest first (the
+    # reader would put the text columns first)
+    want = want[list(dict.fromkeys(k for row in stored.values() for k in row))]
     want["in_study"] = [True, True, False]
-    # the columns in the order of the rows' keys (the reader would put the text columns first)
     assert list(got.columns) == list(want.columns), list(got.columns)
-    import pyarrow as pa
+    assert out.equals(pq.read_table(store.runs_path))  # what it returns is what it wrote
 
     pd.testing.assert_frame_equal(got, pa.Table.from_pandas(want, preserve_index=False).to_pandas())
     # the stored types, as DuckDB or pyarrow see them: counts stay integers with a null, date-like
@@ -285,19 +375,21 @@ def test_a_worker_batch_runs_with_one_blas_thread_whatever_the_process_allows(tm
         raise RuntimeError("stop here")  # nothing to store: the spy only looks
 
     study = load_study(tiny_study(tmp_path))
-    monkeypatch.setattr(runner, "simulate", spy)
+    monkeypatch.setattr("srfm_cli.simulate.simulate", spy)  # (what runner._compute imports)
+    monkeypatch.setattr(runner, "_BLAS_LIMITED", False)  # a fresh worker
     with threadpool_limits(limits=2, user_api="blas"):
         before = max(p["num_threads"] for p in threadpool_info() if p["user_api"] == "blas")
         with pytest.raises(RuntimeError):
-            runner._run_batch(str(tmp_path / "store"), "tiny", list(study.runs[:1]))
+            runner._run_batch("tiny", list(study.runs[:1]))
     assert seen == [1]
     assert before == 2 or os.cpu_count() == 1  # the limit the batch overrode (where BLAS can have two)
 
 
 def test_a_full_disk_is_one_line_leaves_nothing_torn_and_a_rerun_completes(tmp_path, monkeypatch):
-    # the disk fills after three time series: one line naming the file and the cause, exit 2;
-    # no temporary or torn file; the runs stored so far stay readable and a rerun after space is
-    # freed computes only the rest
+    # batches of two runs (not 100); the disk fills after two batches (their time series and
+    # their summaries): one line naming the file and the cause, exit 2; no temporary or torn
+    # file; the runs stored so far stay readable and a rerun after space is freed computes only
+    # the rest
     import errno
 
     from srfm_cli import store as store_mod
@@ -305,53 +397,82 @@ def test_a_full_disk_is_one_line_leaves_nothing_torn_and_a_rerun_completes(tmp_p
 
     ensure_compiled()  # (so that the once-per-installation notice is not a line of this run's output)
 
-    real = store_mod.pq.write_table
-    calls = {"n": 0}
+    real = store_mod._written  # every file goes through it: written to a temporary name, renamed
+    batch_files = []
 
-    def filling(table, where, **kw):
-        calls["n"] += 1
-        if calls["n"] > 3:
-            with open(where, "wb") as fh:  # a partial file, as a full disk leaves it
-                fh.write(b"PAR1")
-            raise OSError(errno.ENOSPC, "No space left on device")
-        return real(table, where, **kw)
+    def filling(path, write):
+        if len(batch_files) == 4:  # full: every write from now on (the index's too) fails part-way
+            return real(path, full)
+        if path.parent.name in ("runs", "timeseries"):
+            batch_files.append(path)
+        return real(path, write)
+
+    def full(tmp):
+        with open(tmp, "wb") as fh:  # a partial file, as a full disk leaves it
+            fh.write(b"PAR1")
+        raise OSError(errno.ENOSPC, "No space left on device")
 
     study = tiny_study(tmp_path)
     root = tmp_path / "results"
-    monkeypatch.setattr(store_mod.pq, "write_table", filling)
+    monkeypatch.setattr(store_mod, "BATCH_RUNS", 2)
+    monkeypatch.setattr(store_mod, "_written", filling)
     r = CliRunner().invoke(app, ["run", str(study), "--results", str(root), "-q", "--jobs", "1"])
     assert r.exit_code == 2, r.output
     lines = r.stderr.splitlines()
     assert len(lines) == 1 and "No space left on device" in lines[0] and str(root / "tiny") in lines[0], r.stderr
     assert not list(root.rglob("*.tmp"))
-    stored = StudyStore(root / "tiny").stored_ids()
-    assert len(stored) == 3
-    for rid in stored:
-        assert len(StudyStore(root / "tiny").timeseries(rid)) > 0
-    monkeypatch.setattr(store_mod.pq, "write_table", real)
+    for p in root.rglob("*.parquet"):
+        pq.read_metadata(p)  # nothing torn
+    folder = root / "tiny"
+    summaries, series = batch_names(folder)
+    assert summaries == series and len(summaries) == 2  # the third batch's time series did not fit
+    store = StudyStore(folder)
+    stored = store.stored_ids()
+    assert len(stored) == 4
+    for rid in stored:  # (no index: it did not fit either; a run's summary says where its samples are)
+        row = store.run_row(rid)
+        ts = samples(folder, row)
+        assert len(ts) == row["timeseries_rows"] > 0 and (ts.run_id == rid).all()
+    monkeypatch.undo()
     r = CliRunner().invoke(app, ["run", str(study), "--results", str(root), "-q"])
-    assert r.exit_code == 0 and "computed 3, kept 3 already stored" in r.output, r.output
+    assert r.exit_code == 0 and "computed 2, kept 4 already stored" in r.output, r.output
 
 
 def test_a_forced_rerun_never_shows_a_reader_a_run_half_there(tmp_path, monkeypatch):
     # --force stores each run over its old files as it finishes: before every run of the rewrite,
     # every run the index lists opens whole (the report and srfm query read the same way)
+    # (batches of one run here, so that the rewrite stores runs between the checks)
     from srfm_cli import runner
+    from srfm_cli import store as store_mod
 
     study = load_study(tiny_study(tmp_path))
     run_study(study, tmp_path, jobs=1, progress=False)
-    store = StudyStore(tmp_path / "tiny")
-    seen = []
-    real = runner._run_one
+    folder = tmp_path / "tiny"
+    old = [folder / "timeseries" / name for name in batch_names(folder)[1]]
+    cached = StudyStore(folder)  # a reader that read the index before the rewrite, and keeps it
+    assert all(len(cached.timeseries(rid)) > 0 for rid in cached.runs().run_id)
+    seen, latest = [], []
+    real = runner._compute
 
-    def checking(st, name, run):
+    def checking(name, run):
+        store = StudyStore(folder)  # a reader starting now
         rows = store.runs()
-        seen.append(sum(len(store.timeseries(rid)) > 0 for rid in rows.run_id))
-        return real(st, name, run)
+        seen.append(sum(len(store.timeseries(rid)) == n > 0 for rid, n in zip(rows.run_id, rows.timeseries_rows,
+                                                                             strict=True)))
+        # and each run's latest summary (what a rebuilt index would name) opens whole too
+        latest.append(sum(len(samples(folder, store.complete_summary(rid))) > 0 for rid in rows.run_id))
+        return real(name, run)
 
-    monkeypatch.setattr(runner, "_run_one", checking)
+    monkeypatch.setattr(store_mod, "BATCH_RUNS", 1)
+    monkeypatch.setattr(runner, "_compute", checking)
     report = run_study(study, tmp_path, jobs=1, force=True, progress=False)
-    assert report.computed == 6 and seen == [6] * 6
+    assert report.computed == 6 and seen == [6] * 6 and latest == [6] * 6
+    assert len(batch_names(folder)[0]) == 6  # stored run by run
+    # the reader that kept the index finds every run where the index says now (its file has gone)
+    assert old and not any(p.exists() for p in old)
+    fresh = StudyStore(folder)
+    for rid in fresh.runs().run_id:
+        pd.testing.assert_frame_equal(cached.timeseries(rid), fresh.timeseries(rid), check_exact=True)
 
 
 def test_report_and_list_say_when_a_run_is_writing_the_study(tmp_path):
@@ -379,19 +500,21 @@ def test_an_interrupted_force_is_completed_by_the_next_run(tmp_path, monkeypatch
 
     study = load_study(tiny_study(tmp_path))
     run_study(study, tmp_path, jobs=1, progress=False)
-    real = runner._run_one
+    real = runner._compute
     done = []
 
-    def interrupted(st, name, run):
+    def interrupted(name, run):
         if len(done) == 2:
             raise KeyboardInterrupt
         done.append(run.run_id)
-        return real(st, name, run)
+        return real(name, run)
 
-    monkeypatch.setattr(runner, "_run_one", interrupted)
+    monkeypatch.setattr(runner, "_compute", interrupted)
     with pytest.raises(KeyboardInterrupt):
         run_study(study, tmp_path, jobs=1, force=True, progress=False)
-    monkeypatch.setattr(runner, "_run_one", real)
+    # the two redone runs were stored (the pending batch is written however the loop ends)
+    assert StudyStore(tmp_path / "tiny").stored_ids() == set(done)
+    monkeypatch.setattr(runner, "_compute", real)
     report = run_study(study, tmp_path, jobs=1, progress=False)
     assert report.computed == 4 and report.skipped == 2
     assert not (tmp_path / "tiny" / ".force").exists()
@@ -411,3 +534,141 @@ def test_a_refused_second_run_leaves_the_holders_lock_in_place(tmp_path):
                     pass
             assert (tmp_path / "tiny" / ".lock").exists() and store.writer() is not None
     assert not (tmp_path / "tiny" / ".lock").exists() and store.writer() is None
+
+
+def test_a_store_of_srfm_0_3_is_read_as_it_is_and_converted_by_the_next_run(tmp_path):
+    # srfm 0.3 stored a run in runs/<id>.json and timeseries/<id>.parquet, the index naming that
+    # file: such a store reads as it is, and the next `srfm run` moves its runs into batches
+    # without computing any again, every sample to the bit
+    study = load_study(tiny_study(tmp_path))
+    run_study(study, tmp_path, jobs=1, progress=False)
+    folder = tmp_path / "tiny"
+    runs_before, ts_before = stored_frame(folder)
+    index = pq.read_table(folder / "runs.parquet")
+    for path in [*(folder / "runs").iterdir(), *(folder / "timeseries").iterdir()]:
+        path.unlink()
+    ids = index.column("run_id").to_pylist()
+    # (a run id that starts with "b", as a batch name does: its file of srfm 0.3 is no batch)
+    assert any(rid.startswith("b") for rid in ids), ids
+    for row in index.to_pylist():  # the layout of srfm 0.3, rewritten from this one
+        rid = row["run_id"]
+        table = pa.Table.from_pandas(ts_before[rid], preserve_index=False)
+        pq.write_table(table, folder / "timeseries" / f"{rid}.parquet", compression="zstd", use_dictionary=["run_id"])
+        summary = {k: v for k, v in row.items() if k not in (*WHERE, "in_study")}
+        (folder / "runs" / f"{rid}.json").write_text(json.dumps({**summary, "timeseries": f"timeseries/{rid}.parquet"}))
+    old = index.drop_columns(list(LOCATION))
+    old = old.set_column(old.column_names.index("timeseries"), "timeseries",
+                         pa.array([f"timeseries/{rid}.parquet" for rid in ids]))
+    pq.write_table(old, folder / "runs.parquet")
+    assert len(list((folder / "runs").glob("*.json"))) == 6
+    store = StudyStore(folder)
+    for rid in ids:  # read as it is
+        pd.testing.assert_frame_equal(store.timeseries(rid), ts_before[rid], check_exact=True)
+        assert store.run_row(rid)["timeseries"] == f"timeseries/{rid}.parquet"
+    report = run_study(study, tmp_path, jobs=1, progress=False)
+    assert report.computed == 0 and report.skipped == 6 and report.statuses == {"ok": 6}
+    summaries, series = batch_names(folder)  # no file per run left: one batch of the six
+    assert summaries == series and len(summaries) == 1 and summaries[0].startswith("b"), (summaries, series)
+    runs_after, ts_after = stored_frame(folder)
+    pd.testing.assert_frame_equal(runs_after, runs_before)  # the summaries as they were
+    assert ts_after.keys() == ts_before.keys()
+    for rid, frame in ts_before.items():
+        pd.testing.assert_frame_equal(ts_after[rid], frame, check_exact=True)
+        assert (samples(folder, StudyStore(folder).run_row(rid)).to_numpy() == frame.to_numpy()).all()
+
+
+def test_a_writer_killed_between_a_batch_s_two_files_loses_only_that_batch(tmp_path, monkeypatch):
+    # batches of two runs; the process dies (os._exit: no cleanup at all, as a kill) after the
+    # second batch's time series is in place, before its summaries: that series file is named by
+    # no summary, its runs are not stored; the next run removes it and computes exactly the runs
+    # not stored, and the store reads complete
+    from srfm_cli import runner
+
+    kill = textwrap.dedent("""
+        import os, sys
+        import srfm_cli.cli
+        from srfm_cli import store
+        store.BATCH_RUNS = 2
+        real, summaries = store._atomic_write_table, []
+
+        def killed(path, table, *args, **kw):
+            if path.parent.name == "runs":
+                summaries.append(path)
+                if len(summaries) == 2:
+                    os._exit(9)
+            return real(path, table, *args, **kw)
+
+        store._atomic_write_table = killed
+        srfm_cli.cli.app(prog_name="srfm", args=sys.argv[1:])
+    """)
+    path = tiny_study(tmp_path)
+    root = tmp_path / "results"
+    r = subprocess.run([sys.executable, "-c", kill, "run", str(path), "--results", str(root), "-q", "-j", "1"],
+                       capture_output=True, text=True)
+    assert r.returncode == 9, r.stderr
+    folder = root / "tiny"
+    summaries, series = batch_names(folder)
+    assert len(summaries) == 1 and len(series) == 2 and series[0] == summaries[0], (summaries, series)
+    orphan = folder / "timeseries" / series[1]
+    lost = set(pq.read_table(orphan, columns=["run_id"]).column("run_id").to_pylist())
+    kept = StudyStore(folder).stored_ids()
+    assert len(kept) == len(lost) == 2 and not kept & lost
+    study = load_study(path)
+    computed = []
+    real = runner._compute
+
+    def counted(name, run):
+        computed.append(run.run_id)
+        return real(name, run)
+
+    monkeypatch.setattr(runner, "_compute", counted)
+    report = run_study(study, root, jobs=1, progress=False)
+    assert report.skipped == 2 and report.computed == 4 and report.statuses == {"ok": 6}
+    assert sorted(computed) == sorted({r.run_id for r in study.runs} - kept) and lost <= set(computed)
+    assert not orphan.exists()
+    summaries, series = batch_names(folder)
+    assert summaries == series and len(summaries) == 2  # every time-series batch named by its summaries
+    store = StudyStore(folder)
+    index = store.runs()
+    assert sorted(index.run_id) == sorted(r.run_id for r in study.runs)
+    for rid, n in zip(index.run_id, index.timeseries_rows, strict=True):
+        assert len(store.timeseries(rid)) == n > 0
+
+
+def test_a_study_of_many_short_runs_is_a_few_files(tmp_path):
+    # runs are stored in batches of 100 (BATCH_RUNS): 160 short runs of the same columns are two
+    # batches (100 and 60 runs), each a summary file and a time-series file: 4 files, not 320
+    # (at most one per 50 runs but for a last batch of 50 runs or fewer); and fewer bytes than
+    # the raw samples, where a file per run spent more on its metadata than on its samples
+    import io
+
+    from srfm_cli.store import BATCH_RUNS
+
+    extra = "\n[sweep]\n'impact.mass' = [1.0, 1.2, 1.4, 1.6, 1.8, 2.0, 2.2, 2.4, 2.6, 2.8]\n"
+    path = tiny_study(tmp_path, extra)
+    path.write_text(path.read_text().replace("t_end = 2.0\nmove = [0.0, 2.0]",
+                                             "t_end = 0.5\nmove = [0.0, 0.5]\nrecord_dt = 0.05")
+                    .replace("t = 1.0\nduration = 0.1", "t = 0.25\nduration = 0.05")
+                    .replace("delta = [-0.1, 0.0, 0.1]", "delta = [-0.1, -0.07, -0.04, -0.01, 0.02, 0.05, 0.08, 0.1]"))
+    study = load_study(path)
+    n = len(study.runs)
+    assert n == 160
+    report = run_study(study, tmp_path, jobs=2, progress=False)
+    assert report.statuses == {"ok": n}
+    folder = tmp_path / "tiny"
+    summaries, series = batch_names(folder)
+    assert summaries == series
+    files = [*(folder / "runs").iterdir(), *(folder / "timeseries").iterdir()]
+    assert BATCH_RUNS == 100 and len(files) == 2 * math.ceil(n / BATCH_RUNS) == 4 <= math.ceil(n / 50)
+    assert [pq.read_metadata(folder / "runs" / name).num_rows for name in summaries] == [100, 60]  # in write order
+    index = pd.read_parquet(folder / "runs.parquet")
+    assert (index.timeseries_rows == 11).all()  # 0.5 s every 0.05 s
+    ts_bytes = sum((folder / "timeseries" / name).stat().st_size for name in series)
+    columns = len(StudyStore(folder).timeseries(index.run_id[0]).columns) - 1  # the float columns
+    raw = n * 11 * columns * 8
+    assert ts_bytes < raw, (ts_bytes, raw)
+    # (for contrast: one run in a file of its own, as srfm 0.3 stored it, is more than its samples)
+    one = io.BytesIO()
+    pq.write_table(pa.Table.from_pandas(StudyStore(folder).timeseries(index.run_id[0]), preserve_index=False), one,
+                   compression="zstd", use_dictionary=["run_id"])
+    assert len(one.getvalue()) > 11 * columns * 8

@@ -127,14 +127,15 @@ def uncontrollable_modes(A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: np.ndar
     rs = 1.0 / np.sqrt(np.diag(R))
     As = A * scale[None, :] / scale[:, None]
     Bs = B * rs[None, :] / scale[:, None]
-    out = []
-    for lam in np.linalg.eigvals(As[: 2 * nf, : 2 * nf]):
-        if lam.imag < 0:
-            continue
-        sv = np.linalg.svd(np.hstack([As - lam * np.eye(n), Bs]), compute_uv=False)
-        if sv[-1] < rel * sv[0]:
-            out.append(complex(lam))
-    return out
+    lams = [lam for lam in np.linalg.eigvals(As[: 2 * nf, : 2 * nf]) if lam.imag >= 0]
+    if not lams:
+        return []
+    pencils = np.empty((len(lams), n, n + Bs.shape[1]), dtype=complex)  # one stacked SVD call
+    for i, lam in enumerate(lams):
+        pencils[i, :, :n] = As - lam * np.eye(n)
+        pencils[i, :, n:] = Bs
+    sv = np.linalg.svd(pencils, compute_uv=False)
+    return [complex(lam) for lam, s in zip(lams, sv, strict=True) if s[-1] < rel * s[0]]
 
 
 @lru_cache(maxsize=256)

@@ -42,6 +42,13 @@ def pack(robot: RobotParams) -> np.ndarray:
     return _pack(robot)
 
 
+@lru_cache(maxsize=16)
+def _tip(L: float, N: int) -> tuple[np.ndarray, np.ndarray]:
+    """The beam basis and the modes' slopes at the tip (what the masses do not change: a
+    robot scaled by 1 + delta packs without them)."""
+    return beam_basis(np.array([L]), L, N)[:, 0], mode_shapes(np.array([1.0]), N, derivative=1)[:, 0] / L
+
+
 @lru_cache(maxsize=128)
 def _pack(robot: RobotParams) -> np.ndarray:
     N = robot.modes
@@ -60,8 +67,9 @@ def _pack(robot: RobotParams) -> np.ndarray:
         p[go : go + nb * nb] = M.ravel()
         p[co : co + nb * nb] = np.linalg.cholesky(M).ravel()
         p[mo : mo + nb] = M[0]  # rho int b_k dx = M_0k since b_0 = 1
-        p[to : to + nb] = beam_basis(np.array([L]), L, N)[:, 0]
-        p[so : so + N] = mode_shapes(np.array([1.0]), N, derivative=1)[:, 0] / L
+        tip, slope = _tip(L, N)
+        p[to : to + nb] = tip
+        p[so : so + N] = slope
     p[o[10] : o[10] + 2 * N] = np.concatenate(
         [modal_stiffness(robot.EI1, robot.L1, N), modal_stiffness(robot.EI2, robot.L2, N)]
     )
