@@ -16,7 +16,6 @@ run is ever computed twice at once.
 from __future__ import annotations
 
 import contextlib
-import json
 import math
 import os
 import threading
@@ -68,7 +67,7 @@ def summary_row(study: str, run: ResolvedRun, result) -> dict:
         "warning": result.warning,
         "traceback": result.traceback,
         **result.metrics,
-        "config_json": json.dumps(run.resolved, sort_keys=True),
+        "config_json": run.resolved_json,
         "version": __version__,
     }
     return row
@@ -172,7 +171,7 @@ def run_study(
 
 def _run_locked(study: Study, store: StudyStore, n_jobs: int, backend: str, force: bool, progress: bool,
                 t0: float) -> RunReport:
-    changed = store.prepare(study.text, study.resolved_document())
+    changed = store.prepare(study.text, study.resolved_bytes())
     ids = [r.run_id for r in study.runs]
     # --force: every run again, each stored over its old files as it finishes (atomic renames), so
     # that a report or a query meanwhile reads whole runs, never a run whose files were deleted
@@ -227,7 +226,7 @@ def _identity(study: str, run: ResolvedRun) -> dict:
     """What names a run in its study, in its row of runs.parquet (see :func:`summary_row`)."""
     return {"run_id": run.run_id, "study": study, "controller": run.controller, "kind": run.kind, "delta": run.delta,
             **{key: (list(v) if isinstance(v, tuple) else v) for key, v in run.sweep.items()},
-            "config_json": json.dumps(run.resolved, sort_keys=True)}
+            "config_json": run.resolved_json}
 
 
 def _reuse(store: StudyStore, name: str, todo: list[ResolvedRun], writer) -> tuple[list[ResolvedRun], int]:

@@ -179,6 +179,14 @@ def _read(path: Path, columns: list[str] | None = None) -> pa.Table:
         return fh.read(columns=columns)
 
 
+def _json_bytes(doc) -> bytes:
+    """``doc`` as JSON, a non-finite number as null (the fast path when it holds none)."""
+    try:
+        return json.dumps(doc, allow_nan=False).encode()
+    except ValueError:
+        return json.dumps(_json_safe(doc)).encode()
+
+
 def _concat(tables: list[pa.Table]) -> pa.Table:
     """Summary tables of several batches as one (columns united by name; a column null in one
     batch takes the type of the others, ints among floats become float64)."""
@@ -260,7 +268,7 @@ class StudyStore:
                         path.unlink()  # no lock file names a process that has ended
                 fh.close()  # releases the lock
 
-    def prepare(self, study_text: str, resolved: dict) -> bool:
+    def prepare(self, study_text: str, resolved: dict | bytes) -> bool:
         """Create the folder, keep the study file as given and its resolved form; drop stray
         temporary files and time-series batches that no summary batch names (a run killed
         between the two); convert a store of srfm 0.3 (a file per run) to batches. Under the
@@ -277,8 +285,9 @@ class StudyStore:
                 if path.name not in named:
                     path.unlink(missing_ok=True)
                     changed = True
-            for name, data in (("study.toml", study_text.encode()),
-                               ("resolved.json", json.dumps(_json_safe(resolved)).encode())):
+            if not isinstance(resolved, bytes):
+                resolved = _json_bytes(resolved)
+            for name, data in (("study.toml", study_text.encode()), ("resolved.json", resolved)):
                 try:
                     same = (self.folder / name).read_bytes() == data
                 except OSError:
@@ -378,11 +387,10 @@ class StudyStore:
             try:
                 if since is not None and path.stat().st_mtime_ns < since:
                     continue
-                if columns is None:
-                    table = _read(path)
-                else:
-                    names = pq.read_schema(path).names
-                    table = _read(path, [c for c in dict.fromkeys([*columns, "timeseries", *LOCATION]) if c in names])
+                with pq.ParquetFile(path) as fh:
+                    names = fh.schema_arrow.names
+                    table = fh.read(None if columns is None else
+                                    [c for c in dict.fromkeys([*columns, "timeseries", *LOCATION]) if c in names])
                 if "timeseries" in table.column_names:
                     names = {x for x in table.column("timeseries").to_pylist() if x is not None}
                     groups = (max((g for g in table.column(LOCATION[0]).to_pylist() if g is not None), default=-1)

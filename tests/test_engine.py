@@ -165,9 +165,9 @@ def test_ctrl_c_stops_a_threaded_study_promptly_and_keeps_what_finished(tmp_path
     assert proc.returncode == 130, (out, err)
     assert stopped < 3.0, stopped
     assert "interrupted" in err and "Traceback" not in err
-    # the runs that had finished are kept (but for those of the two threads whose results the
-    # interrupt caught on their way to the study's thread)
-    assert 4 <= finished - 2 <= done < 48, ("the interrupt must land mid-study", finished, done)
+    # every run that had finished is kept, and the ones under way finish and are kept too (each
+    # run's thread hands its run to the batch writer, which the interrupt does not stop)
+    assert 6 <= finished <= done < 48, ("the interrupt must land mid-study", finished, done)
     summaries, series = batch_names(folder)
     assert summaries == series and len(summaries) == 1, (summaries, series)  # the pending batch, whole
     for p in (folder / "timeseries").glob("*.parquet"):

@@ -38,6 +38,7 @@ import inspect
 
 from numba import types
 from numba.experimental.function_type import _get_wrapper_address
+from numba.extending import typeof_impl
 
 from ..model.jit import njit
 
@@ -125,12 +126,25 @@ class LawHandle(types.WrapperAddressProtocol):
 
     def __init__(self, law_: Law):
         self.law = law_
+        self._address = None
 
     def __wrapper_address__(self):
-        return _get_wrapper_address(self.law.dispatcher, LAW_SIGNATURE)
+        # (asked for on every call of a compiled loop with the law: ~40 us each without the cache)
+        if self._address is None:
+            self._address = _get_wrapper_address(self.law.dispatcher, LAW_SIGNATURE)
+        return self._address
 
     def signature(self):
         return LAW_SIGNATURE
+
+
+_LAW_TYPE = types.FunctionType(LAW_SIGNATURE)
+
+
+@typeof_impl.register(LawHandle)
+def _typeof_law(val, c):
+    """Every law's numba type, built once (numba's own typeof builds it on every call: ~50 us)."""
+    return _LAW_TYPE
 
 
 def law(py_func) -> Law:
