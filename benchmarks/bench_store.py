@@ -75,7 +75,7 @@ def campaign(n: int, tmp: Path) -> None:
     store = StudyStore(root / study.name)
     t = time.perf_counter()
     with store.lock():
-        store.prepare(study.text, study.resolved_document())
+        store.prepare(study.text, study.resolved_bytes())
         metrics = {k: v for k, v in summary_row(study.name, study.runs[0], result).items()}
         with store.batches() as writer:
             for run in study.runs:

@@ -238,11 +238,8 @@ def _reuse(store: StudyStore, name: str, todo: list[ResolvedRun], writer) -> tup
     for other in others:
         if not wanted:
             break
-        rows = other.latest_rows()
-        hits = {rid: _identity(name, wanted[rid]) for rid in rows.keys() & wanted.keys()}
-        if hits:
-            for rid in store.adopt(other, rows, hits, __version__, writer):
-                del wanted[rid]
+        for rid in store.adopt(other, wanted, lambda rid: _identity(name, wanted[rid]), __version__, writer):
+            del wanted[rid]
     left = [run for run in todo if run.run_id in wanted]
     return left, len(todo) - len(left)
 

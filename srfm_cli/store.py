@@ -4,7 +4,7 @@ One folder per study under the results root::
 
     <root>/<study>/
         study.toml          the study file as given
-        resolved.json       the expanded runs, their ids and configurations, the package version
+        resolved.json       the run grid: every run's id, controller, delta and sweep values; the version
         runs.parquet        the run index: one row per run (rebuilt from runs/ after every change)
         runs/<batch>.parquet        the summary rows of a batch of runs (written last: the batch's
                                     completion mark)
@@ -60,6 +60,7 @@ BATCH_SAMPLES = 400_000  # or once it holds this many samples (its memory: ~60 c
 GROUP_SAMPLES = 1024  # a row group closes after the run that brings it to this many samples
 # where a run's samples are in its batch file (null in a store of srfm 0.3: a file per run)
 LOCATION = ("timeseries_group", "timeseries_offset", "timeseries_rows")
+BATCH_COLUMN = "batch"  # the index's column naming each run's summary batch
 
 
 def results_root(option: str | Path | None = None) -> Path:
@@ -205,7 +206,7 @@ class StudyStore:
 
     def __init__(self, folder: str | Path):
         self.folder = Path(folder)
-        self._where: dict[str, tuple] | None = None  # run id -> (file, group, offset, rows), from the index
+        self._where: _Locations | None = None  # run id -> (file, group, offset, rows), from the index
         self._groups: OrderedDict = OrderedDict()  # the last row groups read (the report reads runs of a group)
         self._guard = threading.Lock()
 
@@ -378,15 +379,13 @@ class StudyStore:
         except OSError:
             return None
 
-    def _summaries(self, since: int | None = None, columns: list[str] | None = None) -> list[tuple[Path, pa.Table]]:
-        """Every summary batch that reads and whose time-series batch (if it names one) opens with
-        the row groups it names, oldest first (after an interrupted ``--force``, only those
-        written since it began; only ``columns`` and the location's if given)."""
+    def _summaries(self, paths: list[Path], columns: list[str] | None = None) -> list[tuple[Path, pa.Table]]:
+        """The summary batches of ``paths`` that read and whose time-series batch (if they name
+        one) opens with the row groups they name, oldest first (only ``columns`` and the
+        location's if given)."""
         out = []
-        for path in self._batches("runs"):
+        for path in paths:
             try:
-                if since is not None and path.stat().st_mtime_ns < since:
-                    continue
                 with pq.ParquetFile(path) as fh:
                     names = fh.schema_arrow.names
                     table = fh.read(None if columns is None else
@@ -403,101 +402,153 @@ class StudyStore:
             out.append((path, table))
         return out
 
-    def stored_ids(self) -> set[str]:
-        """Ids of the runs stored complete (their summary batch reads and their time series
-        opens; after an interrupted ``--force``, stored since it began)."""
-        return {rid for _, table in self._summaries(self._force_since(), ["run_id"])
-                for rid in table.column("run_id").to_pylist()}
+    def _current(self, columns: list[str] | None = None) -> tuple[pa.Table, bool]:
+        """The latest stored summary of every run (``columns`` of it, and ``run_id`` and
+        ``batch``, its summary batch), from the run index and the summary batches it does not
+        hold yet (every batch when there is no index of this format), and whether that differs
+        from the index on disk. Reading 1,000 batch files cost ~5 s at 100,000 runs; the index
+        is one file."""
+        import pyarrow.compute as pc
 
-    def latest_rows(self) -> dict[str, tuple[Path, int]]:
-        """Run id -> (summary batch, row) of its latest stored summary."""
-        out = {}
-        for path, table in self._summaries(columns=["run_id"]):
-            for i, rid in enumerate(table.column("run_id").to_pylist()):
-                out[rid] = (path, i)
+        on_disk = {p.name: p for p in self._batches("runs")}
+        old = None
+        try:
+            names = pq.read_schema(self.runs_path).names
+            if BATCH_COLUMN in names:
+                want = None if columns is None else \
+                    [c for c in dict.fromkeys(["run_id", *columns, BATCH_COLUMN]) if c in names]
+                old = _read(self.runs_path, want)
+        except Exception:  # noqa: BLE001 - missing, unreadable or of srfm 0.3: from the batches
+            old = None
+        tables, changed = [], old is None
+        if old is not None:
+            known = set(old.column(BATCH_COLUMN).to_pylist())
+            gone = known - on_disk.keys()  # (removed since, e.g. by hand): their runs are not stored
+            if gone:
+                old = old.filter(pc.invert(pc.is_in(old.column(BATCH_COLUMN),
+                                                    value_set=_run_id_array(sorted(gone), [1] * len(gone)))))
+                changed = True
+            tables.append(old.drop_columns([c for c in ("in_study",) if c in old.column_names]))
+            new = [p for name, p in on_disk.items() if name not in known]
+        else:
+            new = list(on_disk.values())
+        for path, table in self._summaries(new, columns):
+            table = table.drop_columns([c for c in ("in_study", BATCH_COLUMN) if c in table.column_names])
+            tables.append(table.append_column(BATCH_COLUMN, _run_id_array([path.name], [table.num_rows])))
+            changed = True
+        try:
+            table = _concat(tables)
+        except (pa.ArrowInvalid, pa.ArrowTypeError) as exc:
+            raise StoreError(f"{self.folder}/{SUMMARY_DIR}: run summaries that do not form one table ({exc})") from None
+        if table.num_rows and len(tables) > 1:  # a run's latest summary: the one of its latest batch
+            ids = table.column("run_id").to_pylist()
+            batch = table.column(BATCH_COLUMN).to_pylist()
+            best: dict[str, int] = {}
+            for i, (rid, b) in enumerate(zip(ids, batch, strict=True)):
+                j = best.get(rid)
+                if j is None or b >= batch[j]:
+                    best[rid] = i
+            if len(best) < len(ids):
+                table = table.take(_int_array(np.array(sorted(best.values()), dtype=np.int64)))
+        return table, changed
+
+    def stored_ids(self) -> set[str]:
+        """Ids of the runs stored complete (their summary batch read when it was indexed, their
+        time-series batch is there; after an interrupted ``--force``, stored since it began)."""
+        table, _ = self._current(["run_id", "timeseries"])
+        if not table.num_rows:
+            return set()
+        since = self._force_since()
+        present: dict[str, bool] = {}
+        out = set()
+        series = table.column("timeseries").to_pylist() if "timeseries" in table.column_names else \
+            [None] * table.num_rows
+        for rid, batch, name in zip(table.column("run_id").to_pylist(), table.column(BATCH_COLUMN).to_pylist(),
+                                    series, strict=True):
+            if since is not None and int(batch[1:17], 16) < since:
+                continue  # stored before the interrupted --force began
+            if name is not None:
+                if name not in present:
+                    present[name] = (self.folder / name).is_file()
+                if not present[name]:
+                    continue
+            out.add(rid)
         return out
 
     def complete_summary(self, run_id: str) -> dict | None:
         """The latest stored summary of ``run_id`` if it is stored complete, else None."""
-        where = self.latest_rows().get(run_id)
-        if where is None:
-            return None
-        return _read(where[0]).slice(where[1], 1).to_pylist()[0]
+        import pyarrow.compute as pc
 
-    def adopt(self, other: StudyStore, rows: dict[str, tuple[Path, int]], identities: dict[str, dict],
-              version: str, writer: BatchWriter) -> set[str]:
-        """Take the runs ``identities`` names as ``other`` (another study of the results root)
-        stored them (``rows``: its :meth:`latest_rows`): the same run id is the same
-        configuration, so its time series and results are this study's too, if this ``version``
-        of srfm computed it, it is no srfm defect (status ``error``), and no ``srfm run`` is
-        writing ``other`` now. A run's identity replaces what names it in its study (study,
-        controller, sweep values, configuration: first, in the order of a computed row); keys of
-        the other study's sweep (dotted) are dropped. Returns the ids taken (into ``writer``)."""
+        table, _ = self._current()
+        if not table.num_rows:
+            return None
+        hit = table.filter(pc.equal(table.column("run_id"), run_id))
+        return hit.drop_columns([BATCH_COLUMN]).to_pylist()[0] if hit.num_rows else None
+
+    def adopt(self, other: StudyStore, wanted, identity, version: str, writer: BatchWriter) -> set[str]:
+        """Take the runs of ``wanted`` (ids) as ``other`` (another study of the results root)
+        stored them: the same run id is the same configuration, so its time series and results
+        are this study's too, if this ``version`` of srfm computed it, it is no srfm defect
+        (status ``error``), and no ``srfm run`` is writing ``other`` now. A run's
+        ``identity(run_id)`` replaces what names it in its study (study, controller, sweep values, configuration:
+        first, in the order of a computed row); keys of the other study's sweep (dotted) are
+        dropped. Returns the ids taken (into ``writer``)."""
         if other.writer() is not None:
             return set()
+        ids, _ = other._current(["run_id"])
+        rows = [i for i, rid in enumerate(ids.column("run_id").to_pylist()) if rid in wanted] if ids.num_rows else []
+        if not rows:
+            return set()
+        table, _ = other._current()
         taken = set()
-        tables: dict[Path, pa.Table] = {}
-        for run_id, identity in identities.items():
-            where = rows.get(run_id)
-            if where is None:
+        for summary in table.take(_int_array(np.array(rows, dtype=np.int64))).to_pylist():
+            run_id = summary["run_id"]
+            if summary.get("version") != version or summary.get("status") == "error":
                 continue
+            columns, block = (), None
             try:
-                if where[0] not in tables:
-                    tables[where[0]] = _read(where[0])
-                summary = tables[where[0]].slice(where[1], 1).to_pylist()[0]
-                if summary.get("version") != version or summary.get("status") == "error":
-                    continue
-                columns, block = (), None
                 if summary.get("timeseries") is not None:
-                    table = other._series_table(summary, None)
-                    columns = tuple(c for c in table.column_names if c != "run_id")
-                    block = np.column_stack([table.column(c).to_numpy() for c in columns])
+                    series = other._series_table(summary, None)
+                    columns = tuple(c for c in series.column_names if c != "run_id")
+                    block = np.column_stack([series.column(c).to_numpy() for c in columns])
             except (OSError, StoreError, pa.ArrowException):
                 continue
-            row = {**identity, **{k: v for k, v in summary.items()
-                                  if "." not in k and k not in identity and k != "timeseries" and k not in LOCATION}}
+            ident = identity(run_id)
+            skip = {"timeseries", BATCH_COLUMN, "in_study", *LOCATION}
+            row = {**ident, **{k: v for k, v in summary.items() if "." not in k and k not in ident and k not in skip}}
             writer.add(run_id, row, columns, block)
             taken.add(run_id)
         return taken
 
     def rebuild_index(self) -> pa.Table:
-        """Rebuild runs.parquet from the summary batches on disk (a run's latest summary), in the
-        study's run order, and return it; the column ``in_study`` tells the current study's runs
-        from those of earlier versions (which stay on disk and in the index: reports show the
-        current study's runs only). Then remove the batches that hold no run the index names.
-        Built with pyarrow alone: `srfm run` never imports pandas."""
+        """Rebuild runs.parquet: every stored run's latest summary (the index's rows and the
+        summary batches it does not hold yet), in the study's run order, and return it; the
+        column ``in_study`` tells the current study's runs from those of earlier versions (which
+        stay on disk and in the index: reports show the current study's runs only). Then remove
+        the batches that hold no run the index names. Built with pyarrow alone: `srfm run` never
+        imports pandas."""
         import pyarrow.compute as pc
 
         order = {}
         resolved = self.folder / "resolved.json"
         if resolved.exists():
             order = {r["run_id"]: i for i, r in enumerate(json.loads(resolved.read_text())["runs"])}
-        batches = self._summaries()
-        tables = []
-        for b, (_, table) in enumerate(batches):
-            table = table.drop_columns([c for c in ("in_study",) if c in table.column_names])
-            tables.append(table.append_column("_batch", _int_array(np.full(table.num_rows, b))))
-        try:
-            table = _concat(tables)
-        except (pa.ArrowInvalid, pa.ArrowTypeError) as exc:
-            raise StoreError(f"{self.folder}/{SUMMARY_DIR}: run summaries that do not form one table ({exc})") from None
+        table, _ = self._current()
         if table.num_rows:
-            # a run's latest summary: the last row of its id (batches oldest first), in the study's order
             ids = table.column("run_id").to_pylist()
-            last = {rid: i for i, rid in enumerate(ids)}
-            keep = sorted(last.values(), key=lambda i: (order.get(ids[i], len(order)), str(ids[i])))
+            keep = sorted(range(len(ids)), key=lambda i: (order.get(ids[i], len(order)), str(ids[i])))
             table = table.take(_int_array(np.array(keep, dtype=np.int64)))
-            live = set(table.column("_batch").to_pylist())
-            table = table.drop_columns(["_batch"])
+            table = table.select([*(c for c in table.column_names if c != BATCH_COLUMN), BATCH_COLUMN])
             known = _run_id_array(list(order), [1] * len(order))
             in_study = pc.is_in(table.column("run_id"), value_set=known) if order else pc.is_valid(table.column("run_id"))
             table = table.append_column("in_study", in_study)
+            live = set(table.column(BATCH_COLUMN).to_pylist())
         else:
             live = set()
         _atomic_write_table(self.runs_path, table)
         self._where = None
-        for b, (path, _) in enumerate(batches):  # batches whose every run has a later summary
-            if b not in live:
+        for path in self._batches("runs"):  # batches whose every run has a later summary
+            if path.name not in live:
                 with contextlib.suppress(OSError):
                     path.unlink()
                     (self.folder / TS_DIR / path.name).unlink(missing_ok=True)
@@ -531,20 +582,20 @@ class StudyStore:
         except Exception as exc:  # noqa: BLE001
             raise StoreError(f"{self.runs_path}: unreadable run index ({exc})") from None
 
-    def _locations(self, reload: bool = False) -> dict[str, tuple]:
+    def _locations(self, reload: bool = False) -> _Locations:
         """Run id -> (time-series file, row group, offset, rows) from the run index (the group
-        None for a file per run); read once, again with ``reload``."""
+        None for a file per run); read once, again with ``reload``. A mapping that builds each
+        entry when asked (100,000 runs: ~50 ms, not 0.5 s for every entry as Python objects)."""
         with self._guard:
             if self._where is None or reload:
                 self._require_index()
                 try:
                     names = pq.read_schema(self.runs_path).names
-                    cols = ["run_id", "timeseries", *[c for c in LOCATION if c in names]]
-                    t = _read(self.runs_path, columns=[c for c in cols if c in names])
+                    cols = ["run_id", "timeseries", *LOCATION]
+                    t = _read(self.runs_path, [c for c in cols if c in names])
                 except Exception as exc:  # noqa: BLE001
                     raise StoreError(f"{self.runs_path}: unreadable run index ({exc})") from None
-                lists = [t.column(c).to_pylist() if c in t.column_names else [None] * t.num_rows for c in cols]
-                self._where = {rid: rest for rid, *rest in zip(*lists, strict=True)}
+                self._where = _Locations(t)
             return self._where
 
     def _series_table(self, where: dict | None, run_id: str | None, columns: list[str] | None = None) -> pa.Table:
@@ -631,6 +682,20 @@ class StudyStore:
     def timeseries(self, run_id: str, columns: list[str] | None = None) -> pd.DataFrame:
         """One run's time series (only ``columns`` if given)."""
         return self._series_table(None, run_id, columns).to_pandas()
+
+
+class _Locations:
+    """Run id -> (file, group, offset, rows) over the index's columns (see StudyStore._locations)."""
+
+    def __init__(self, table: pa.Table):
+        self.row = {rid: i for i, rid in enumerate(table.column("run_id").to_pylist())}
+        self.columns = [table.column(c) if c in table.column_names else None for c in ("timeseries", *LOCATION)]
+
+    def get(self, run_id: str):
+        i = self.row.get(run_id)
+        if i is None:
+            return None
+        return tuple(None if c is None else c[i].as_py() for c in self.columns)
 
 
 class BatchWriter:

@@ -110,26 +110,23 @@ class Study:
     plugins: tuple[str, ...] = ()  # the plug-in files the study loads and runs (absolute paths)
 
     def resolved_document(self) -> dict:
+        """The study's run grid (its ``resolved.json``): every run's id, controller, delta and
+        sweep values, in the study's order (a computed run's whole configuration is its
+        ``config_json`` in the run index: at 100,000 runs the configurations would be 120 MB)."""
         return {
             "study": self.name,
             "description": self.description,
             "version": __version__,
             "sweep_keys": list(self.sweep_keys),
-            "runs": [{"run_id": r.run_id, **r.resolved} for r in self.runs],
+            "runs": [{"run_id": r.run_id, "controller": r.controller, "delta": r.delta,
+                      **{k: (list(v) if isinstance(v, tuple) else v) for k, v in r.sweep.items()}} for r in self.runs],
         }
 
     def resolved_bytes(self) -> bytes:
-        """:meth:`resolved_document` as JSON (a non-finite number as null), from the runs' stored
-        texts (dumping the document costs ~0.06 ms a run)."""
-        texts = [r.resolved_json for r in self.runs]
-        if any("NaN" in t or "Infinity" in t for t in texts):
-            from .store import _json_bytes
+        """:meth:`resolved_document` as JSON (a non-finite number as null)."""
+        from .store import _json_bytes
 
-            return _json_bytes(self.resolved_document())
-        head = json.dumps({"study": self.name, "description": self.description, "version": __version__,
-                           "sweep_keys": list(self.sweep_keys)})
-        runs = ", ".join(f'{{"run_id": {json.dumps(r.run_id)}, {t[1:]}' for r, t in zip(self.runs, texts, strict=True))
-        return f'{head[:-1]}, "runs": [{runs}]}}'.encode()
+        return _json_bytes(self.resolved_document())
 
 
 class _Ctx:

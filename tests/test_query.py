@@ -103,6 +103,10 @@ def test_a_run_of_another_version_or_a_defect_is_not_reused(tmp_path):
     for row, change in zip(rows[:2], ({"version": "0.0.1"}, {"status": "error"}), strict=True):
         row.update(change)
     pq.write_table(pa.Table.from_pylist(rows, schema=table.schema), batch)
+    # (batches are written once: the index, which srfm reads for the runs it holds, is built
+    # again from the edited batch)
+    (root / "tiny" / "runs.parquet").unlink()
+    StudyStore(root / "tiny").rebuild_index()
     changed = {row["run_id"] for row in rows[:2]}
     r = cli.invoke(app, ["run", str(tiny_study(tmp_path, name="other")), "--results", str(root), "-q"])
     assert r.exit_code == 0 and "computed 2, kept 0 already stored, reused 4 from other studies" in r.output, r.output

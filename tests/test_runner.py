@@ -18,13 +18,13 @@ from typer.testing import CliRunner
 
 from srfm_cli.cli import app
 from srfm_cli.runner import run_study
-from srfm_cli.store import LOCATION, StudyStore
+from srfm_cli.store import BATCH_COLUMN, LOCATION, StudyStore
 from srfm_cli.study import load_study
 
 from .test_study import TINY
 
 TIMING = ["wall_s"]
-WHERE = ["timeseries", *LOCATION]  # where a run's samples lie (batch names differ from store to store)
+WHERE = ["timeseries", *LOCATION, BATCH_COLUMN]  # where a run lies (batch names differ from store to store)
 
 
 def tiny_study(tmp_path, extra="", name="tiny"):
@@ -302,6 +302,9 @@ def test_run_index_equals_what_pandas_builds_from_the_same_summaries(tmp_path):
     # reader would put the text columns first)
     want = want[list(dict.fromkeys(k for row in stored.values() for k in row))]
     want["in_study"] = [True, True, False]
+    # each run's summary batch, last before in_study (each of the three runs has a batch of its own)
+    batches = got.pop(BATCH_COLUMN)
+    assert sorted(batches) == sorted(p.name for p in (store.folder / "runs").iterdir()) and batches.nunique() == 3
     assert list(got.columns) == list(want.columns), list(got.columns)
     assert out.equals(pq.read_table(store.runs_path))  # what it returns is what it wrote
 
