@@ -12,6 +12,7 @@ apply to it (every key outside ``controllers``, plus ``controllers.<its name>.<p
 from __future__ import annotations
 
 import dataclasses
+import functools
 import hashlib
 import itertools
 import json
@@ -28,7 +29,10 @@ from . import __version__
 from .controllers import REGISTRY, make_controller
 from .controllers.plugins import controller_class, is_plugin, load_class, smoke_check
 from .errors import ParameterError, StudyError
-from .params import ImpactParams, RobotParams, ScenarioParams
+from .params import _INERTIA_FIELDS as INERTIA_FIELDS
+from .params import _MASS_FIELDS as MASS_FIELDS
+from .params import _RANGE_OF as RANGE_OF
+from .params import RANGES, ImpactParams, RobotParams, ScenarioParams
 from .simulate import RunConfig, static_problems
 
 NAME_RE = re.compile(r"^[A-Za-z0-9_-]+$")
@@ -403,11 +407,27 @@ def _plant_problem(robot: RobotParams, delta: float) -> str:
         return f"expected a finite number, got {delta!r}"
     if not delta > -1.0:
         return f"expected values > -1 (masses scale by 1 + delta), got {delta:g}"
+    lo, hi = _safe_deltas(robot)
+    if lo < delta < hi:  # well inside every mass's and inertia's range (a study of 100,000 deltas)
+        return ""
     try:
         robot.scaled(delta)
     except ParameterError as exc:
         return f"delta = {delta:g} takes the plant out of the model's range: {exc}"
     return ""
+
+
+@functools.lru_cache(maxsize=64)
+def _safe_deltas(robot: RobotParams) -> tuple[float, float]:
+    """An interval of deltas for which every scaled mass and inertia of ``robot`` lies inside
+    its range with a margin (outside it, :func:`_plant_problem` builds the plant to tell)."""
+    lo, hi = -1.0, math.inf
+    for name in (*MASS_FIELDS, *INERTIA_FIELDS):
+        v = getattr(robot, name)
+        a, b, _ = RANGES[RANGE_OF[name]]
+        lo, hi = max(lo, a / v - 1.0), min(hi, b / v - 1.0)
+    margin = 1e-9 * (1.0 + abs(lo) + (abs(hi) if math.isfinite(hi) else 0.0))
+    return lo + margin, hi - margin
 
 
 def run_id_of(resolved: dict) -> str:
@@ -436,7 +456,8 @@ class _Canonical:
             raise AssertionError("the delta mark appears in the configuration")
 
     def of(self, delta: float) -> tuple[str, str]:
-        d = json.dumps(delta)
+        # (json writes a finite float as its repr; json.dumps of one number costs ~13 us)
+        d = float.__repr__(delta) if isinstance(delta, float) and math.isfinite(delta) else json.dumps(delta)
         return hashlib.sha256((self.ident[0] + d + self.ident[1]).encode()).hexdigest()[:16], \
             self.stored[0] + d + self.stored[1]
 
@@ -487,6 +508,7 @@ def load_study(path: str | Path, before_plugins=None) -> Study:
     runs = []
     seen = {}
     checked: set = set()
+    checked_deltas: dict = {}
     smoked: set = set()
     for cname, cspec in controllers.items():
         keys = _keys_of(sweep, cname)
@@ -534,13 +556,14 @@ def load_study(path: str | Path, before_plugins=None) -> Study:
             if plugin is not None:  # the file's content is part of the run; its path is not
                 common["plugin"] = {"path": plugin.path, "sha256": plugin.sha256}
             canon = _Canonical(common)
+            plants = checked_deltas.setdefault(rb, set())  # (the robot hashed once, not once a delta)
             for delta in deltas:
                 config = RunConfig(robot=rb, delta=delta, impact=im, scenario=sc, controller=ctrl)
-                if (rb, delta) not in checked:
+                if delta not in plants:
                     problem = _plant_problem(rb, delta)
                     if problem:
                         raise ctx.error("uncertainty.delta", problem)
-                    checked.add((rb, delta))
+                    plants.add(delta)
                 resolved = {**common, "delta": delta}
                 rid, text = canon.of(delta)
                 if rid in seen:
