@@ -31,22 +31,8 @@ from pathlib import Path
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
-
-STUDY = """
-[study]
-name = "cluster"
-[scenario]
-t_end = 2.0
-record_dt = 0.05
-[impact]
-t = 0.5
-[uncertainty]
-delta = {{ samples = {samples}, low = -0.2, high = 0.2, seed = 1 }}
-[controllers.nmpc_lqr]
-kind = "nmpc_lqr"
-[controllers.smc_lqr]
-kind = "smc_lqr"
-"""
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from campaign import campaign_study  # noqa: E402
 
 
 def free_port() -> int:
@@ -85,7 +71,7 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
         study = tmp / "cluster.toml"
-        study.write_text(STUDY.format(samples=args.runs // 2))
+        study.write_text(campaign_study("cluster", args.runs))
         ref_root, dask_root = tmp / "threads", tmp / "dask"
         wall = srfm("run", str(study), "--results", str(ref_root), "--jobs", "2")
         print(f"threads --jobs 2: {wall:.1f} s for {args.runs} runs", flush=True)

@@ -32,22 +32,8 @@ from pathlib import Path
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
-
-STUDY = """
-[study]
-name = "campaign"
-[scenario]
-t_end = 2.0
-record_dt = 0.05
-[impact]
-t = 0.5
-[uncertainty]
-delta = {{ samples = {samples}, low = -0.2, high = 0.2, seed = 1 }}
-[controllers.nmpc_lqr]
-kind = "nmpc_lqr"
-[controllers.smc_lqr]
-kind = "smc_lqr"
-"""
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from campaign import campaign_study  # noqa: E402
 
 
 def best(cmd: list[str], reps: int = 3) -> float:
@@ -66,7 +52,7 @@ def campaign(n: int, tmp: Path) -> None:
     from srfm_cli.study import load_study
 
     path = tmp / f"campaign{n}.toml"
-    path.write_text(STUDY.format(samples=n // 2))
+    path.write_text(campaign_study("campaign", n))
     study = load_study(path)
     assert len(study.runs) == n, len(study.runs)
     result = simulate(study.runs[0].config)
@@ -89,11 +75,11 @@ def campaign(n: int, tmp: Path) -> None:
     t_write = time.perf_counter() - t
     folder = store.folder
     files = [*(folder / "runs").iterdir(), *(folder / "timeseries").iterdir()]
-    size = sum(p.stat().st_size for p in files)
+    size = sum(p.stat().st_size for p in folder.rglob("*") if p.is_file())  # the whole folder: index too
     print(f"{n:,} runs ({len(result.timeseries)} samples x {len(result.columns)} columns each): "
           f"write {t_write:.1f} s ({t_write / n * 1e3:.2f} ms a run; batches {t_rows:.1f} s, index "
           f"{t_write - t_rows:.1f} s); {len(files)} files ({n / len(files):.0f} runs a file), "
-          f"{size / n / 1e3:.1f} kB a run", flush=True)
+          f"{size / n / 1e3:.1f} kB a run (the whole study folder: batches, index, resolved.json)", flush=True)
     srfm = [sys.executable, "-m", "srfm_cli"]
     resume = best([*srfm, "run", str(path), "--results", str(root), "-q"])
     print(f"  resume (`srfm run`, every run stored, a fresh process): {resume:.2f} s", flush=True)
@@ -111,6 +97,11 @@ def campaign(n: int, tmp: Path) -> None:
     t_read = (time.perf_counter() - t) / len(ids)
     print(f"  read one run's series: {t_first * 1e3:.1f} ms with a new store object (index read), "
           f"{t_read * 1e3:.2f} ms with the index read", flush=True)
+    t = time.perf_counter()
+    for rid in ids[:50]:
+        StudyStore(folder).run_row(rid)
+    print(f"  one run's row of the index (simulate --run, animate): {(time.perf_counter() - t) / 50 * 1e3:.1f} ms",
+          flush=True)
     q_all = best([*srfm, "query", "SELECT max(abs(u1_tip)) FROM timeseries", "--results", str(root)])
     q_one = best([*srfm, "query", f"SELECT count(*) FROM timeseries WHERE run_id = '{ids[0]}'",
                   "--results", str(root)])

@@ -27,25 +27,9 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_study import MC  # noqa: E402
+from campaign import campaign_study  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
-
-SHORT600 = """
-[study]
-name = "short600"
-[scenario]
-t_end = 2.0
-record_dt = 0.05
-[impact]
-t = 0.5
-[uncertainty]
-delta = { samples = 300, low = -0.2, high = 0.2, seed = 1 }
-[controllers.nmpc_lqr]
-kind = "nmpc_lqr"
-[controllers.smc_lqr]
-kind = "smc_lqr"
-"""
-
 
 def run(code: Path | None, study: Path, res: Path, jobs: int) -> float:
     env = dict(os.environ)
@@ -67,7 +51,7 @@ def main() -> None:
         tmp = Path(tmp)
         studies = {"main": ROOT / "studies" / "uncertainty.toml", "short600": tmp / "short600.toml",
                    "mc": tmp / "mc.toml"}
-        studies["short600"].write_text(SHORT600)
+        studies["short600"].write_text(campaign_study("short600", 600))
         studies["mc"].write_text(MC)
         versions = {"old": args.old.resolve(), "new": None}
         for name in args.only.split(","):

@@ -173,13 +173,15 @@ def _run_locked(study: Study, store: StudyStore, n_jobs: int, backend: str, forc
                 t0: float) -> RunReport:
     changed = store.prepare(study.text, study.resolved_bytes())
     ids = [r.run_id for r in study.runs]
-    # --force: every run again, each stored over its old files as it finishes (atomic renames), so
-    # that a report or a query meanwhile reads whole runs, never a run whose files were deleted
-    # (a --force that was interrupted leaves its marker: the runs it had not redone yet count as
-    # not stored, so that a later plain run redoes them instead of keeping the old ones)
+    # --force: every run again, stored in new batches (a run's later batch wins; the old batches go
+    # once the new index is written), so that a report or a query meanwhile reads the old index's
+    # whole runs (a --force that was interrupted leaves its marker: the runs it had not redone yet
+    # count as not stored, so that a later plain run redoes them instead of keeping the old ones)
     if force:
         store.mark_force()
-    stored = set() if force else store.stored_ids()
+    stored, stale = store.stored()
+    if force:
+        stored = set()
     todo = [r for r in study.runs if r.run_id not in stored]
     skipped = len(study.runs) - len(todo)
     reused = 0
@@ -214,7 +216,7 @@ def _run_locked(study: Study, store: StudyStore, n_jobs: int, backend: str, forc
     if bar is not None:
         bar.close()
     # the index as it was if nothing changed (every run stored, the same study file)
-    index = store.rebuild_index() if changed or writer.added or force else store.index_table()
+    index = store.rebuild_index() if changed or stale or writer.added or force else store.index_table()
     store.clear_force()
     wanted = set(ids)
     statuses = Counter(s for r, s in zip(index.column("run_id").to_pylist(), index.column("status").to_pylist(),

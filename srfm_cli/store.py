@@ -55,9 +55,9 @@ LOCK_FILE = ".lock"
 FORCE_FILE = ".force"  # a `srfm run --force` under way (or interrupted): older runs are to be redone
 
 BATCH_RUNS = 100  # runs per batch (two files: at most one file per 50 runs)
-BATCH_SECONDS = 30.0  # a batch is written once its first run has waited this long (what a kill can lose)
+BATCH_SECONDS = 60.0  # a batch is written once its first run has waited this long (what a kill can lose)
 BATCH_SAMPLES = 400_000  # or once it holds this many samples (its memory: ~60 columns x 8 bytes each)
-GROUP_SAMPLES = 1024  # a row group closes after the run that brings it to this many samples
+GROUP_SAMPLES = 4096  # a row group closes after the run that brings it to this many samples
 # where a run's samples are in its batch file (null in a store of srfm 0.3: a file per run)
 LOCATION = ("timeseries_group", "timeseries_offset", "timeseries_rows")
 BATCH_COLUMN = "batch"  # the index's column naming each run's summary batch
@@ -72,8 +72,9 @@ def results_root(option: str | Path | None = None) -> Path:
 
 def _atomic_write_bytes(path: Path, data: bytes) -> None:
     # rename makes the file appear whole or not at all to any reader, a killed process
-    # included; no fsync (it cost ~20 ms per file here): after a power loss a truncated file
-    # is caught by stored_ids(), which opens every batch file, and its runs are computed again
+    # included; no fsync (it cost ~20 ms per file here): after a power loss a batch truncated
+    # before it was indexed is caught by stored_ids(), which opens every batch the index does
+    # not name, and its runs are computed again (an indexed batch is trusted: it was read whole)
     def write(tmp):
         with open(tmp, "wb") as fh:
             fh.write(data)
@@ -102,8 +103,12 @@ def _temporary(path: Path) -> Path:
     return path.with_name(f"{path.name}.{os.getpid()}-{threading.get_ident()}.tmp")
 
 
+INDEX_GROUP = 4096  # rows of a row group of the run index (one run's row is read with its group)
+
+
 def _atomic_write_table(path: Path, table: pa.Table, dictionary=True) -> None:
-    _written(path, lambda tmp: pq.write_table(table, tmp, compression="zstd", use_dictionary=dictionary))
+    _written(path, lambda tmp: pq.write_table(table, tmp, compression="zstd", use_dictionary=dictionary,
+                                              row_group_size=INDEX_GROUP))
 
 
 # pyarrow's array() from Python lists or numpy arrays imports pandas (~0.5 s a process); the
@@ -325,6 +330,7 @@ class StudyStore:
                     continue
                 writer.add(path.stem, row, columns, block)
                 moved.append(path)
+        self.rebuild_index()  # a reader of the index finds the batches before the files go
         for path in summaries:
             with contextlib.suppress(OSError):
                 path.unlink()
@@ -367,17 +373,30 @@ class StudyStore:
     def mark_force(self) -> None:
         """Mark the start of a ``--force`` rerun: until :meth:`clear_force`, a run stored before
         it does not count as stored (an interrupted ``--force`` is completed by the next run)."""
-        _atomic_write_bytes(self.folder / FORCE_FILE, datetime.now().isoformat().encode())
+        # the marker holds a time on the batch names' clock, later than every batch already there
+        # (a file's mtime is the file system's clock: up to ms apart, a server's on NFS)
+        batches = self._batches("runs")
+        since = max(time.time_ns(), int(batches[-1].name[1:17], 16) + 1 if batches else 0)
+        _atomic_write_bytes(self.folder / FORCE_FILE, str(since).encode())
 
     def clear_force(self) -> None:
         with contextlib.suppress(OSError):
             (self.folder / FORCE_FILE).unlink(missing_ok=True)
 
     def _force_since(self) -> int | None:
+        """When the interrupted ``--force`` began, on the batch names' clock (None: no marker)."""
+        path = self.folder / FORCE_FILE
         try:
-            return (self.folder / FORCE_FILE).stat().st_mtime_ns
+            text = path.read_text().strip()
         except OSError:
             return None
+        try:
+            return int(text)
+        except ValueError:  # a marker of srfm 0.3 (a date): its mtime
+            try:
+                return path.stat().st_mtime_ns
+            except OSError:
+                return None
 
     def _summaries(self, paths: list[Path], columns: list[str] | None = None) -> list[tuple[Path, pa.Table]]:
         """The summary batches of ``paths`` that read and whose time-series batch (if they name
@@ -402,12 +421,12 @@ class StudyStore:
             out.append((path, table))
         return out
 
-    def _current(self, columns: list[str] | None = None) -> tuple[pa.Table, bool]:
+    def _current(self, columns: list[str] | None = None, seen: set | None = None) -> tuple[pa.Table, bool]:
         """The latest stored summary of every run (``columns`` of it, and ``run_id`` and
         ``batch``, its summary batch), from the run index and the summary batches it does not
         hold yet (every batch when there is no index of this format), and whether that differs
-        from the index on disk. Reading 1,000 batch files cost ~5 s at 100,000 runs; the index
-        is one file."""
+        from the index on disk; ``seen`` collects the names of the batches read or indexed.
+        Reading 1,000 batch files cost ~5 s at 100,000 runs; the index is one file."""
         import pyarrow.compute as pc
 
         on_disk = {p.name: p for p in self._batches("runs")}
@@ -430,9 +449,13 @@ class StudyStore:
                 changed = True
             tables.append(old.drop_columns([c for c in ("in_study",) if c in old.column_names]))
             new = [p for name, p in on_disk.items() if name not in known]
+            if seen is not None:
+                seen.update(known)
         else:
             new = list(on_disk.values())
         for path, table in self._summaries(new, columns):
+            if seen is not None:
+                seen.add(path.name)
             table = table.drop_columns([c for c in ("in_study", BATCH_COLUMN) if c in table.column_names])
             tables.append(table.append_column(BATCH_COLUMN, _run_id_array([path.name], [table.num_rows])))
             changed = True
@@ -453,11 +476,17 @@ class StudyStore:
         return table, changed
 
     def stored_ids(self) -> set[str]:
+        """Ids of the runs stored complete (see :meth:`stored`)."""
+        return self.stored()[0]
+
+    def stored(self) -> tuple[set[str], bool]:
         """Ids of the runs stored complete (their summary batch read when it was indexed, their
-        time-series batch is there; after an interrupted ``--force``, stored since it began)."""
-        table, _ = self._current(["run_id", "timeseries"])
+        time-series batch is there; after an interrupted ``--force``, stored since it began),
+        and whether the index on disk is out of date (batches it does not name, e.g. after a
+        ``srfm run`` killed while it wrote the index)."""
+        table, stale = self._current(["run_id", "timeseries"])
         if not table.num_rows:
-            return set()
+            return set(), stale
         since = self._force_since()
         present: dict[str, bool] = {}
         out = set()
@@ -473,7 +502,7 @@ class StudyStore:
                 if not present[name]:
                     continue
             out.add(rid)
-        return out
+        return out, stale
 
     def complete_summary(self, run_id: str) -> dict | None:
         """The latest stored summary of ``run_id`` if it is stored complete, else None."""
@@ -533,7 +562,8 @@ class StudyStore:
         resolved = self.folder / "resolved.json"
         if resolved.exists():
             order = {r["run_id"]: i for i, r in enumerate(json.loads(resolved.read_text())["runs"])}
-        table, _ = self._current()
+        seen: set[str] = set()
+        table, _ = self._current(seen=seen)
         if table.num_rows:
             ids = table.column("run_id").to_pylist()
             keep = sorted(range(len(ids)), key=lambda i: (order.get(ids[i], len(order)), str(ids[i])))
@@ -547,8 +577,8 @@ class StudyStore:
             live = set()
         _atomic_write_table(self.runs_path, table)
         self._where = None
-        for path in self._batches("runs"):  # batches whose every run has a later summary
-            if path.name not in live:
+        for path in self._batches("runs"):  # batches read whose every run has a later summary
+            if path.name in seen and path.name not in live:  # (not one that failed to read now)
                 with contextlib.suppress(OSError):
                     path.unlink()
                     (self.folder / TS_DIR / path.name).unlink(missing_ok=True)
@@ -667,12 +697,21 @@ class StudyStore:
             try:
                 import pyarrow.compute as pc
 
-                table = _read(self.runs_path)
-                hit = table.filter(pc.equal(table.column("run_id"), run_id))
+                with pq.ParquetFile(self.runs_path) as fh:  # the run id column, then the run's row group
+                    i = pc.index(fh.read(["run_id"]).column("run_id"), run_id).as_py()
+                    row = None
+                    if i >= 0:
+                        start = 0
+                        for g in range(fh.metadata.num_row_groups):
+                            n = fh.metadata.row_group(g).num_rows
+                            if i < start + n:
+                                row = fh.read_row_group(g).slice(i - start, 1).to_pylist()[0]
+                                break
+                            start += n
             except Exception as exc:  # noqa: BLE001
                 raise StoreError(f"{self.runs_path}: unreadable run index ({exc})") from None
-            if hit.num_rows:
-                return hit.slice(0, 1).to_pylist()[0]
+            if row is not None:
+                return row
         row = self.complete_summary(run_id)
         if row is None:
             self._require_study()
@@ -710,8 +749,7 @@ class BatchWriter:
         self.store = store
         self.pending: dict[tuple[str, ...], list] = {}  # column names -> [(run id, summary, block)]
         self.samples = 0
-        self.since = None  # when the oldest pending run was added
-        self.runs = 0
+        self.since = None  # when the oldest pending run was added (not exact after a set's batch: earlier)
         self.added = 0  # runs added in all
         self._lock = threading.Lock()
         existing = store._batches("runs")
@@ -727,16 +765,20 @@ class BatchWriter:
         else:
             key, block = (), None
         with self._lock:
-            self.pending.setdefault(key, []).append((run_id, summary, block))
+            entries = self.pending.setdefault(key, [])
+            entries.append((run_id, summary, block))
             self.samples += 0 if block is None else len(block)
-            self.runs += 1
             self.added += 1
             if self.since is None:
                 self.since = time.monotonic()
-            full = (self.runs >= BATCH_RUNS or self.samples >= BATCH_SAMPLES
-                    or time.monotonic() - self.since >= BATCH_SECONDS)
-            if full:
+            if self.samples >= BATCH_SAMPLES or time.monotonic() - self.since >= BATCH_SECONDS:
                 self._flush()
+            elif len(entries) >= BATCH_RUNS:  # this set of columns is a full batch: the others wait
+                del self.pending[key]
+                self.samples -= sum(0 if b is None else len(b) for _, _, b in entries)
+                if not self.pending:
+                    self.since = None
+                self._write(key, entries)
 
     def flush(self) -> None:
         """Write what is pending (a batch per set of columns)."""
@@ -745,7 +787,7 @@ class BatchWriter:
 
     def _flush(self) -> None:
         pending, self.pending = self.pending, {}
-        self.samples, self.since, self.runs = 0, None, 0
+        self.samples, self.since = 0, None
         for key, entries in pending.items():
             self._write(key, entries)
 
@@ -789,7 +831,7 @@ class BatchWriter:
             # float samples do not repeat: dictionary-encode only the run id; byte-stream split
             # takes the floats' bytes apart for zstd (-10% here); statistics for the run id only
             # (min/max of a float column per group would cost ~55 bytes a column and a group)
-            with pq.ParquetWriter(tmp, schema, compression="zstd", use_dictionary=["run_id"],
+            with pq.ParquetWriter(tmp, schema, compression="zstd", compression_level=9, use_dictionary=["run_id"],
                                   write_statistics=["run_id"], use_byte_stream_split=list(columns)) as out:
                 for g, group in enumerate(groups):
                     counts = [len(b) for _, _, b in group]

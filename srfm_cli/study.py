@@ -565,12 +565,12 @@ def load_study(path: str | Path, before_plugins=None) -> Study:
                         raise ctx.error("uncertainty.delta", problem)
                     plants.add(delta)
                 resolved = {**common, "delta": delta}
-                rid, text = canon.of(delta)
+                rid, config_text = canon.of(delta)
                 if rid in seen:
                     continue  # the same run listed twice (e.g. a repeated delta) runs once
                 seen[rid] = True
                 sweep_values = {k: v for k, v in values.items()}
-                runs.append(ResolvedRun(rid, cname, cspec["kind"], delta, sweep_values, config, resolved, text))
+                runs.append(ResolvedRun(rid, cname, cspec["kind"], delta, sweep_values, config, resolved, config_text))
     plugins = tuple(dict.fromkeys(c["class"]._plugin.path for c in controllers.values()
                                   if "_plugin" in c["class"].__dict__))
     return Study(name, description, path, text, tuple(runs), tuple(sweep), plugins)

@@ -30,7 +30,7 @@ from srfm_cli.errors import ParameterError, StudyError
 from srfm_cli.params import ImpactParams, ScenarioParams
 from srfm_cli.runner import run_study
 from srfm_cli.simulate import RunConfig, simulate
-from srfm_cli.store import LOCATION, StudyStore
+from srfm_cli.store import BATCH_COLUMN, LOCATION, StudyStore
 from srfm_cli.study import config_from_resolved, load_study
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -340,7 +340,7 @@ def test_loky_workers_run_the_example_plugins_bit_for_bit_as_threads(example_sto
     for backend, store in stores.items():
         runs = store.runs().sort_values("run_id").reset_index(drop=True)
         assert list(runs.run_id) == ids and (runs.status == "ok").all(), runs[["controller", "status", "error"]]
-        where = ["timeseries", *LOCATION]
+        where = ["timeseries", *LOCATION, BATCH_COLUMN]
         assert runs[where].notna().all().all()
         tables[backend] = runs.drop(columns=["wall_s", *where])
     # every metric and the stored configuration the same (the time it took and where its

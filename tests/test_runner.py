@@ -8,6 +8,7 @@ import subprocess
 import sys
 import textwrap
 import time
+from pathlib import Path
 
 import numpy as np
 import pandas as pd
@@ -179,6 +180,32 @@ def test_killed_study_resumes_without_recomputing(tmp_path):
     assert not list((results / "tiny").rglob("*.tmp"))
     # no time series left that no summary names (a kill between a batch's two files leaves one)
     assert batch_names(results / "tiny")[0] == batch_names(results / "tiny")[1]
+
+
+def test_the_stored_study_file_is_the_file_as_given(tmp_path):
+    # (the study's text once held the last run's configuration: a report read no [report] table)
+    path = tiny_study(tmp_path, "\n[report]\nbaseline = \"nmpc\"\n")
+    study = load_study(path)
+    assert study.text == path.read_text()
+    run_study(study, tmp_path / "r", jobs=1, progress=False)
+    assert (tmp_path / "r" / "tiny" / "study.toml").read_text() == path.read_text()
+
+
+def test_an_index_left_out_of_date_is_rebuilt_by_the_next_run(tmp_path):
+    # a srfm run killed while it wrote the index (3-15 s at 100,000 runs) leaves batches the index
+    # does not name; the next run, which has nothing to compute, must index them
+    study = load_study(tiny_study(tmp_path))
+    run_study(study, tmp_path / "r", jobs=1, progress=False)
+    folder = tmp_path / "r" / "tiny"
+    store = StudyStore(folder)
+    old = pd.read_parquet(folder / "runs.parquet")
+    row = store.run_row(old.run_id[0])
+    rows = {k: v for k, v in row.items() if k not in (*WHERE, "in_study")}
+    store.write_run(rows["run_id"], {**rows, "e_xb_max": 123.0})  # a later batch, not indexed
+    assert pd.read_parquet(folder / "runs.parquet").set_index("run_id").loc[rows["run_id"], "e_xb_max"] != 123.0
+    report = run_study(study, tmp_path / "r", jobs=1, progress=False)
+    assert report.computed == 0 and report.skipped == 6
+    assert pd.read_parquet(folder / "runs.parquet").set_index("run_id").loc[rows["run_id"], "e_xb_max"] == 123.0
 
 
 def test_force_recomputes(tmp_path):
@@ -539,7 +566,7 @@ def test_a_refused_second_run_leaves_the_holders_lock_in_place(tmp_path):
     assert not (tmp_path / "tiny" / ".lock").exists() and store.writer() is None
 
 
-def test_a_store_of_srfm_0_3_is_read_as_it_is_and_converted_by_the_next_run(tmp_path):
+def test_a_store_of_srfm_0_3_is_read_as_it_is_and_converted_by_the_next_run(tmp_path, monkeypatch):
     # srfm 0.3 stored a run in runs/<id>.json and timeseries/<id>.parquet, the index naming that
     # file: such a store reads as it is, and the next `srfm run` moves its runs into batches
     # without computing any again, every sample to the bit
@@ -568,7 +595,21 @@ def test_a_store_of_srfm_0_3_is_read_as_it_is_and_converted_by_the_next_run(tmp_
     for rid in ids:  # read as it is
         pd.testing.assert_frame_equal(store.timeseries(rid), ts_before[rid], check_exact=True)
         assert store.run_row(rid)["timeseries"] == f"timeseries/{rid}.parquet"
+    # a reader during the conversion: every run whole when the per-run files are gone (the index
+    # names the batches by then)
+    seen = []
+    real_unlink = Path.unlink
+
+    def watching_unlink(self, *args, **kwargs):
+        if self.suffix == ".json" and self.parent.name == "runs":
+            reader = StudyStore(folder)
+            seen.append(all(len(reader.timeseries(rid)) == len(ts_before[rid]) for rid in ids))
+        return real_unlink(self, *args, **kwargs)
+
+    monkeypatch.setattr(Path, "unlink", watching_unlink)
     report = run_study(study, tmp_path, jobs=1, progress=False)
+    monkeypatch.setattr(Path, "unlink", real_unlink)
+    assert len(seen) == 6 and all(seen), seen
     assert report.computed == 0 and report.skipped == 6 and report.statuses == {"ok": 6}
     summaries, series = batch_names(folder)  # no file per run left: one batch of the six
     assert summaries == series and len(summaries) == 1 and summaries[0].startswith("b"), (summaries, series)
