@@ -335,3 +335,23 @@ def test_the_servo_bandwidth_leaves_the_designed_poles_in_place(kind):
         assert len(slow) == len(designed) - 6 and np.max(np.abs(slow)) < 45.0
         for lam in slow:
             assert np.min(np.abs(ps.eigenvalues - lam)) <= 2e-3 * abs(lam), (ps.point, lam)
+
+
+def test_a_run_is_the_same_to_the_bit_whatever_blas_threads_the_caller_allows():
+    # LAPACK's results depend on its thread count in the last bits, and the design at the
+    # capture pose changes the run's steps: a library caller whose BLAS may use two threads
+    # gets the run `srfm run` (one thread) stores
+    from threadpoolctl import threadpool_limits
+
+    from srfm_cli.controllers import composite
+    from srfm_cli.params import ImpactParams
+
+    blocks = {}
+    for threads in (2, 1):
+        composite._reference_design.cache_clear()  # both designs made anew, under each limit
+        with threadpool_limits(limits=threads, user_api="blas"):
+            r = simulate(RunConfig(controller=make_controller("smc_lqr"), delta=0.1, impact=ImpactParams(t=0.5),
+                                   scenario=ScenarioParams(t_end=2.0, record_dt=0.05)))
+        assert r.status == "ok", r.reason
+        blocks[threads] = r.block
+    assert np.array_equal(blocks[1], blocks[2])

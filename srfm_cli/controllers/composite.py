@@ -16,6 +16,7 @@ Two fast parts, chosen by ``fast``:
 
 from __future__ import annotations
 
+import contextlib
 import math
 from dataclasses import dataclass
 from functools import lru_cache
@@ -65,10 +66,31 @@ def _lqr(A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: np.ndarray) -> tuple[np
     return K, P
 
 
+_BLAS = None  # threadpoolctl's controller of this process's BLAS libraries, built on first use
+
+
+@contextlib.contextmanager
+def one_blas_thread():
+    """Run a design on one BLAS thread, whatever the process allows: LAPACK's results depend on
+    its thread count in the last bits, and a design at the capture pose changes a run's steps
+    (measured: 123 of 600 short runs differed, by up to 4e-6 in a median, between a design on
+    one thread and on the machine's two). `srfm run` limits its whole process already; this
+    covers a design made by a library caller (35 us a design)."""
+    global _BLAS
+    if _BLAS is None:
+        import scipy.linalg  # noqa: F401 - its own OpenBLAS, loaded so that the controller sees it
+        from threadpoolctl import ThreadpoolController
+
+        _BLAS = ThreadpoolController()
+    with _BLAS.limit(limits=1, user_api="blas"):
+        yield
+
+
 def lqr_gain(design: Design, Q: np.ndarray, R: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(K, P) of eqs 94-96 on the fast subsystem (A_FS, B_FS) at the design state."""
-    A, B = fast_subsystem(design.model, design.q)
-    return _lqr(A, B, Q, R)
+    with one_blas_thread():
+        A, B = fast_subsystem(design.model, design.q)
+        return _lqr(A, B, Q, R)
 
 
 def reference_weights(model, q, deflection: float, base: float, attitude: float, end_effector: float,
@@ -257,7 +279,8 @@ class Composite(Controller):
         q = np.ascontiguousarray(design.q, dtype=float)
         tolerances = (self.ref_deflection, self.ref_base, math.radians(self.ref_attitude_deg), self.ref_end_effector,
                       self.ref_accel, self.ref_tip)
-        K, lost = _reference_design(design.model.robot, q.tobytes(), tolerances)
+        with one_blas_thread():  # (also the cached design: every later run uses it)
+            K, lost = _reference_design(design.model.robot, q.tobytes(), tolerances)
         return K, list(lost)
 
     def _fill(self, cp: np.ndarray, design: Design, notes: list[str]) -> None:
