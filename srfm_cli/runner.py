@@ -59,7 +59,7 @@ def summary_row(study: str, run: ResolvedRun, result) -> dict:
         "controller": run.controller,
         "kind": run.kind,
         "delta": run.delta,
-        **{key: (list(v) if isinstance(v, tuple) else v) for key, v in run.sweep.items()},
+        **run.labels(),
         "status": result.status,
         "error": result.reason,
         **{k: result.stats.get(k) for k in ("wall_s", "rhs_evaluations", "steps", "rejected_steps", "t_reached",
@@ -227,7 +227,7 @@ def _run_locked(study: Study, store: StudyStore, n_jobs: int, backend: str, forc
 def _identity(study: str, run: ResolvedRun) -> dict:
     """What names a run in its study, in its row of runs.parquet (see :func:`summary_row`)."""
     return {"run_id": run.run_id, "study": study, "controller": run.controller, "kind": run.kind, "delta": run.delta,
-            **{key: (list(v) if isinstance(v, tuple) else v) for key, v in run.sweep.items()},
+            **run.labels(),
             "config_json": run.resolved_json}
 
 

@@ -11,7 +11,7 @@ import math
 import os
 import time
 import traceback
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from functools import cached_property
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -41,14 +41,36 @@ if TYPE_CHECKING:
 
 @dataclass(frozen=True)
 class RunConfig:
-    """Everything one run needs. ``robot`` is the nominal robot (what the controllers know);
-    the plant is ``robot.scaled(delta)`` (docs/model.md)."""
+    """Everything one run needs. ``robot`` and ``impact`` are what the controllers know; the
+    plant is ``robot.scaled(delta)`` and ``impact`` with the values of ``plant`` put in
+    (docs/model.md, docs/robustness.md)."""
 
     robot: RobotParams = field(default_factory=RobotParams)
     delta: float = 0.0
     impact: ImpactParams = field(default_factory=ImpactParams)
     scenario: ScenarioParams = field(default_factory=ScenarioParams)
     controller: Controller = field(default_factory=NmpcLqr)
+    # where the plant departs from what the controllers know: (dotted key, value), sorted by key;
+    # robot.X replaces the scaled robot's X, impact.X (impact.velocity[i]: a component) the impact's
+    plant: tuple[tuple[str, float], ...] = ()
+
+    def plant_params(self) -> tuple[RobotParams, ImpactParams]:
+        """The plant's robot and impact (a value out of the model's range raises ParameterError)."""
+        robot = self.robot.scaled(self.delta) if self.delta else self.robot
+        if not self.plant:
+            return robot, self.impact
+        rob, imp = {}, {}
+        velocity = list(self.impact.velocity)
+        for key, value in self.plant:
+            section, _, name = key.partition(".")
+            if section == "robot":
+                rob["alpha" if name == "alpha_deg" else name] = math.radians(value) if name == "alpha_deg" else value
+            elif name.startswith("velocity["):
+                velocity[int(name[9])] = value
+                imp["velocity"] = tuple(velocity)
+            else:
+                imp[name] = value
+        return (replace(robot, **rob) if rob else robot), (replace(self.impact, **imp) if imp else self.impact)
 
 
 @dataclass
@@ -327,12 +349,13 @@ def _failed(reason: str, wall0: float) -> RunResult:
 
 
 def _simulate(config: RunConfig, wall0: float) -> RunResult:
-    sc, imp, ctrl = config.scenario, config.impact, config.controller
+    sc, known, ctrl = config.scenario, config.impact, config.controller
+    plant_robot, imp = config.plant_params()  # the plant's; ``known``: the object the controllers know
     nominal_pre = Model(config.robot)
-    plant_pre = Model(config.robot.scaled(config.delta))
+    plant_pre = Model(plant_robot)
     captured = imp.enabled and 0.0 <= imp.t < sc.t_end
-    nominal_post = Model(post_impact_robot(config.robot, imp)) if captured else nominal_pre
-    plant_post = Model(post_impact_robot(config.robot.scaled(config.delta), imp)) if captured else plant_pre
+    nominal_post = Model(post_impact_robot(config.robot, known)) if captured else nominal_pre
+    plant_post = Model(post_impact_robot(plant_robot, imp)) if captured else plant_pre
     traj = pack_quintic(sc.start_task(), sc.goal_task(), *sc.move)
     q0, qd0 = initial_state(config.robot, sc.start_task(), elbow=sc.elbow)
     inverse_kinematics(config.robot, sc.goal_task(), elbow=sc.elbow)  # the goal must be reachable
@@ -347,7 +370,7 @@ def _simulate(config: RunConfig, wall0: float) -> RunResult:
         t_resume = min(imp.t + imp.duration, sc.t_end)
         segments = [_Segment(0.0, imp.t, plant_pre, nominal_pre), _Segment(imp.t, t_resume, plant_post, None)]
         if t_resume < sc.t_end:
-            segments.append(_Segment(t_resume, sc.t_end, plant_post, nominal_post, (imp.mass, imp.inertia)))
+            segments.append(_Segment(t_resume, sc.t_end, plant_post, nominal_post, (known.mass, known.inertia)))
     else:
         t_resume = 0.0
         segments = [_Segment(0.0, sc.t_end, plant_pre, nominal_pre)]

@@ -34,10 +34,13 @@ from .params import _MASS_FIELDS as MASS_FIELDS
 from .params import _RANGE_OF as RANGE_OF
 from .params import RANGES, ImpactParams, RobotParams, ScenarioParams
 from .simulate import RunConfig, static_problems
+from .uncertainty import Plan
+from .uncertainty import parse as parse_plan
 
 NAME_RE = re.compile(r"^[A-Za-z0-9_-]+$")
 MAX_VALUES = 1_000_000  # values of one delta grid or draw
 MAX_RUNS = 10_000_000  # runs of one study
+DRAW_PREFIX = "draw."  # the run index's column of a drawn value: draw.robot.mb
 TOP_LEVEL = ("study", "robot", "scenario", "impact", "uncertainty", "controllers", "sweep", "report")
 
 # how TOML values map onto each section's fields: "number", "int", "bool", "str", "pair"
@@ -97,10 +100,22 @@ class ResolvedRun:
     config: RunConfig
     resolved: dict  # plain JSON-able form of ``config``; run_id is its hash
     config_json: str = ""  # json.dumps(resolved, sort_keys=True), as the run index stores it
+    draws: dict[str, float] = dataclasses.field(default_factory=dict)  # [uncertainty.plant] key -> drawn value
+    sample: int = -1  # the draw's row in the study's design (-1: no [uncertainty.plant])
 
     @property
     def resolved_json(self) -> str:
         return self.config_json or json.dumps(self.resolved, sort_keys=True)
+
+    def labels(self) -> dict[str, Any]:
+        """What places the run in its study besides its controller and delta, as the run index
+        stores it: each sweep value under its dotted key, and with [uncertainty.plant] the draw's
+        row ``sample`` and each drawn value under ``draw.<key>``."""
+        out = {key: (list(v) if isinstance(v, tuple) else v) for key, v in self.sweep.items()}
+        if self.sample >= 0:
+            out["sample"] = self.sample
+            out.update({f"{DRAW_PREFIX}{k}": v for k, v in self.draws.items()})
+        return out
 
 
 @dataclass(frozen=True)
@@ -112,6 +127,7 @@ class Study:
     runs: tuple[ResolvedRun, ...]
     sweep_keys: tuple[str, ...]
     plugins: tuple[str, ...] = ()  # the plug-in files the study loads and runs (absolute paths)
+    plan: Plan | None = None  # the draws of [uncertainty.plant]
 
     def resolved_document(self) -> dict:
         """The study's run grid (its ``resolved.json``): every run's id, controller, delta and
@@ -122,8 +138,8 @@ class Study:
             "description": self.description,
             "version": __version__,
             "sweep_keys": list(self.sweep_keys),
-            "runs": [{"run_id": r.run_id, "controller": r.controller, "delta": r.delta,
-                      **{k: (list(v) if isinstance(v, tuple) else v) for k, v in r.sweep.items()}} for r in self.runs],
+            "plant_keys": list(self.plan.keys) if self.plan else [],
+            "runs": [{"run_id": r.run_id, "controller": r.controller, "delta": r.delta, **r.labels()} for r in self.runs],
         }
 
     def resolved_bytes(self) -> bytes:
@@ -225,8 +241,9 @@ def _deltas(ctx: _Ctx, doc: dict) -> list[float]:
     if not isinstance(table, dict):
         raise ctx.error("uncertainty", f"expected a table, got {_describe(table)}")
     for key in table:
-        if key != "delta":
-            raise ctx.error(f"uncertainty.{key}", "unknown key (expected delta)")
+        if key not in ("delta", "samples", "sampling", "seed", "known", "plant"):
+            raise ctx.error(f"uncertainty.{key}", "unknown key (expected delta, samples, sampling, seed, known or "
+                                                  "an [uncertainty.plant] table)")
     spec = table.get("delta", [0.0])
     key = "uncertainty.delta"
     if isinstance(spec, int | float) and not isinstance(spec, bool):
@@ -379,7 +396,8 @@ def config_from_resolved(resolved: dict) -> RunConfig:
             controller = make_controller(kind, **values(ctrl))
         return RunConfig(robot=RobotParams(**values(resolved["robot"])), delta=float(resolved["delta"]),
                          impact=ImpactParams(**values(resolved["impact"])),
-                         scenario=ScenarioParams(**values(resolved["scenario"])), controller=controller)
+                         scenario=ScenarioParams(**values(resolved["scenario"])), controller=controller,
+                         plant=tuple(sorted((k, float(v)) for k, v in resolved.get("plant", {}).items())))
     except (KeyError, TypeError, ParameterError) as exc:
         raise StudyError(f"the stored configuration cannot be rebuilt by this version of srfm ({exc})") from None
 
@@ -398,7 +416,23 @@ def run_problems(config: RunConfig) -> list[tuple[str, str]]:
     problem = _plant_problem(config.robot, config.delta)
     if problem:
         out.append(("uncertainty.delta", problem))
+    elif config.plant:
+        problem = _draw_problem(config)
+        if problem:
+            out.append(("uncertainty.plant", problem))
     return out
+
+
+def _draw_problem(config: RunConfig) -> str:
+    """Why the plant of ``config`` with its drawn values cannot be run ("" if it can)."""
+    try:
+        _, impact = config.plant_params()
+    except ParameterError as exc:
+        return f"the drawn plant leaves the model's range: {exc}"
+    if impact is not config.impact:
+        for _, message in static_problems(config.robot, config.scenario, impact):
+            return f"the drawn impact: {message}"
+    return ""
 
 
 def _plant_problem(robot: RobotParams, delta: float) -> str:
@@ -440,26 +474,33 @@ def run_id_of(resolved: dict) -> str:
 
 
 class _Canonical:
-    """The run id and the stored JSON of ``{**common, "delta": delta}`` for many deltas: the
-    canonical texts of :func:`run_id_of` and of the index's ``config_json`` with the delta put in
-    (equal to dumping each run's dict, ~30x faster: a study of 100,000 runs loads in seconds)."""
+    """The run id and the stored JSON of ``{**common, "delta": delta}`` (and ``"plant": draws``
+    with ``plant``) for many runs: the canonical texts of :func:`run_id_of` and of the index's
+    ``config_json`` with the delta and the draws put in (equal to dumping each run's dict, ~30x
+    faster: a study of 100,000 runs loads in seconds)."""
 
-    MARK = "\x00delta\x00"
+    MARK, PLANT = "\x00delta\x00", "\x00plant\x00"
 
-    def __init__(self, common: dict):
-        doc = {**common, "delta": self.MARK}
+    def __init__(self, common: dict, plant: bool = False):
+        doc = {**common, "delta": self.MARK, **({"plant": self.PLANT} if plant else {})}
         ident = {**doc, "plugin": {k: v for k, v in doc["plugin"].items() if k != "path"}} if "plugin" in doc else doc
-        mark = json.dumps(self.MARK)
-        self.ident = json.dumps(ident, sort_keys=True, separators=(",", ":")).split(mark)
-        self.stored = json.dumps(doc, sort_keys=True).split(mark)
-        if len(self.ident) != 2 or len(self.stored) != 2:  # pragma: no cover - the mark is in no value
-            raise AssertionError("the delta mark appears in the configuration")
+        marks = "|".join(re.escape(json.dumps(m)) for m in (self.MARK, self.PLANT))
+        self.ident = re.split(marks, json.dumps(ident, sort_keys=True, separators=(",", ":")))
+        self.stored = re.split(marks, json.dumps(doc, sort_keys=True))
+        if len(self.ident) != 2 + plant or len(self.stored) != 2 + plant:  # pragma: no cover - in no value
+            raise AssertionError("a mark appears in the configuration")
 
-    def of(self, delta: float) -> tuple[str, str]:
-        # (json writes a finite float as its repr; json.dumps of one number costs ~13 us)
+    def of(self, delta: float, plant: dict | None = None) -> tuple[str, str]:
+        # (json writes a finite float as its repr; json.dumps of one number costs ~13 us; "delta"
+        # sorts before "plant")
         d = float.__repr__(delta) if isinstance(delta, float) and math.isfinite(delta) else json.dumps(delta)
-        return hashlib.sha256((self.ident[0] + d + self.ident[1]).encode()).hexdigest()[:16], \
-            self.stored[0] + d + self.stored[1]
+        if plant is None:
+            return hashlib.sha256((self.ident[0] + d + self.ident[1]).encode()).hexdigest()[:16], \
+                self.stored[0] + d + self.stored[1]
+        ident = self.ident[0] + d + self.ident[1] + json.dumps(plant, sort_keys=True, separators=(",", ":")) \
+            + self.ident[2]
+        return hashlib.sha256(ident.encode()).hexdigest()[:16], \
+            self.stored[0] + d + self.stored[1] + json.dumps(plant, sort_keys=True) + self.stored[2]
 
 
 def load_study(path: str | Path, before_plugins=None) -> Study:
@@ -495,14 +536,21 @@ def load_study(path: str | Path, before_plugins=None) -> Study:
     scenario = _section(ctx, doc, "scenario", _SCENARIO_KEYS)
     impact = _section(ctx, doc, "impact", _IMPACT_KEYS)
     deltas = _deltas(ctx, doc)
+    plan = parse_plan(doc.get("uncertainty", {}), ctx.error, _ROBOT_KEYS)
     controllers = _controllers(ctx, doc)
     sweep = _sweep(ctx, doc, controllers)
     _report_settings(ctx, doc, controllers)
+    if plan is not None:
+        for key in plan.keys:
+            if key in sweep or (key == "robot.alpha_deg" and "robot.alpha_deg" in sweep) or \
+                    (key.startswith("impact.velocity[") and "impact.velocity" in sweep):
+                raise ctx.error(f'uncertainty.plant."{key}"', "is swept too: a key is either swept or drawn")
+    draws = plan.draws if plan is not None else 1
 
     total = 0
     for cname in controllers:
         keys = _keys_of(sweep, cname)
-        total += len(deltas) * math.prod(len(sweep[k]) for k in keys)
+        total += len(deltas) * draws * math.prod(len(sweep[k]) for k in keys)
     if total > MAX_RUNS:
         raise ctx.error("sweep", f"the study expands to {total:,} runs, more than {MAX_RUNS:,}: split it into studies")
     runs = []
@@ -510,67 +558,101 @@ def load_study(path: str | Path, before_plugins=None) -> Study:
     checked: set = set()
     checked_deltas: dict = {}
     smoked: set = set()
+    # each draw's values: every key (the run index's columns), those the controllers know, the plant's
+    if plan is None:
+        draw_rows = [({}, {}, None)]
+    else:
+        draw_rows = []
+        for row in plan.values.tolist():
+            values = dict(zip(plan.keys, row, strict=True))
+            draw_rows.append((values, {k: v for k, v in values.items() if k in plan.known},
+                              {k: v for k, v in values.items() if k not in plan.known}))
+
+    def configure(cname, cspec, values, known):
+        """The run set-up of one sweep cell with the known draws put in: (config of delta 0,
+        canonical texts)."""
+        sec = {"robot": dict(robot), "scenario": dict(scenario), "impact": dict(impact)}
+        params = {k: v for k, v in cspec.items() if k not in ("kind", "class")}
+        for k, v in (*values.items(), *known.items()):
+            parts = k.split(".")
+            if parts[0] == "controllers":
+                params[parts[2]] = v
+            else:
+                sec[parts[0]][parts[1]] = v
+        rb = _robot(ctx, sec["robot"])
+        sc = _build(ctx, "scenario", ScenarioParams, sec["scenario"])
+        im = _build(ctx, "impact", ImpactParams, sec["impact"])
+        try:
+            ctrl = make_controller(cspec["kind"], ctx.path.parent, **params)
+        except ParameterError as exc:
+            raise ctx.error("", f"controllers.{cname}.{exc}") from None
+        plugin = type(ctrl).__dict__.get("_plugin")
+        if plugin is not None and cname not in smoked:  # the plug-in's law, called once from Python
+            if not smoked and before_plugins is not None:
+                before_plugins()
+            problem = smoke_check(RunConfig(robot=rb, impact=im, scenario=sc, controller=ctrl))
+            if problem:
+                raise ctx.error(f"controllers.{cname}.kind", f"{cspec['kind']}: {problem}")
+            smoked.add(cname)
+        if (rb, sc, im) not in checked:  # what a run could only fail on, refused up front
+            for key, message in static_problems(rb, sc, im):
+                if key in values:
+                    where = f'sweep."{key}" = {_value_text(values[key])}'
+                else:
+                    cell = ", ".join(f"{k} = {_value_text(v)}" for k, v in {**values, **known}.items())
+                    where = f"{key} (sweep cell: {cell})" if cell else key
+                raise ctx.error(where, message)
+            checked.add((rb, sc, im))
+        common = {  # (what every delta of this combination shares, built once)
+            "controller_name": cname,
+            "controller": {**ctrl.params(), "kind": cspec["kind"]},
+            "robot": _plain(rb),
+            "scenario": _plain(sc),
+            "impact": _plain(im),
+        }
+        if plugin is not None:  # the file's content is part of the run; its path is not
+            common["plugin"] = {"path": plugin.path, "sha256": plugin.sha256}
+        return RunConfig(robot=rb, impact=im, scenario=sc, controller=ctrl), common, _Canonical(common, plan is not None)
+
     for cname, cspec in controllers.items():
         keys = _keys_of(sweep, cname)
         for combo in itertools.product(*(sweep[k] for k in keys)):
             values = dict(zip(keys, combo, strict=True))
-            sec = {"robot": dict(robot), "scenario": dict(scenario), "impact": dict(impact)}
-            params = {k: v for k, v in cspec.items() if k not in ("kind", "class")}
-            for k, v in values.items():
-                parts = k.split(".")
-                if parts[0] == "controllers":
-                    params[parts[2]] = v
-                else:
-                    sec[parts[0]][parts[1]] = v
-            rb = _robot(ctx, sec["robot"])
-            sc = _build(ctx, "scenario", ScenarioParams, sec["scenario"])
-            im = _build(ctx, "impact", ImpactParams, sec["impact"])
-            try:
-                ctrl = make_controller(cspec["kind"], ctx.path.parent, **params)
-            except ParameterError as exc:
-                raise ctx.error("", f"controllers.{cname}.{exc}") from None
-            plugin = type(ctrl).__dict__.get("_plugin")
-            if plugin is not None and cname not in smoked:  # the plug-in's law, called once from Python
-                if not smoked and before_plugins is not None:
-                    before_plugins()
-                problem = smoke_check(RunConfig(robot=rb, impact=im, scenario=sc, controller=ctrl))
-                if problem:
-                    raise ctx.error(f"controllers.{cname}.kind", f"{cspec['kind']}: {problem}")
-                smoked.add(cname)
-            if (rb, sc, im) not in checked:  # what a run could only fail on, refused up front
-                for key, message in static_problems(rb, sc, im):
-                    if key in values:
-                        where = f'sweep."{key}" = {_value_text(values[key])}'
+            configured = {}  # known draws -> the cell's set-up (one without known keys)
+            for sample, (drawn, known, unknown) in enumerate(draw_rows):
+                tag = tuple(known.items())
+                if tag not in configured:
+                    configured[tag] = configure(cname, cspec, values, known)
+                base, common, canon = configured[tag]
+                rb = base.robot
+                plant = tuple(sorted(unknown.items())) if unknown is not None else ()
+                plants = checked_deltas.setdefault(rb, set())  # (the robot hashed once, not once a delta)
+                for delta in deltas:
+                    config = dataclasses.replace(base, delta=delta, plant=plant) if plan is not None else \
+                        RunConfig(robot=rb, delta=delta, impact=base.impact, scenario=base.scenario,
+                                  controller=base.controller)
+                    if delta not in plants:
+                        problem = _plant_problem(rb, delta)
+                        if problem:
+                            raise ctx.error("uncertainty.delta", problem)
+                        plants.add(delta)
+                    if plant:
+                        problem = _draw_problem(config)
+                        if problem:
+                            drawn_text = ", ".join(f"{k} = {v:.6g}" for k, v in drawn.items())
+                            raise ctx.error("uncertainty.plant", f"draw {sample} ({drawn_text}), delta = {delta:g}: "
+                                                                 f"{problem}")
+                    if plan is None:
+                        resolved = {**common, "delta": delta}
+                        rid, config_text = canon.of(delta)
                     else:
-                        cell = ", ".join(f"{k} = {_value_text(v)}" for k, v in values.items())
-                        where = f"{key} (sweep cell: {cell})" if cell else key
-                    raise ctx.error(where, message)
-                checked.add((rb, sc, im))
-            common = {  # (what every delta of this combination shares, built once)
-                "controller_name": cname,
-                "controller": {**ctrl.params(), "kind": cspec["kind"]},
-                "robot": _plain(rb),
-                "scenario": _plain(sc),
-                "impact": _plain(im),
-            }
-            if plugin is not None:  # the file's content is part of the run; its path is not
-                common["plugin"] = {"path": plugin.path, "sha256": plugin.sha256}
-            canon = _Canonical(common)
-            plants = checked_deltas.setdefault(rb, set())  # (the robot hashed once, not once a delta)
-            for delta in deltas:
-                config = RunConfig(robot=rb, delta=delta, impact=im, scenario=sc, controller=ctrl)
-                if delta not in plants:
-                    problem = _plant_problem(rb, delta)
-                    if problem:
-                        raise ctx.error("uncertainty.delta", problem)
-                    plants.add(delta)
-                resolved = {**common, "delta": delta}
-                rid, config_text = canon.of(delta)
-                if rid in seen:
-                    continue  # the same run listed twice (e.g. a repeated delta) runs once
-                seen[rid] = True
-                sweep_values = {k: v for k, v in values.items()}
-                runs.append(ResolvedRun(rid, cname, cspec["kind"], delta, sweep_values, config, resolved, config_text))
+                        resolved = {**common, "delta": delta, "plant": dict(unknown)}
+                        rid, config_text = canon.of(delta, resolved["plant"])
+                    if rid in seen:
+                        continue  # the same run listed twice (e.g. a repeated delta) runs once
+                    seen[rid] = True
+                    runs.append(ResolvedRun(rid, cname, cspec["kind"], delta, dict(values), config, resolved,
+                                            config_text, drawn, sample if plan is not None else -1))
     plugins = tuple(dict.fromkeys(c["class"]._plugin.path for c in controllers.values()
                                   if "_plugin" in c["class"].__dict__))
-    return Study(name, description, path, text, tuple(runs), tuple(sweep), plugins)
+    return Study(name, description, path, text, tuple(runs), tuple(sweep), plugins, plan)

@@ -77,7 +77,8 @@ def _load_runs(store: StudyStore) -> tuple[pd.DataFrame, list[str], list[str]]:
     names = store.runs_columns()
     sweep_keys = [c for c in names if "." in c and c.split(".")[0] in ("robot", "scenario", "impact", "controllers")]
     metric_cols = [c for c in names if c.endswith(("_max", "_median", "_tail_max", "_rms", "_final"))]
-    wanted = [*RUN_COLUMNS, *sweep_keys, *metric_cols, *(["in_study"] if "in_study" in names else [])]
+    drawn = [c for c in names if c.startswith("draw.")] + (["sample"] if "sample" in names else [])
+    wanted = [*RUN_COLUMNS, *sweep_keys, *drawn, *metric_cols, *(["in_study"] if "in_study" in names else [])]
     runs = store.runs(list(dict.fromkeys(wanted)))
     if "in_study" in runs.columns:  # leave out runs of earlier versions of the study file
         runs = runs[runs["in_study"].astype(bool)].drop(columns="in_study").reset_index(drop=True)
@@ -120,11 +121,13 @@ def _load_runs(store: StudyStore) -> tuple[pd.DataFrame, list[str], list[str]]:
 
 @dataclass(frozen=True)
 class StudySettings:
-    """What the report takes from the stored study file: whether delta is a set of random draws
-    (``{ samples = ... }``) rather than a grid, and the baseline controller of the comparisons."""
+    """What the report takes from the stored study file: whether the runs are random draws (of
+    delta, ``{ samples = ... }``, or of ``[uncertainty.plant]``) rather than a grid, the baseline
+    controller of the comparisons and the plant draws' sampling (None: no plant draws)."""
 
     draws: bool = False
     baseline: str | None = None
+    sampling: str | None = None
 
 
 def study_settings(store: StudyStore) -> StudySettings:
@@ -138,7 +141,10 @@ def study_settings(store: StudyStore) -> StudySettings:
     delta = doc.get("uncertainty", {}).get("delta") if isinstance(doc.get("uncertainty"), dict) else None
     report = doc.get("report") if isinstance(doc.get("report"), dict) else {}
     baseline = report.get("baseline")
-    return StudySettings(isinstance(delta, dict) and "samples" in delta, baseline if isinstance(baseline, str) else None)
+    unc = doc.get("uncertainty") if isinstance(doc.get("uncertainty"), dict) else {}
+    sampling = unc.get("sampling", "lhs") if isinstance(unc.get("plant"), dict) else None
+    return StudySettings((isinstance(delta, dict) and "samples" in delta) or sampling is not None,
+                         baseline if isinstance(baseline, str) else None, sampling)
 
 
 def delta_groups(deltas: np.ndarray) -> tuple[list[str], list[str]]:

@@ -16,6 +16,7 @@ from .effort import effort_tasks
 from .grouping import MAX_GROUPS_PER_VALUE, _load_runs, study_settings
 from .motion_figures import motion_tasks
 from .pool import _Pool
+from .sensitivity import plant_keys, sensitivity_digest, sensitivity_table, sensitivity_tasks, sensitivity_title
 from .statistics import (
     aggregate_table,
     comparison_digest,
@@ -43,6 +44,7 @@ class ReportResult:
 
 SECTIONS = (("failed", "Failed and flagged runs"), ("comparison", "Controllers compared: errors and effort"),
             ("paper", "Comparison with the paper"), ("distributions", "Distributions"),
+            ("sensitivity", "Sensitivity to the plant's parameters"),
             ("sweeps", "Sweeps and trade-offs"), ("worst", "Worst cases"), ("motion", "Motion"), ("runs", "Runs"))
 
 
@@ -55,16 +57,20 @@ def _section_of(name: str) -> str:
         return "comparison"
     if name.startswith("fig16"):
         return "motion"
+    if name.startswith("fig18"):
+        return "sensitivity"
     return "distributions"
 
 
 def comparison_title(settings, runs) -> str:
     """What the comparison table's numbers are, said in its heading."""
-    what = ("B / A of per-run values paired by delta (errors: each run's median |x| after the blackout or its max "
+    paired = "paired by delta and plant draw" if settings.sampling else "paired by delta"
+    what = (f"B / A of per-run values {paired} (errors: each run's median |x| after the blackout or its max "
             "over the tail window; effort: peak and RMS of each input after the blackout, `_all` over the whole run, "
             "and the integral of the squared inputs)")
     if settings.draws:
-        how = ("over random draws of delta: the ratio of the medians over the draws with a 95% paired bootstrap "
+        drawn = "the plant" if settings.sampling else "delta"
+        how = (f"over random draws of {drawn}: the ratio of the medians over the draws with a 95% paired bootstrap "
                "interval (draws resampled with their pairs), and P(B < A), the fraction of draws where B's value is "
                "smaller (better)")
     else:
@@ -102,7 +108,9 @@ def write_report(study_folder: str | Path, progress: bool = False, jobs: int = 0
         early = pool.figures([*timeseries_tasks(store.folder, runs, figs), *motion_tasks(store.folder, runs, figs)])
         scan = pool.scan(store, runs, progress)
         summary = summary_table(runs, scan, sweep_keys)
-        late = pool.figures([*distribution_tasks(runs, scan, summary, figs), *effort_tasks(runs, figs),
+        sensitivity = sensitivity_table(runs, settings.sampling) if settings.sampling else pd.DataFrame()
+        late = pool.figures([*sensitivity_tasks(runs, sensitivity, settings.sampling, figs),
+                             *distribution_tasks(runs, scan, summary, figs), *effort_tasks(runs, figs),
                              *sweep_tasks(runs, summary, cell_keys, ctrl_keys, figs)])
         tables: dict[str, pd.DataFrame] = {}
         if not summary.empty:
@@ -112,10 +120,12 @@ def write_report(study_folder: str | Path, progress: bool = False, jobs: int = 0
             tables["comparison"] = paired_comparison(runs, summary, settings.draws, settings.baseline)
             tables["paper"] = paper_table(runs, summary)
             tables["worst_cases"] = worst_cases(runs, summary, sweep_keys, store.folder)
+            tables["sensitivity"] = sensitivity
             for name, df in tables.items():
                 if not df.empty:
                     files += _write_table(df, tabs, name)
             tables["comparison"] = comparison_digest(tables["comparison"])
+            tables["sensitivity"] = sensitivity_digest(sensitivity, settings.sampling or "")
         figure_files = [p for future in (*early, *late) for p in future.result()]
         files += figure_files
     pngs = sorted((p for p in figure_files if p.suffix == ".png"), key=lambda p: p.name)
@@ -134,8 +144,9 @@ def write_report(study_folder: str | Path, progress: bool = False, jobs: int = 0
     content = {key: [] for key, _ in SECTIONS}
     for p in pngs:
         content[_section_of(p.stem)].append(("figure", p))
-    placement = {"paper": "paper", "comparison": "comparison", "aggregate": "distributions", "worst_cases": "worst"}
-    for name in ("paper", "comparison", "aggregate", "worst_cases"):
+    placement = {"paper": "paper", "comparison": "comparison", "aggregate": "distributions", "worst_cases": "worst",
+                 "sensitivity": "sensitivity"}
+    for name in ("paper", "comparison", "aggregate", "worst_cases", "sensitivity"):
         df = tables.get(name)
         if df is not None and not df.empty:
             content[placement[name]].insert(0 if name != "aggregate" else len(content[placement[name]]),
@@ -150,6 +161,7 @@ def write_report(study_folder: str | Path, progress: bool = False, jobs: int = 0
                                 "column)",
                     "aggregate": "Median |error| per controller, delta group and cell",
                     "worst_cases": "Worst run per controller and channel, and the command that runs it again",
+                    "sensitivity": sensitivity_title(settings.sampling or "", plant_keys(runs)),
                     "failed_runs": "Runs that did not finish ok (unexpected errors first)"}
 
     md = [f"# Study `{title}`\n", f"{len(runs)} runs: {counts}.\n"]

@@ -197,14 +197,15 @@ def paired_comparison(runs: pd.DataFrame, summary: pd.DataFrame, draws: bool, ba
     values = per_run_values(runs, summary)
     if values.empty:
         return pd.DataFrame()
-    meta = runs.set_index("run_id")[["cell", "variant", "delta"]]
+    pair = ["delta", "sample"] if "sample" in runs.columns else ["delta"]  # a plant draw: its row of the design
+    meta = runs.set_index("run_id")[["cell", "variant", *pair]]
     v = values.join(meta, on="run_id")
     rows = []
     for cell in _cells(runs):
         vc = v[v.cell == cell]
         for a, b in controller_pairs(runs[runs.cell == cell], baseline):
             for metric, g in vc[vc.variant.isin([a, b])].groupby("metric", sort=False):
-                m = g[g.variant == a].merge(g[g.variant == b], on="delta", suffixes=("_a", "_b"))
+                m = g[g.variant == a].merge(g[g.variant == b], on=pair, suffixes=("_a", "_b"))
                 if m.empty:
                     continue
                 xa, xb = m["value_a"].to_numpy(float), m["value_b"].to_numpy(float)

@@ -1,0 +1,253 @@
+"""Robustness studies: plant draws that depart from the controllers' model, their sensitivity
+indices and the worst case (docs/robustness.md)."""
+
+import json
+import math
+import textwrap
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+from scipy import stats
+
+from srfm_cli.errors import StudyError
+from srfm_cli.params import ImpactParams, ScenarioParams
+from srfm_cli.report.grouping import _load_runs, study_settings
+from srfm_cli.report.sensitivity import sensitivity_table
+from srfm_cli.runner import summary_row
+from srfm_cli.simulate import RunConfig, simulate
+from srfm_cli.store import StudyStore
+from srfm_cli.study import load_study, run_id_of
+
+DRAWS = """
+[study]
+name = "draws"
+
+[scenario]
+t_end = 2.0
+move = [0.0, 2.0]
+record_dt = 0.05
+
+[impact]
+t = 0.8
+duration = 0.2
+
+[uncertainty]
+samples = 20
+sampling = "lhs"
+seed = 3
+
+[uncertainty.plant]
+"robot.mb" = { dist = "uniform", low = 8.0, high = 12.0 }
+"robot.EI1" = { dist = "normal", mean = 50.0, std = 5.0 }
+"impact.mass" = { dist = "loguniform", low = 1.0, high = 5.0 }
+
+[controllers.nmpc]
+kind = "nmpc_lqr"
+
+[controllers.smc]
+kind = "smc_lqr"
+"""
+
+
+def write(tmp_path, text, name="study.toml"):
+    p = tmp_path / name
+    p.write_text(textwrap.dedent(text))
+    return p
+
+
+def test_latin_hypercube_one_draw_per_stratum_of_each_distribution(tmp_path):
+    # each key's 20 draws lie one in each of the 20 equal-probability strata of its distribution
+    study = load_study(write(tmp_path, DRAWS))
+    runs = [r for r in study.runs if r.controller == "nmpc"]
+    assert len(runs) == 20 and len(study.runs) == 40  # one run per draw and controller
+    cdfs = {"robot.mb": stats.uniform(8.0, 4.0).cdf, "robot.EI1": stats.norm(50.0, 5.0).cdf,
+            "impact.mass": stats.loguniform(1.0, 5.0).cdf}
+    for key, cdf in cdfs.items():
+        values = np.array([r.draws[key] for r in runs])
+        strata = np.floor(cdf(values) * 20).astype(int)
+        assert sorted(strata) == list(range(20)), key
+    # both controllers see the same draws, row by row of the design
+    smc = {r.sample: r.draws for r in study.runs if r.controller == "smc"}
+    assert all(smc[r.sample] == r.draws for r in runs)
+
+
+def test_draws_are_part_of_the_run_id_and_of_the_stored_configuration(tmp_path):
+    a = load_study(write(tmp_path, DRAWS))
+    again = load_study(write(tmp_path, DRAWS, "again.toml"))
+    other = load_study(write(tmp_path, DRAWS.replace("seed = 3", "seed = 4"), "other.toml"))
+    assert [r.run_id for r in a.runs] == [r.run_id for r in again.runs]  # the seed fixes the draws
+    assert not {r.run_id for r in a.runs} & {r.run_id for r in other.runs}
+    assert {r.draws["robot.mb"] for r in a.runs}.isdisjoint({r.draws["robot.mb"] for r in other.runs})
+    for r in a.runs[:5]:
+        assert run_id_of(r.resolved) == r.run_id
+        assert json.loads(r.config_json) == r.resolved
+        assert r.resolved["plant"] == r.draws  # nothing known to the controllers: every draw is the plant's
+        labels = r.labels()
+        assert labels["sample"] == r.sample and labels["draw.robot.mb"] == r.draws["robot.mb"]
+
+
+def test_the_controllers_keep_the_study_values_unless_a_key_is_known(tmp_path):
+    study = load_study(write(tmp_path, DRAWS))
+    run = study.runs[0]
+    robot, impact = run.config.plant_params()
+    assert run.config.robot.mb == 10.0 and run.config.robot.EI1 == 50.0 and run.config.impact.mass == 2.5
+    assert (robot.mb, robot.EI1, impact.mass) == (run.draws["robot.mb"], run.draws["robot.EI1"],
+                                                  run.draws["impact.mass"])
+    known = load_study(write(tmp_path, DRAWS.replace('seed = 3', 'seed = 3\nknown = ["impact.mass"]'), "k.toml"))
+    k = known.runs[0]
+    assert k.draws == run.draws and k.run_id != run.run_id
+    assert k.config.impact.mass == run.draws["impact.mass"]  # the controllers know the object's mass
+    assert dict(k.config.plant) == {"robot.mb": run.draws["robot.mb"], "robot.EI1": run.draws["robot.EI1"]}
+
+
+def test_draws_combine_with_delta_and_sweep(tmp_path):
+    text = DRAWS.replace("samples = 20", "samples = 4\ndelta = [0.0, 0.1]") + '\n[sweep]\n"impact.t" = [0.6, 0.8]\n'
+    study = load_study(write(tmp_path, text))
+    assert len(study.runs) == 2 * 4 * 2 * 2  # controllers x draws x deltas x sweep
+    r = next(r for r in study.runs if r.delta == 0.1)
+    robot, _ = r.config.plant_params()
+    assert robot.mb == r.draws["robot.mb"]  # a drawn value is the plant's own
+    assert robot.mL1 == pytest.approx(2.0 * 1.1)  # delta scales the masses not drawn
+
+
+BAD = [
+    ('"robot.mb" = { dist = "uniform", low = 8.0, high = 12.0 }', '"robot.modes" = { dist = "uniform", low = 1, high = 3 }',
+     'uncertainty.plant."robot.modes": expected a numeric robot key'),
+    ('"robot.mb" = { dist = "uniform", low = 8.0, high = 12.0 }', '"robot.mb" = { dist = "beta", low = 8.0, high = 12.0 }',
+     'uncertainty.plant."robot.mb".dist: expected one of uniform, normal, loguniform'),
+    ('"robot.mb" = { dist = "uniform", low = 8.0, high = 12.0 }', '"robot.mb" = { dist = "uniform", low = 12.0, high = 8.0 }',
+     'uncertainty.plant."robot.mb": expected low < high'),
+    ('"robot.EI1" = { dist = "normal", mean = 50.0, std = 5.0 }', '"robot.EI1" = { dist = "normal", mean = 50.0 }',
+     'uncertainty.plant."robot.EI1".std: missing'),
+    ('sampling = "lhs"', 'sampling = "sobol"', "uncertainty.samples: expected a power of 2"),
+    ('sampling = "lhs"', 'sampling = "grid"', "uncertainty.sampling: expected one of random, lhs, sobol"),
+    ('seed = 3', 'seed = 3\nknown = ["robot.Ib"]', "uncertainty.known: 'robot.Ib' is not a key of [uncertainty.plant]"),
+    ('seed = 3', 'seed = 3\nknown = ["impact.t"]', "uncertainty.known: 'impact.t' is not a key"),
+    # a draw that takes the plant out of the model's range names the draw and its values
+    ('"robot.EI1" = { dist = "normal", mean = 50.0, std = 5.0 }', '"robot.EI1" = { dist = "normal", mean = 1.0, std = 50.0 }',
+     "uncertainty.plant: draw"),
+]
+
+
+@pytest.mark.parametrize(("old", "new", "message"), BAD)
+def test_bad_dispersions_are_refused_with_the_key(tmp_path, old, new, message):
+    assert old in DRAWS
+    with pytest.raises(StudyError) as err:
+        load_study(write(tmp_path, DRAWS.replace(old, new)))
+    assert message in str(err.value)
+    assert str(err.value).startswith(str(tmp_path / "study.toml"))
+
+
+def test_a_key_swept_and_drawn_is_refused(tmp_path):
+    with pytest.raises(StudyError, match=r'uncertainty.plant."impact.mass": is swept too'):
+        load_study(write(tmp_path, DRAWS + '\n[sweep]\n"impact.mass" = [1.0, 2.0]\n'))
+    with pytest.raises(StudyError, match="uncertainty.seed: needs an \\[uncertainty.plant\\] table"):
+        load_study(write(tmp_path, "[study]\nname = 'x'\n[uncertainty]\nseed = 1\n[controllers.a]\nkind = 'pd'\n"))
+
+
+SHORT = ScenarioParams(t_end=1.6, record_dt=0.05)
+IMPACT = ImpactParams(t=0.6, duration=0.2)
+
+
+def test_an_unknown_object_mass_changes_the_run_only_after_the_blackout():
+    # the drawn object mass is the plant's: the impact's velocity jump is the same as when the
+    # controllers know it; only the controllers' model after the capture differs
+    unknown = simulate(RunConfig(impact=IMPACT, scenario=SHORT, plant=(("impact.mass", 4.0),)))
+    known = simulate(RunConfig(impact=ImpactParams(t=0.6, duration=0.2, mass=4.0), scenario=SHORT))
+    assert unknown.status == known.status == "ok"
+    tu, tk = unknown.timeseries, known.timeseries
+    cols = ["xb", "yb", "theta0", "theta1", "theta2", "d1_1", "d2_1", "xb_dot", "theta0_dot", "theta2_dot"]
+    before = tu["t"] <= 0.8 + 1e-9  # through the blackout: the same plant, the same (no) control
+    assert np.array_equal(tu.loc[before, cols].to_numpy(), tk.loc[before, cols].to_numpy())
+    after = tu["t"] > 0.9
+    assert not np.allclose(tu.loc[after, cols].to_numpy(), tk.loc[after, cols].to_numpy(), rtol=0, atol=1e-9)
+    # momentum is conserved by the jump with the object as drawn (the plant's mass, not the model's)
+    assert unknown.metrics["jump_momentum_residual"] < 1e-9
+    # a draw equal to the study's value is the nominal run, to the bit
+    same = simulate(RunConfig(impact=IMPACT, scenario=SHORT, plant=(("impact.mass", 2.5), ("robot.mb", 10.0))))
+    nominal = simulate(RunConfig(impact=IMPACT, scenario=SHORT))
+    assert np.array_equal(same.block, nominal.block)
+
+
+def ishigami(x):
+    return np.sin(x[:, 0]) + 7.0 * np.sin(x[:, 1]) ** 2 + 0.1 * x[:, 2] ** 4 * np.sin(x[:, 0])
+
+
+SOBOL = """
+[study]
+name = "ishigami"
+
+[uncertainty]
+samples = 1024
+sampling = "sobol"
+seed = 7
+
+[uncertainty.plant]
+"robot.mb" = { dist = "uniform", low = 8.0, high = 12.0 }
+"robot.EI1" = { dist = "uniform", low = 40.0, high = 60.0 }
+"impact.mass" = { dist = "uniform", low = 1.0, high = 5.0 }
+
+[controllers.pd]
+kind = "pd"
+"""
+
+
+def _stored_study(tmp_path, text, metric, fail=()):
+    """A study whose runs are stored with ``metric(draws)`` as their e_xb_median (no simulation),
+    the runs of ``fail`` (sample numbers) stored as diverged; returns (runs as the report loads
+    them, the study settings)."""
+    study = load_study(write(tmp_path, text))
+    keys = study.plan.keys
+    store = StudyStore(tmp_path / "results" / study.name)
+    with store.lock():
+        store.prepare(study.text, study.resolved_bytes())
+        with store.batches() as writer:
+            for run in study.runs:
+                x = np.array([[run.draws[k] for k in keys]])
+                bad = run.sample in fail
+                result = SimpleNamespace(status="diverged" if bad else "ok", reason="", stats={}, warning="",
+                                         traceback="", metrics={"e_xb_median": math.nan if bad else float(metric(x)[0])})
+                writer.add(run.run_id, summary_row(study.name, run, result))
+        store.rebuild_index()
+    runs, _, _ = _load_runs(store)
+    return runs, study_settings(store)
+
+
+def _to_ishigami(x):
+    # each uniform draw mapped onto [-pi, pi]
+    lo, hi = np.array([8.0, 40.0, 1.0]), np.array([12.0, 60.0, 5.0])
+    return ishigami(-np.pi + 2.0 * np.pi * (x - lo) / (hi - lo))
+
+
+def test_sobol_indices_of_ishigami_through_the_report(tmp_path):
+    runs, settings = _stored_study(tmp_path, SOBOL, _to_ishigami)
+    assert settings.sampling == "sobol" and len(runs) == 1024 * 5
+    table = sensitivity_table(runs, settings.sampling, outputs=(("e_xb_median", "ishigami"),))
+    got = table.set_index("parameter")
+    # the known indices of the Ishigami function (a = 7, b = 0.1)
+    assert got.loc[["robot.mb", "robot.EI1", "impact.mass"], "S1"].to_numpy() == pytest.approx([0.314, 0.442, 0.0],
+                                                                                               abs=0.04)
+    assert got.loc[["robot.mb", "robot.EI1", "impact.mass"], "ST"].to_numpy() == pytest.approx([0.558, 0.442, 0.244],
+                                                                                               abs=0.04)
+    assert (got["runs used"] == 5120).all() and (got["runs left out"] == 0).all()
+
+
+def test_a_failed_run_leaves_its_sobol_block_out_instead_of_zeroing_the_indices(tmp_path):
+    # SALib returns ST = 0 for every parameter on a single NaN; a failed run drops its block of
+    # D + 2 = 5 evaluations, and the indices stay those of the 1023 blocks left
+    runs, settings = _stored_study(tmp_path, SOBOL, _to_ishigami, fail={17})
+    table = sensitivity_table(runs, settings.sampling, outputs=(("e_xb_median", "ishigami"),)).set_index("parameter")
+    assert (table["runs left out"] == 5).all() and (table["runs used"] == 5115).all()
+    assert table.loc["robot.mb", "ST"] == pytest.approx(0.558, abs=0.04)
+    assert "1 of 1024 blocks left out" in table["note"].iloc[0]
+
+
+def test_given_data_indices_from_latin_hypercube_draws(tmp_path):
+    # y = 4 (mb - 10) + (mass - 3): S1 of mb is 16 / 17 of the variance, of mass 1 / 17, of EI1 0
+    text = SOBOL.replace('samples = 1024\nsampling = "sobol"', 'samples = 400\nsampling = "lhs"')
+    runs, settings = _stored_study(tmp_path, text, lambda x: 4.0 * (x[:, 0] - 10.0) + (x[:, 2] - 3.0))
+    table = sensitivity_table(runs, settings.sampling, outputs=(("e_xb_median", "linear"),)).set_index("parameter")
+    assert table.loc[["robot.mb", "impact.mass", "robot.EI1"], "S1"].to_numpy() == pytest.approx([16 / 17, 1 / 17, 0.0],
+                                                                                                 abs=0.06)
+    assert table.loc["robot.mb", "rank correlation"] > 0.9 and abs(table.loc["robot.EI1", "rank correlation"]) < 0.15
