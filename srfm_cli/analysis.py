@@ -207,10 +207,11 @@ def closed_loop_poles(config) -> list[PoleSet]:
     sc, imp, ctrl = config.scenario, config.impact, config.controller
     robot = config.robot
     traj = pack_quintic(sc.start_task(), sc.goal_task(), *sc.move)
-    points = [("before capture", 0.0, robot, robot.scaled(config.delta))]
-    if imp.enabled and imp.t < sc.t_end:
-        points.append(("after capture", imp.t, post_impact_robot(robot, imp),
-                       post_impact_robot(robot.scaled(config.delta), imp)))
+    plant, plant_impact = config.plant_params()  # (``imp``: the object as the controllers know it)
+    points = [("before capture", 0.0, robot, plant)]
+    if plant_impact.enabled and plant_impact.t < sc.t_end:
+        points.append(("after capture", plant_impact.t, post_impact_robot(robot, imp),
+                       post_impact_robot(plant, plant_impact)))
     n = robot.dof
     nz = ctrl.state_size
     nsh = ctrl.shift_states

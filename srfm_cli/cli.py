@@ -115,6 +115,9 @@ def simulate(
         f" (slow model {ctrl.slow_model}, fast part {ctrl.fast if ctrl.lqr else 'off'})")
     name = f"{stored['controller']}: {ctrl.kind}" if stored else ctrl.kind
     typer.echo(f"controller {name}{variant}, delta = {cfg.delta:g}")
+    if cfg.plant:
+        typer.echo("the plant departs from the controllers' model: "
+                   + ", ".join(f"{k} = {v:.6g}" for k, v in cfg.plant))
     typer.echo(f"status: {result.status}" + (f" - {result.reason}" if result.reason else ""))
     if result.warning:
         typer.echo(f"warning: {result.warning}")
@@ -172,7 +175,9 @@ def poles(
     cells = {}
     for r in study.runs:
         cells.setdefault((r.controller, tuple(sorted(r.sweep.items()))), r)
-    typer.echo(f"{study.path}: study {study.name!r}, linearised at delta = {d:g}")
+    typer.echo(f"{study.path}: study {study.name!r}, linearised at delta = {d:g}"
+               + (" with the plant as the controllers know it (the draws of [uncertainty.plant] left out)"
+                  if study.plan else ""))
     for (name, sweep), r in cells.items():
         from dataclasses import replace
 
@@ -183,7 +188,7 @@ def poles(
         cell = "".join(f", {k} = {v}" for k, v in sweep)
         typer.echo(f"{name} ({r.kind}{', ' + variant if variant else ''}{cell})")
         try:
-            sets = closed_loop_poles(replace(r.config, delta=d))
+            sets = closed_loop_poles(replace(r.config, delta=d, plant=()))
         except SrfmError as exc:
             typer.echo(f"  cannot linearise: {exc}")
             continue
@@ -280,6 +285,72 @@ def run(
         raise typer.Exit(1)
 
 
+@app.command()
+def worst(
+    study_file: Annotated[Path, typer.Argument(help="The study's TOML file, with [uncertainty.plant].",
+                                               show_default=False)],
+    metric: Annotated[str, typer.Option(help=(
+        "The run-index metric to maximise, e.g. e_xe_actual_tail_max, u1_tip_max, effort."), show_default=False)],
+    controller: Annotated[str | None, typer.Option(help="The controller table to search (default: each in turn).",
+                                                   show_default=False)] = None,
+    generations: Annotated[int, typer.Option(help="Generations of the differential evolution.")] = 10,
+    popsize: Annotated[int, typer.Option(help="Population per generation: popsize x the drawn keys, at least 5.")] = 8,
+    seed: Annotated[int, typer.Option(help="The search's seed (default: the study's [uncertainty] seed).",
+                                      show_default=False)] = -1,
+    results: ResultsOpt = None,
+    jobs: Annotated[int, typer.Option("--jobs", "-j", help="Parallel workers; 0: every core.")] = 0,
+    backend: Annotated[str, typer.Option(help="threads, loky or dask (with --scheduler), as for srfm run.")] = "threads",
+    scheduler: Annotated[str | None, typer.Option(help="Dask scheduler address for --backend dask.")] = None,
+    quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No line per generation.")] = False,
+):
+    """Search the box of [uncertainty.plant] for the draw that maximises a metric.
+
+    Differential evolution (seeded), each generation's population run as one batch; every run
+    is stored in the study's folder (in_study = false, column search), so a search run again
+    computes nothing. A run that does not finish ok is the worst there is. Prints the worst
+    parameter set and the command that re-runs it. Example:
+    srfm worst studies/robustness.toml --metric e_xe_actual_tail_max --controller smc_lqr
+    """
+    from .runner import check_engine
+    from .store import results_root
+    from .worst import metric_names, search_worst
+
+    study = _load(study_file)
+    if study.plan is None:
+        _fail(f"{study_file}: srfm worst searches the box of [uncertainty.plant], and the study has none")
+    if metric not in metric_names():
+        _fail(f"--metric: expected a run-index metric such as e_xe_actual_tail_max, u1_tip_max or effort "
+              f"(one of {len(metric_names())}: <channel>_max|_rms|_median|_final|_tail_max|_tail_rms, "
+              f"<input>_peak|_rms|_peak_all|_rms_all, effort, effort_all), got {metric!r}")
+    for name, value, low in (("--generations", generations, 1), ("--popsize", popsize, 2), ("--jobs", jobs, 0)):
+        if value < low:
+            _fail(f"{name}: expected an integer >= {low}, got {value}")
+    names = list(dict.fromkeys(r.controller for r in study.runs))
+    if controller is not None and controller not in names:
+        _fail(f"--controller: expected one of the study's controllers ({', '.join(names)}), got {controller!r}")
+    root = results_root(results)
+    say = None if quiet else (lambda line: typer.echo(line, err=True))
+    try:
+        check_engine(backend, scheduler)
+        _ensure_compiled()
+        for name in [controller] if controller else names:
+            found = search_worst(study, root, metric, name, generations, popsize, seed if seed >= 0 else study.plan.seed,
+                                 jobs=jobs, backend=backend, scheduler=scheduler, progress=say)
+            value = f"{found.value:.6g}" if math.isfinite(found.value) else f"the run did not finish ok ({found.status})"
+            typer.echo(f"{study.name}: worst {metric} of {name} over the box of [uncertainty.plant]: {value}")
+            for key, v in found.run.draws.items():
+                typer.echo(f"  {key} = {v:.6g}")
+            typer.echo(f"  {found.evaluations} candidates in {generations} generations, {found.stored} distinct runs "
+                       f"stored in {root / study.name}"
+                       + (f"; {found.refused} could not run (out of the model's range)" if found.refused else ""))
+            typer.echo(f"  re-run it: srfm simulate --run {root / study.name} {found.run.run_id}")
+    except SrfmError as exc:
+        _fail(exc)
+    except KeyboardInterrupt:
+        typer.echo("srfm: interrupted; the runs that finished are stored, the same search again reuses them", err=True)
+        raise typer.Exit(130) from None
+
+
 def _compare_with_stored(stored: dict, result) -> None:
     """Say whether the run again reproduced the stored one: status and every stored metric."""
     keys = [k for k, v in result.metrics.items() if isinstance(stored.get(k), int | float)]
@@ -334,12 +405,23 @@ def validate(study_file: Annotated[Path, typer.Argument(help="The study's TOML f
         typer.echo(f"  {study.description}")
     for plugin in study.plugins:
         typer.echo(f"  loads and runs the code of the plug-in {plugin}")
+    plan = study.plan
+    if plan is not None:
+        design = f"{plan.samples} Saltelli base samples, {plan.draws} draws" if plan.sampling == "sobol" else \
+            f"{plan.draws} draws"
+        typer.echo(f"  the plant departs from the controllers' model: {design} ({plan.sampling}, seed {plan.seed}) of")
+        for d in plan.dispersions:
+            typer.echo(f"    {d.key} ~ {d.describe()}" + (", known to the controllers" if d.key in plan.known else ""))
     keys = list(study.sweep_keys)
+    drawn = list(plan.keys) if plan is not None else []
     wk = max([9, *(len(r.kind) for r in study.runs)])
-    header = f"{'run_id':<17} {'controller':<16} {'kind':<{wk}} {'delta':>8}" + "".join(f" {k:>14}" for k in keys)
+    header = f"{'run_id':<17} {'controller':<16} {'kind':<{wk}} {'delta':>8}" + "".join(f" {k:>14}" for k in keys) \
+        + (f" {'sample':>7}" if drawn else "") + "".join(f" {k:>14}" for k in drawn)
     typer.echo(header)
     for r in study.runs:
         vals = "".join(f" {str(r.sweep.get(k, '-')):>14}" for k in keys)
+        if drawn:
+            vals += f" {r.sample:>7}" + "".join(f" {r.draws[k]:>14.6g}" for k in drawn)
         typer.echo(f"{r.run_id:<17} {r.controller:<16} {r.kind:<{wk}} {r.delta:>8.4g}{vals}")
 
 
@@ -392,18 +474,23 @@ def list_(results: ResultsOpt = None):
     for folder in folders:
         try:
             store = StudyStore(folder)
-            df = store.runs(["run_id", "status", *(["in_study"] if "in_study" in store.runs_columns() else [])])
+            names = store.runs_columns()
+            df = store.runs(["run_id", "status", *(c for c in ("in_study", "search") if c in names)])
         except SrfmError as exc:
             typer.echo(f"{folder.name:<24} {'?':>6}  {exc}")
             continue
-        stale = 0
+        stale = searched = 0
         if "in_study" in df.columns:
-            stale = int((~df["in_study"].astype(bool)).sum())
-            df = df[df["in_study"].astype(bool)]
+            out = ~df["in_study"].astype(bool)
+            searches = out & df["search"].notna() if "search" in df.columns else out & False
+            searched, stale = int(searches.sum()), int((out & ~searches).sum())
+            df = df[~out]
         counts = df["status"].value_counts().to_dict() if len(df) else {}
         text = ", ".join(f"{n} {s}" for s, n in sorted(counts.items()))
-        if stale:
-            text += f" (and {stale} of an earlier version of the study, kept but not reported)"
+        extra = [f"{stale} of an earlier version of the study"] if stale else []
+        extra += [f"{searched} of `srfm worst` searches"] if searched else []
+        if extra:
+            text += f" (and {' and '.join(extra)}, kept but not reported)"
         writer = store.writer()
         if writer:
             text += f"; being written by a `srfm run` ({writer}): counts as of its last index"

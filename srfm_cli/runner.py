@@ -151,8 +151,12 @@ def run_study(
     scheduler: str | None = None,
     force: bool = False,
     progress: bool = True,
+    grid: bytes | None = None,
 ) -> RunReport:
     """Compute every run of ``study`` that the store does not hold yet (all with ``force``).
+
+    ``grid``: the run grid stored as the study's (``resolved.json``) when ``study.runs`` are not
+    the study file's own (the candidates of ``srfm worst``); default, ``study``'s.
 
     Raises StudyError for a bad engine set-up and StoreError for an unusable results root or a
     study folder that another ``srfm run`` holds, before anything is written."""
@@ -163,15 +167,15 @@ def run_study(
     try:
         store = StudyStore(root / study.name)
         with store.lock():
-            return _run_locked(study, store, n_jobs, backend, force, progress, t0)
+            return _run_locked(study, store, n_jobs, backend, force, progress, t0, grid)
     finally:
         if client is not None:
             client.close()
 
 
 def _run_locked(study: Study, store: StudyStore, n_jobs: int, backend: str, force: bool, progress: bool,
-                t0: float) -> RunReport:
-    changed = store.prepare(study.text, study.resolved_bytes())
+                t0: float, grid: bytes | None = None) -> RunReport:
+    changed = store.prepare(study.text, study.resolved_bytes() if grid is None else grid)
     ids = [r.run_id for r in study.runs]
     # --force: every run again, stored in new batches (a run's later batch wins; the old batches go
     # once the new index is written), so that a report or a query meanwhile reads the old index's

@@ -101,7 +101,8 @@ class ResolvedRun:
     resolved: dict  # plain JSON-able form of ``config``; run_id is its hash
     config_json: str = ""  # json.dumps(resolved, sort_keys=True), as the run index stores it
     draws: dict[str, float] = dataclasses.field(default_factory=dict)  # [uncertainty.plant] key -> drawn value
-    sample: int = -1  # the draw's row in the study's design (-1: no [uncertainty.plant])
+    sample: int = -1  # the draw's row in the study's design (-1: none, or a run of a search)
+    search: str = ""  # the search that made the run (srfm worst), not of the study's grid
 
     @property
     def resolved_json(self) -> str:
@@ -110,11 +111,14 @@ class ResolvedRun:
     def labels(self) -> dict[str, Any]:
         """What places the run in its study besides its controller and delta, as the run index
         stores it: each sweep value under its dotted key, and with [uncertainty.plant] the draw's
-        row ``sample`` and each drawn value under ``draw.<key>``."""
+        row ``sample`` and each drawn value under ``draw.<key>`` (a search's run: ``search``, its
+        name, and no sample)."""
         out = {key: (list(v) if isinstance(v, tuple) else v) for key, v in self.sweep.items()}
-        if self.sample >= 0:
-            out["sample"] = self.sample
+        if self.draws:
+            out["sample"] = self.sample if self.sample >= 0 else None
             out.update({f"{DRAW_PREFIX}{k}": v for k, v in self.draws.items()})
+        if self.search:
+            out["search"] = self.search
         return out
 
 

@@ -251,3 +251,80 @@ def test_given_data_indices_from_latin_hypercube_draws(tmp_path):
     assert table.loc[["robot.mb", "impact.mass", "robot.EI1"], "S1"].to_numpy() == pytest.approx([16 / 17, 1 / 17, 0.0],
                                                                                                  abs=0.06)
     assert table.loc["robot.mb", "rank correlation"] > 0.9 and abs(table.loc["robot.EI1", "rank correlation"]) < 0.15
+
+
+def test_the_worst_case_search_finds_a_known_maximum():
+    from srfm_cli.worst import maximise
+
+    # a smooth bump whose maximum, 1.0, sits at (0.3, -2.0) inside the box
+    def bump(x):
+        return 1.0 - (x[:, 0] - 0.3) ** 2 - 0.1 * (x[:, 1] + 2.0) ** 2
+
+    seen = []
+    x, value, _ = maximise(bump, [(0.0, 1.0), (-5.0, 5.0)], generations=40, popsize=10, seed=2,
+                           callback=lambda g, xb, v: seen.append(v))
+    assert x == pytest.approx([0.3, -2.0], abs=0.02) and value == pytest.approx(1.0, abs=1e-3)
+    assert len(seen) == 40 and all(b >= a for a, b in zip(seen, seen[1:], strict=False))  # the best never worsens
+    again = maximise(bump, [(0.0, 1.0), (-5.0, 5.0)], generations=40, popsize=10, seed=2)
+    assert np.array_equal(again[0], x)  # seeded: the same search
+
+
+WORST = """
+[study]
+name = "worst"
+
+[scenario]
+t_end = 1.6
+record_dt = 0.05
+
+[impact]
+t = 0.6
+duration = 0.2
+
+[uncertainty]
+samples = 4
+sampling = "random"
+seed = 5
+
+[uncertainty.plant]
+"impact.mass" = { dist = "uniform", low = 1.0, high = 5.0 }
+
+[controllers.smc]
+kind = "smc_lqr"
+"""
+
+
+def test_srfm_worst_finds_the_heaviest_object_and_stores_every_candidate(tmp_path):
+    # the capture's jump grows with the object's mass: the largest link-1 deflection after it is
+    # at the box's upper edge, 5 kg
+    from typer.testing import CliRunner
+
+    from srfm_cli.cli import app
+
+    study = write(tmp_path, WORST)
+    results = tmp_path / "results"
+    args = ["worst", str(study), "--metric", "u1_tip_max", "--generations", "3", "--popsize", "4", "--results",
+            str(results), "-q", "--jobs", "1"]
+    r = CliRunner().invoke(app, args)
+    assert r.exit_code == 0, r.output
+    store = StudyStore(results / "worst")
+    runs = store.runs(["run_id", "search", "in_study", "status", "draw.impact.mass", "u1_tip_max"])
+    found = runs[runs["search"].notna()]
+    # 5 candidates a generation (scipy's least population), the first one's and 3 more
+    assert f"20 candidates in 3 generations, {len(found)} distinct runs" in r.output
+    assert 10 <= len(found) <= 20 and not found["in_study"].any() and (found["status"] == "ok").all()
+    best = found.loc[found["u1_tip_max"].idxmax()]
+    assert best["draw.impact.mass"] > 4.8  # the known worst: the heaviest object
+    assert f"impact.mass = {best['draw.impact.mass']:.6g}" in r.output
+    assert f"srfm simulate --run {results / 'worst'} {best['run_id']}" in r.output
+    # the same search again computes nothing: its runs are stored
+    before = {p.name for p in (results / "worst" / "runs").glob("b*.parquet")}
+    again = CliRunner().invoke(app, args)
+    assert again.exit_code == 0 and again.output == r.output
+    assert {p.name for p in (results / "worst" / "runs").glob("b*.parquet")} == before
+    # a study without draws, an unknown metric: one line each
+    bad = CliRunner().invoke(app, ["worst", str(study), "--metric", "u1_tip_maxx", "--results", str(results)])
+    assert bad.exit_code == 2 and "--metric: expected a run-index metric" in bad.output and "'u1_tip_maxx'" in bad.output
+    plain = write(tmp_path, WORST.split("[uncertainty]")[0] + '[controllers.smc]\nkind = "smc_lqr"\n', "plain.toml")
+    bad = CliRunner().invoke(app, ["worst", str(plain), "--metric", "u1_tip_max", "--results", str(results)])
+    assert bad.exit_code == 2 and "the study has none" in bad.output
