@@ -4,6 +4,11 @@ the default, and 5(4)) with error control, exact breakpoints and Hairer's stiffn
 and the finite-difference Jacobian that the compiled Radau IIA of :mod:`srfm_cli.radau` uses
 for loops that are stiff.
 
+Exogenous inputs, packed after the controller in ``cp`` (set up by :mod:`srfm_cli.simulate`):
+measurement noise on the q and q' the law sees (a table of samples, interpolated linearly),
+and a disturbance force and torque on the base, which acts on the plant (and in the audit's
+work and impulse) but is not known to the law.
+
 State y = [q (n), q' (n), z (nz), aux (5)]: z the controller's own states (the reference-shift
 fast part's z = [s, s'] (10) when it is on, then the law's own), aux the audit quadratures
 aux = [work of the inputs, energy dissipated by modal damping, int Fx, int Fy,
@@ -55,6 +60,41 @@ def coordinates(p):
     return 5 + 2 * int(p[k.P_N])
 
 
+@njit_noref(inline="always")
+def measured(cp, t, q, qd, lw):
+    """The q and q' the law sees at t: themselves, or with the noise of the table at
+    ``o = cp[CP_NOISE]``: cp[o] the sample interval, cp[o + 1] the number of samples m, then m
+    rows of 2n values (q's noise, then q''s), interpolated linearly (held past the last), into
+    the laws' work array ``lw[13]``."""
+    o = int(cp[L.CP_NOISE])
+    if o == 0:
+        return q, qd
+    n = q.shape[0]
+    dt, m = cp[o], int(cp[o + 1])
+    x = t / dt
+    i = min(max(int(np.floor(x)), 0), m - 2)
+    f = min(max(x - i, 0.0), 1.0)
+    a = o + 2 + i * 2 * n
+    b = a + 2 * n
+    qm, qdm = lw[13][0], lw[13][1]
+    for j in range(n):
+        qm[j] = q[j] + (1.0 - f) * cp[a + j] + f * cp[b + j]
+        qdm[j] = qd[j] + (1.0 - f) * cp[a + n + j] + f * cp[b + n + j]
+    return qm, qdm
+
+
+@njit_noref(inline="always")
+def disturbance_at(cp, t, j):
+    """The base disturbance's component ``j`` (Fx, Fy, tau_b) at t: at ``o = cp[CP_DIST]``,
+    [t_start, t_stop, frequency, Fx, Fy, tau_b]; constant in [t_start, t_stop) at frequency 0,
+    else times sin(2 pi f (t - t_start)); zero outside."""
+    o = int(cp[L.CP_DIST])
+    if o == 0 or t < cp[o] or t >= cp[o + 1]:
+        return 0.0
+    f = cp[o + 2]
+    return cp[o + 3 + j] * (1.0 if f == 0.0 else np.sin(2.0 * np.pi * f * (t - cp[o])))
+
+
 @njit(cache=True, nogil=True)
 def rhs(t, y, pp, cp, law, pn, active, hold, u_hold, dy, u):
     """dy/dt of the closed loop with freshly allocated work arrays; returns a status code."""
@@ -96,6 +136,8 @@ def rhs_ws(t, y, pp, cp, law, pn, active, hold, u_hold, dy, u, w, lw, tau, qdd):
             scale = 1.0
         for i in range(n):
             rhs_[i] = (u[i] if i < 5 else 0.0) - scale * cn[i] - fp[i]
+        for i in range(3):
+            rhs_[i] += disturbance_at(cp, t, i)
         if with_object:
             if not k.cholesky_solve(Hn, rhs_, qdd):
                 return ST_INERTIA
@@ -106,10 +148,11 @@ def rhs_ws(t, y, pp, cp, law, pn, active, hold, u_hold, dy, u, w, lw, tau, qdd):
                     qdd[i] /= sc
     else:
         if active:
+            qm, qdm = measured(cp, t, q, qd, lw)
             if hold:  # the input is held, and the rates of the law's states; the reference shift evolves
-                held_input(cp, q, qd, z, u_hold, u, dz)
+                held_input(cp, qm, qdm, z, u_hold, u, dz)
             else:
-                st = control_law_ws(cp, law, pn, t, q, qd, z, u, dz, w, lw)
+                st = control_law_ws(cp, law, pn, t, qm, qdm, z, u, dz, w, lw)
                 if st != LAW_OK:
                     return st
         else:
@@ -117,12 +160,15 @@ def rhs_ws(t, y, pp, cp, law, pn, active, hold, u_hold, dy, u, w, lw, tau, qdd):
             dz[:] = 0.0  # no control: the controller's states are frozen
         for i in range(5):
             tau[i] = u[i]
+        for i in range(3):
+            tau[i] += disturbance_at(cp, t, i)
         if not k.accel_ws(pp, q, qd, tau, qdd, w):
             return ST_INERTIA
     for i in range(n):
         dy[i] = qd[i]
         dy[n + i] = qdd[i]
-    power = 0.0
+    d0, d1, d2 = disturbance_at(cp, t, 0), disturbance_at(cp, t, 1), disturbance_at(cp, t, 2)
+    power = d0 * qd[0] + d1 * qd[1] + d2 * qd[2]  # (the audit: the work of every external force)
     for i in range(5):
         power += u[i] * qd[i]
     N = (n - 5) // 2
@@ -132,9 +178,10 @@ def rhs_ws(t, y, pp, cp, law, pn, active, hold, u_hold, dy, u, w, lw, tau, qdd):
         diss += pp[od + j] * qd[5 + j] * qd[5 + j]
     dy[a] = power
     dy[a + 1] = diss
-    dy[a + 2] = u[0]
-    dy[a + 3] = u[1]
-    dy[a + 4] = u[2] + q[0] * u[1] - q[1] * u[0]
+    fx, fy = u[0] + d0, u[1] + d1
+    dy[a + 2] = fx
+    dy[a + 3] = fy
+    dy[a + 4] = u[2] + d2 + q[0] * fy - q[1] * fx
     return ST_OK
 
 
@@ -174,7 +221,8 @@ def sample_law(t, y, cp, law, pn, u, w, lw):
     Returns a status code."""
     n = coordinates(pn)
     dz = lw[11]
-    st = control_law_ws(cp, law, pn, t, y[:n], y[n : 2 * n], y[2 * n : y.shape[0] - NAUX], u, dz, w, lw)
+    qm, qdm = measured(cp, t, y[:n], y[n : 2 * n], lw)
+    st = control_law_ws(cp, law, pn, t, qm, qdm, y[2 * n : y.shape[0] - NAUX], u, dz, w, lw)
     if st == ST_OK and u.shape[0] > 5:
         nsh = dz.shape[0] - (u.shape[0] - 5)
         for j in range(u.shape[0] - 5):

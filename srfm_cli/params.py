@@ -198,6 +198,16 @@ class ScenarioParams:
         over one integration segment (the segments: before the impact, the blackout, after it)
     divergence_bound : float  A run whose |q| or |q'| exceeds this is diverged
     tail : float  Length of the final window of the ``_tail_`` metrics [s]
+    noise_q : float  Std of the measurement noise on every coordinate of q the controllers see
+        [m, rad] (0: none)
+    noise_qd : float  Std of the noise on every rate q' the controllers see [m/s, rad/s]
+    noise_bandwidth : float  The noise's band [Hz]: samples every 1 / (2 bandwidth), linearly
+        interpolated
+    noise_seed : int  Seed of the noise (the same seed: the same noise in every run)
+    disturbance : tuple  Force and torque on the base [Fx, Fy, tau_b] [N, N, N m], unknown to
+        the controllers (0: none)
+    disturbance_window : tuple or None  [start, stop] of the disturbance [s] (None: the whole run)
+    disturbance_frequency : float  0: a constant disturbance; > 0: times sin(2 pi f (t - start)) [Hz]
     """
 
     t_end: float = 20.0
@@ -217,9 +227,42 @@ class ScenarioParams:
     max_steps: int = 2_000_000
     divergence_bound: float = 1.0e3
     tail: float = 5.0
+    noise_q: float = 0.0
+    noise_qd: float = 0.0
+    noise_bandwidth: float = 50.0
+    noise_seed: int = 0
+    disturbance: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    disturbance_window: tuple[float, float] | None = None
+    disturbance_frequency: float = 0.0
+
+    @property
+    def noisy(self) -> bool:
+        return self.noise_q > 0.0 or self.noise_qd > 0.0
+
+    @property
+    def disturbed(self) -> bool:
+        return any(v != 0.0 for v in self.disturbance)
 
     def __post_init__(self) -> None:
-        for name in ("t_end", "dt", "rtol", "atol", "record_dt", "divergence_bound", "tail"):
+        for name in ("noise_q", "noise_qd", "disturbance_frequency"):
+            v = _finite(name, getattr(self, name))
+            if v < 0.0:
+                raise ParameterError(f"{name}: expected a number >= 0, got {v!r}")
+            object.__setattr__(self, name, v)
+        if isinstance(self.noise_seed, bool) or not isinstance(self.noise_seed, int) or self.noise_seed < 0:
+            raise ParameterError(f"noise_seed: expected a non-negative integer, got {self.noise_seed!r}")
+        v = tuple(self.disturbance)
+        if len(v) != 3 or any(abs(_finite("disturbance", x)) > 1e6 for x in v):
+            raise ParameterError(f"disturbance: expected three numbers [Fx, Fy, tau_b] of at most 1e6 [N, N m], "
+                                 f"got {self.disturbance!r}")
+        object.__setattr__(self, "disturbance", tuple(float(x) for x in v))
+        if self.disturbance_window is not None:
+            w = tuple(self.disturbance_window)
+            if len(w) != 2 or not _finite("disturbance_window", w[0]) <= _finite("disturbance_window", w[1]):
+                raise ParameterError(f"disturbance_window: expected [start, stop] with stop >= start [s], "
+                                     f"got {self.disturbance_window!r}")
+            object.__setattr__(self, "disturbance_window", tuple(float(x) for x in w))
+        for name in ("t_end", "dt", "rtol", "atol", "record_dt", "divergence_bound", "tail", "noise_bandwidth"):
             v = _finite(name, getattr(self, name))
             if v <= 0.0:
                 raise ParameterError(f"{name}: expected a positive number, got {v!r}")
@@ -243,6 +286,9 @@ class ScenarioParams:
             raise ParameterError(f"move: expected [start, end] with end >= start [s], got {self.move!r}")
         if isinstance(self.max_steps, bool) or not isinstance(self.max_steps, int) or self.max_steps < 1:
             raise ParameterError(f"max_steps: expected a positive integer, got {self.max_steps!r}")
+        if self.noisy and 2.0 * self.noise_bandwidth * self.t_end > MAX_RECORDS:
+            raise ParameterError(f"noise_bandwidth: expected at most {MAX_RECORDS:,} noise samples (2 bandwidth "
+                                 f"t_end), got {2.0 * self.noise_bandwidth * self.t_end:.3g}")
         records = self.t_end / self.record_dt + 1.0
         if records > MAX_RECORDS:
             raise ParameterError(f"record_dt: expected at most {MAX_RECORDS:,} records (t_end / record_dt + 1), got "

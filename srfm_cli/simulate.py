@@ -138,6 +138,39 @@ def _status_of(code: int) -> str:
     return "diverged"
 
 
+def _exogenous(sc: ScenarioParams, n: int) -> tuple[np.ndarray, int, int]:
+    """What the compiled loop reads after the controller in ``cp`` (see integrator.measured and
+    integrator.disturbance_at): the noise table, then the disturbance, each where present, and
+    where each starts in it (-1: absent). The noise is generated before the integration from
+    ``noise_seed`` alone, so that it is the same on every backend and in every run of that seed."""
+    parts, noise_at, dist_at = [], -1, -1
+    if sc.noisy:
+        dt = 0.5 / sc.noise_bandwidth
+        m = int(math.floor(sc.t_end / dt)) + 2
+        table = np.random.default_rng(sc.noise_seed).standard_normal((m, 2 * n))
+        table[:, :n] *= sc.noise_q
+        table[:, n:] *= sc.noise_qd
+        noise_at = 0
+        parts.append(np.r_[dt, m, table.ravel()])
+    if sc.disturbed:
+        start, stop = sc.disturbance_window if sc.disturbance_window is not None else (0.0, math.inf)
+        dist_at = sum(p.size for p in parts)
+        parts.append(np.array([start, stop, sc.disturbance_frequency, *sc.disturbance]))
+    return (np.concatenate(parts) if parts else np.empty(0)), noise_at, dist_at
+
+
+def _with_exogenous(cp: np.ndarray, exo: tuple[np.ndarray, int, int]) -> np.ndarray:
+    """``cp`` with the exogenous inputs of :func:`_exogenous` after it and their offsets set."""
+    values, noise_at, dist_at = exo
+    if not values.size:
+        return cp
+    if noise_at >= 0:
+        cp[L.CP_NOISE] = cp.size + noise_at
+    if dist_at >= 0:
+        cp[L.CP_DIST] = cp.size + dist_at
+    return np.concatenate([cp, values])
+
+
 @njit(cache=True, nogil=True)
 def _derive(pp_pre, pp_post, t_switch, traj, t, Y):
     """Per sample, the columns: actual end-effector (xe, ye), slow (rigid) end-effector, desired
@@ -394,6 +427,7 @@ def _simulate(config: RunConfig, wall0: float) -> RunResult:
     counters = np.zeros(3, dtype=np.int64)
     u_hold = np.zeros(5 + ctrl.law_states)  # the zero-order hold's current sample (input, law-state rates)
     law = ctrl.compiled_law()
+    exo = _exogenous(sc, n)
     steps_by_method = [0, 0]  # accepted steps under the explicit and the implicit method
     switch_t = math.nan  # method "auto": when the explicit method found the loop stiff
     starts = []  # (t, y, plant) at the start of every segment, for the audit
@@ -418,10 +452,13 @@ def _simulate(config: RunConfig, wall0: float) -> RunResult:
             if seg.object is not None:
                 pn = pn.copy()
                 pn[k.P_MO], pn[k.P_IO] = seg.object
-            cp[L.CP_SHARE] = 1.0 if cp[L.CP_MODEL] == L.MODEL_COUPLED and _mass_linear(seg.plant.p, pn, y, n) else 0.0
+            # (the law sees the plant's own state unless there is measurement noise)
+            cp[L.CP_SHARE] = 1.0 if cp[L.CP_MODEL] == L.MODEL_COUPLED and not sc.noisy and \
+                _mass_linear(seg.plant.p, pn, y, n) else 0.0
         else:
             cp = np.zeros(controller_size(2 * nominal_pre.modes, 0))
             pn = nominal_pre.p
+        cp = _with_exogenous(cp, exo)
         limits = (sc.rtol, sc.atol, sc.dt, sc.max_steps, sc.divergence_bound, counters)
         hold = (ctrl.control_period, seg.t0)
         before = int(counters[1])

@@ -53,7 +53,13 @@ _SCENARIO_KEYS = {
     "base": "pair", "theta0_deg": "number", "end_effector": "pair", "elbow": "str",
     "goal_end_effector": "pair", "goal_base": "pair", "goal_theta0_deg": "number", "move": "pair",
     "method": "str", "max_steps": "int", "divergence_bound": "number", "tail": "number",
+    "noise_q": "number", "noise_qd": "number", "noise_bandwidth": "number", "noise_seed": "int",
+    "disturbance": "list:3", "disturbance_window": "pair", "disturbance_frequency": "number",
 }
+# scenario settings added in 0.5, left out of a run's configuration at their defaults (so that a
+# run of an earlier version keeps its id)
+_LATER_SCENARIO = ("noise_q", "noise_qd", "noise_bandwidth", "noise_seed", "disturbance", "disturbance_window",
+                   "disturbance_frequency")
 _IMPACT_KEYS = {
     "enabled": "bool", "t": "number", "duration": "number", "mass": "number", "inertia": "number",
     "velocity": "pair", "angular_velocity": "number",
@@ -377,6 +383,15 @@ def _plain(obj) -> Any:
     return obj
 
 
+def _plain_scenario(sc: ScenarioParams) -> dict:
+    """The scenario's resolved form: the settings of ``_LATER_SCENARIO`` only where they are set."""
+    out = _plain(sc)
+    for f in dataclasses.fields(ScenarioParams):
+        if f.name in _LATER_SCENARIO and out[f.name] == _plain(f.default):
+            del out[f.name]
+    return out
+
+
 def config_from_resolved(resolved: dict) -> RunConfig:
     """The RunConfig of a run's resolved configuration (``config_json`` of the store), so that a
     stored run can be run again exactly; inverse of the ``resolved`` form of :func:`load_study`."""
@@ -611,7 +626,7 @@ def load_study(path: str | Path, before_plugins=None) -> Study:
             "controller_name": cname,
             "controller": {**ctrl.params(), "kind": cspec["kind"]},
             "robot": _plain(rb),
-            "scenario": _plain(sc),
+            "scenario": _plain_scenario(sc),
             "impact": _plain(im),
         }
         if plugin is not None:  # the file's content is part of the run; its path is not

@@ -81,6 +81,10 @@ def test_study_file_reference_matches_the_schema():
     documented = {k for t in tables.values() for k in t}
     known = set(robot) | set(_defaults(ScenarioParams)) | set(_defaults(ImpactParams)) | {"name", "description",
                                                                                             "baseline"}
+    uncertainty = tables["`[uncertainty]`"]  # the keys load_study reads besides delta (a wrong one is refused)
+    assert set(uncertainty) == {"samples", "sampling", "seed", "known"}
+    assert uncertainty["sampling"] == '`"lhs"`' and uncertainty["seed"] == "0"
+    known |= set(uncertainty)
     for cls in REGISTRY.values():
         known |= set(_defaults(cls))
     assert documented <= known, documented - known

@@ -4,17 +4,20 @@ indices and the worst case (docs/robustness.md)."""
 import json
 import math
 import textwrap
+from dataclasses import replace
 from types import SimpleNamespace
 
 import numpy as np
+import pandas as pd
 import pytest
 from scipy import stats
 
+from srfm_cli.controllers import make_controller
 from srfm_cli.errors import StudyError
 from srfm_cli.params import ImpactParams, ScenarioParams
 from srfm_cli.report.grouping import _load_runs, study_settings
 from srfm_cli.report.sensitivity import sensitivity_table
-from srfm_cli.runner import summary_row
+from srfm_cli.runner import run_study, summary_row
 from srfm_cli.simulate import RunConfig, simulate
 from srfm_cli.store import StudyStore
 from srfm_cli.study import load_study, run_id_of
@@ -320,7 +323,7 @@ def test_srfm_worst_finds_the_heaviest_object_and_stores_every_candidate(tmp_pat
     # the same search again computes nothing: its runs are stored
     before = {p.name for p in (results / "worst" / "runs").glob("b*.parquet")}
     again = CliRunner().invoke(app, args)
-    assert again.exit_code == 0 and again.output == r.output
+    assert again.exit_code == 0 and again.stdout == r.stdout
     assert {p.name for p in (results / "worst" / "runs").glob("b*.parquet")} == before
     # a study without draws, an unknown metric: one line each
     bad = CliRunner().invoke(app, ["worst", str(study), "--metric", "u1_tip_maxx", "--results", str(results)])
@@ -328,3 +331,113 @@ def test_srfm_worst_finds_the_heaviest_object_and_stores_every_candidate(tmp_pat
     plain = write(tmp_path, WORST.split("[uncertainty]")[0] + '[controllers.smc]\nkind = "smc_lqr"\n', "plain.toml")
     bad = CliRunner().invoke(app, ["worst", str(plain), "--metric", "u1_tip_max", "--results", str(results)])
     assert bad.exit_code == 2 and "the study has none" in bad.output
+
+
+FREE = ScenarioParams(t_end=4.0, record_dt=0.01, disturbance=(2.0, -1.0, 0.5), disturbance_window=(1.0, 2.5))
+
+
+def test_a_base_disturbance_changes_the_momentum_by_its_impulse():
+    # no control, no capture: the system's momentum changes by the disturbance's impulse alone,
+    # 2 N x 1.5 s = 3 N s along x, -1.5 N s along y (an independent check of the plant's forces)
+    r = simulate(RunConfig(controller=make_controller("none"), scenario=FREE, impact=ImpactParams(enabled=False)))
+    ts = r.timeseries
+    assert r.status == "ok"
+    assert ts["px"].iloc[-1] - ts["px"].iloc[0] == pytest.approx(3.0, abs=1e-6)
+    assert ts["py"].iloc[-1] - ts["py"].iloc[0] == pytest.approx(-1.5, abs=1e-6)
+    # nothing acts before the window opens (its edges are not breakpoints: a step across one
+    # smears the switch over the step, at the error tolerance's level)
+    assert np.ptp(ts.loc[ts["t"] <= 0.98, "px"]) < 1e-12 and abs(ts.loc[ts["t"] == 1.0, "px"].iloc[0]) < 1e-6
+    # the audit's balances hold with the disturbance's work and impulse counted
+    assert r.metrics["audit_energy"] < 1e-6 and r.metrics["audit_momentum"] < 1e-6
+    # the inputs stored are the controller's: none here
+    assert np.all(ts[["Fx", "Fy", "tau_b"]].to_numpy() == 0.0)
+
+
+def test_measurement_noise_reaches_the_plant_only_through_the_controller():
+    noisy = ScenarioParams(t_end=3.0, record_dt=0.05, noise_q=1e-4, noise_qd=1e-3, noise_seed=3)
+    clean = ScenarioParams(t_end=3.0, record_dt=0.05)
+    # without a law, the noise changes nothing, to the bit
+    a = simulate(RunConfig(controller=make_controller("none"), scenario=noisy, impact=IMPACT))
+    b = simulate(RunConfig(controller=make_controller("none"), scenario=clean, impact=IMPACT))
+    assert np.array_equal(a.block, b.block)
+    # with one, the inputs follow the noise; the same seed gives the same run, another seed another
+    for kind, extra in (("smc_lqr", {}), ("pd", {"control_period": 0.005})):
+        ctrl = make_controller(kind, **extra)
+        runs = [simulate(RunConfig(controller=ctrl, scenario=sc, impact=IMPACT))
+                for sc in (noisy, noisy, clean, replace(noisy, noise_seed=4))]
+        assert all(r.status == "ok" for r in runs), [r.reason for r in runs]
+        assert np.array_equal(runs[0].block, runs[1].block)
+        u = [r.timeseries["tau_1"].to_numpy() for r in runs]
+        assert not np.allclose(u[0], u[2], rtol=0, atol=1e-9) and not np.allclose(u[0], u[3], rtol=0, atol=1e-9)
+
+
+def test_the_noise_table_has_the_set_std_and_band():
+    from srfm_cli.simulate import _exogenous
+
+    sc = ScenarioParams(t_end=100.0, noise_q=2e-3, noise_qd=5e-2, noise_bandwidth=20.0, noise_seed=1)
+    values, noise_at, dist_at = _exogenous(sc, 9)
+    assert noise_at == 0 and dist_at == -1
+    dt, m = values[0], int(values[1])
+    assert dt == pytest.approx(1.0 / 40.0) and m == 4002  # samples every 1 / (2 bandwidth), to t_end
+    table = values[2:].reshape(m, 18)
+    assert table[:, :9].std() == pytest.approx(2e-3, rel=0.02) and table[:, 9:].std() == pytest.approx(5e-2, rel=0.02)
+    # independent samples: no correlation from one to the next
+    assert abs(np.corrcoef(table[:-1, 0], table[1:, 0])[0, 1]) < 0.05
+
+
+NOISY = """
+[study]
+name = "noisy"
+
+[scenario]
+t_end = 1.6
+record_dt = 0.05
+noise_q = 1e-5
+noise_qd = 1e-3
+noise_seed = 2
+disturbance = [1.0, 0.0, 0.2]
+disturbance_window = [0.9, 1.4]
+disturbance_frequency = 2.0
+
+[impact]
+t = 0.6
+duration = 0.2
+
+[uncertainty]
+samples = 2
+sampling = "random"
+seed = 1
+
+[uncertainty.plant]
+"impact.mass" = { dist = "uniform", low = 1.0, high = 5.0 }
+"robot.EI2" = { dist = "normal", mean = 50.0, std = 5.0 }
+
+[controllers.smc]
+kind = "smc_lqr"
+
+[controllers.pd]
+kind = "pd"
+control_period = 0.005
+"""
+
+
+@pytest.mark.slow
+def test_noise_disturbance_and_draws_are_equal_to_the_bit_across_backends(tmp_path):
+    from dask.distributed import LocalCluster
+
+    from .test_runner import stored_frame
+
+    study = load_study(write(tmp_path, NOISY))
+    assert len(study.runs) == 4
+    run_study(study, tmp_path / "one", jobs=1, progress=False)
+    run_study(study, tmp_path / "two", jobs=2, progress=False)
+    run_study(study, tmp_path / "loky", jobs=2, backend="loky", progress=False)
+    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cluster:
+        run_study(study, tmp_path / "dask", backend="dask", scheduler=cluster.scheduler_address, progress=False)
+    base_runs, base_ts = stored_frame(tmp_path / "one" / "noisy")
+    assert set(base_runs.status) == {"ok"} and len(base_ts) == 4
+    for other in ("two", "loky", "dask"):
+        runs, ts = stored_frame(tmp_path / other / "noisy")
+        pd.testing.assert_frame_equal(runs, base_runs)
+        for rid in ts:
+            pd.testing.assert_frame_equal(ts[rid], base_ts[rid], check_exact=True)

@@ -41,7 +41,8 @@ def law_workspace(n, nz):
     first, then 9 5-vectors (p_d, p_d', p_d'', e, e', tau, the rigid M_r^-1 C_r p_s', the rigid
     C_r p_s', the fast input), 4 5 x 5 matrices (the fast part's scratch, the rigid M_r, its
     scratch M_r^-1 and Cholesky factor), a 5 x 1 right-hand side, q_F_bar, the fast state, the
-    controller-state rate scratch (``nz``) and the law's scratch (:data:`LAW_SCRATCH` 5 x 5).
+    controller-state rate scratch (``nz``), the law's scratch (:data:`LAW_SCRATCH` 5 x 5) and
+    the measured q and q' under measurement noise (2 x n, see integrator.measured).
     :func:`law_views` names them. What a law reads only on request (M^-1, the rigid model) is
     NaN until computed."""
     nf = n - 5
@@ -50,7 +51,7 @@ def law_workspace(n, nz):
     V = np.full((9, 5), np.nan)
     Q = np.full((4, 5, 5), np.nan)
     return (NN, NV, M5, V5, HFF, RF, V, Q, np.empty((5, 1)), np.empty(nf), np.empty(2 * nf), np.zeros(nz),
-            np.zeros((LAW_SCRATCH, 5, 5)))
+            np.zeros((LAW_SCRATCH, 5, 5)), np.empty((2, n)))
 
 
 @njit_noref(inline="always")

@@ -29,6 +29,8 @@ CP_NPRM = 7  # number of the law's packed parameters
 CP_NF = 9  # number of flexible coordinates 2N
 CP_SHARE = 10  # 1.0: plant = nominal robot x (1 + delta) + object, so one dynamics evaluation serves both
 CP_FAST = 11  # fast part id (FAST_*), read when CP_LQR is on
+CP_NOISE = 12  # 0.0: none; else the offset in cp of the measurement-noise table (see integrator.measured)
+CP_DIST = 13  # 0.0: none; else the offset in cp of the base disturbance (see integrator.disturbance_at)
 CP_SAT = 16  # actuator limits per input (inf: none), five
 CP_TRAJ = 21  # quintic trajectory, 12 entries
 CP_PRM = 33  # the law's parameters, then the LQR gain
