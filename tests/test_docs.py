@@ -168,7 +168,7 @@ def test_every_command_shown_exists_with_its_options(path):
     if path.name == "README.md":
         assert len(commands) >= 8
     for argv in commands:
-        assert argv[1] in {"run", "report", "validate", "poles", "list", "simulate", "animate", "query"}, argv
+        assert argv[1] in {"run", "report", "validate", "poles", "list", "simulate", "animate", "query", "worst"}, argv
         text = _help(argv[1])
         for option in (a for a in argv[2:] if a.startswith("--")):
             assert option.split("=")[0] in text, (path.name, argv, option)

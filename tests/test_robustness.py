@@ -240,10 +240,14 @@ def test_a_failed_run_leaves_its_sobol_block_out_instead_of_zeroing_the_indices(
     # SALib returns ST = 0 for every parameter on a single NaN; a failed run drops its block of
     # D + 2 = 5 evaluations, and the indices stay those of the 1023 blocks left
     runs, settings = _stored_study(tmp_path, SOBOL, _to_ishigami, fail={17})
-    table = sensitivity_table(runs, settings.sampling, outputs=(("e_xb_median", "ishigami"),)).set_index("parameter")
+    every = sensitivity_table(runs, settings.sampling, outputs=(("e_xb_median", "ishigami"),))
+    table = every[every.metric == "e_xb_median"].set_index("parameter")
     assert (table["runs left out"] == 5).all() and (table["runs used"] == 5115).all()
     assert table.loc["robot.mb", "ST"] == pytest.approx(0.558, abs=0.04)
     assert "1 of 1024 blocks left out" in table["note"].iloc[0]
+    # and the failures get an output of their own, over every run
+    failures = every[every.metric == "not_ok"]
+    assert len(failures) == 3 and (failures["runs used"] == 5120).all()
 
 
 def test_given_data_indices_from_latin_hypercube_draws(tmp_path):

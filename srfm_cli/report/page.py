@@ -96,11 +96,12 @@ def write_report(study_folder: str | Path, progress: bool = False, jobs: int = 0
     bad = runs[runs.status != "ok"]
     # unexpected errors first: they are defects of srfm, not results
     bad = bad.assign(_e=(bad.status != "error")).sort_values(["_e", "status"], kind="stable").drop(columns="_e")
-    failed = bad[["run_id", "controller", "delta", *sweep_keys, "status", "error"]]
+    drawn = [c for c in runs.columns if c.startswith("draw.")]  # a plant draw's values
+    failed = bad[["run_id", "controller", "delta", *sweep_keys, *drawn, "status", "error"]]
     files += _write_table(failed, tabs, "failed_runs")
     # what a run should not be read without (a model-validity flag, an unreachable beam mode)
     flagged = runs[runs["warning"].fillna("").astype(str) != ""]
-    warnings = flagged[["run_id", "controller", "delta", *sweep_keys, "status", "warning"]]
+    warnings = flagged[["run_id", "controller", "delta", *sweep_keys, *drawn, "status", "warning"]]
     files += _write_table(warnings, tabs, "warnings")
     settings = study_settings(store)
     with _Pool(jobs if jobs else (os.cpu_count() or 1), ["png", "svg"] if svg else ["png"]) as pool:

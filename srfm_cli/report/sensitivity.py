@@ -10,7 +10,8 @@ How failures enter: only runs with status ``ok`` and a finite value count. A Sal
 analysed over its complete blocks (a base sample and its D + 2 evaluations); a block with a failed
 run is left out whole, so the estimator keeps its structure. Given-data methods use the ok runs.
 Either way the indices are those of the runs that finished, conditioned on finishing; the table
-says how many were used and left out. RBD-FAST needs ``MIN_USED`` ok runs, the rank correlation
+says how many were used and left out, and where runs failed an extra output, the failure
+indicator (1: not ok) over every run, says which parameter drives the failures. RBD-FAST needs ``MIN_USED`` ok runs, the rank correlation
 ``MIN_RANK``, Sobol ``MIN_BLOCKS`` complete blocks; with fewer an index is not computed. RBD-FAST's
 spread on Ishigami's function from Latin-hypercube draws: about 0.1-0.2 at 32 runs, 0.03 at 256.
 """
@@ -37,6 +38,7 @@ OUTPUTS = (
     ("u2_tip_max", "tip deflection link 2, max"),
     ("effort", "control effort"),
 )
+FAILED = "not_ok"  # the failure indicator's output
 MIN_USED = 16  # RBD-FAST: fewest ok runs
 MIN_RANK = 5  # the rank correlation: fewest ok runs
 MIN_BLOCKS = 8  # Sobol: fewest complete Saltelli blocks
@@ -59,11 +61,15 @@ def sensitivity_table(runs: pd.DataFrame, sampling: str, outputs=OUTPUTS, seed: 
     groups = ["cell", "variant", "delta"]
     for (cell, variant, delta), g in runs.groupby(groups, sort=False):
         g = g.sort_values("sample")
-        for column, label in outputs:
-            if column not in g.columns:
+        ok = g["status"].to_numpy() == "ok"
+        # where runs failed, which parameter drives the failures (the 0/1 indicator over every run)
+        for column, label in [*outputs, *([(FAILED, "run did not finish ok (0/1)")] if not ok.all() else [])]:
+            if column == FAILED:
+                y = (~ok).astype(float)
+            elif column in g.columns:
+                y = np.where(ok, pd.to_numeric(g[column], errors="coerce").to_numpy(float), np.nan)
+            else:
                 continue
-            y = np.where(g["status"].to_numpy() == "ok", pd.to_numeric(g[column], errors="coerce").to_numpy(float),
-                         np.nan)
             base = {"cell": cell, "controller": variant, "delta": delta, "output": label, "metric": column}
             if sampling == "sobol":
                 found = _sobol(g["sample"].to_numpy(int), y, keys, seed)
@@ -172,13 +178,16 @@ def sensitivity_figure(table: pd.DataFrame, sampling: str, folder: Path) -> list
     for ax, (name, g) in zip(axes.flat, panels, strict=False):
         shown = value if g[value].notna().any() else "rank correlation"  # (too few runs for RBD-FAST)
         grid = g.pivot_table(index="parameter", columns="output", values=shown, sort=False, dropna=False).reindex(
-            index=keys, columns=outputs)
+            index=keys, columns=outputs).dropna(axis=1, how="all")
         if shown == value:
             sns.heatmap(grid.clip(lower=0.0), ax=ax, vmin=0.0, vmax=1.0, cmap="rocket_r", annot=True, fmt=".2f",
                         annot_kws={"fontsize": 7})
         else:
             sns.heatmap(grid, ax=ax, vmin=-1.0, vmax=1.0, cmap="vlag", annot=True, fmt="+.2f", annot_kws={"fontsize": 7})
         title = " / ".join(str(x) for x in (name if isinstance(name, tuple) else (name,)))
+        errors = g[g["metric"] != FAILED]
+        used, left = int(errors["runs used"].min()), int(errors["runs left out"].max())
+        title += f" ({used} runs used" + (f", {left} not ok left out)" if left else ")")
         ax.set_title(title + ("" if shown == value else " (rank correlation: too few runs for S1)"), fontsize=9)
         ax.set(xlabel="", ylabel="")
         ax.tick_params(axis="x", labelrotation=60, labelsize=7)
