@@ -340,7 +340,7 @@ def worst(
             typer.echo(f"{study.name}: worst {metric} of {name} over the box of [uncertainty.plant]: {value}")
             for key, v in found.run.draws.items():
                 typer.echo(f"  {key} = {v:.6g}")
-            typer.echo(f"  {found.evaluations} candidates in {generations} generations, {found.stored} distinct runs "
+            typer.echo(f"  {found.evaluations} candidates in {found.generations} generations, {found.stored} distinct runs "
                        f"stored in {root / study.name}"
                        + (f"; {found.refused} could not run (out of the model's range)" if found.refused else ""))
             typer.echo(f"  re-run it: srfm simulate --run {root / study.name} {found.run.run_id}")

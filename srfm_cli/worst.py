@@ -24,6 +24,7 @@ from .metrics import ERROR_CHANNELS, INPUTS
 from .study import ResolvedRun, Study, config_from_resolved, run_id_of, run_problems
 
 SIGMAS = 3.0  # an unbounded normal's side of the box: mean +- 3 std
+BIG = 1e150  # +-inf values go to scipy as +-BIG: it takes an infinite energy for one not yet evaluated
 
 
 def metric_names() -> list[str]:
@@ -49,25 +50,30 @@ def search_box(study: Study) -> list[tuple[float, float]]:
 def maximise(evaluate: Callable[[np.ndarray], np.ndarray], box: list[tuple[float, float]], generations: int,
              popsize: int, seed: int, callback: Callable[[int, np.ndarray, float], None] | None = None):
     """Differential evolution (scipy, seeded, every generation evaluated at once: ``evaluate``
-    takes (S, D) points and returns S values) for the largest value over ``box``; returns
-    (best point, its value, scipy's count of calls). No polishing: a run's metric is not smooth enough for
-    a gradient step, and every generation costs the same (no tolerance stop)."""
+    takes (S, D) points and returns S values, inf for the worst there is, -inf for none) for
+    the largest value over ``box``; returns
+    (best point, its value, generations run). No polishing: a run's metric is not smooth enough for
+    a gradient step, and every generation costs the same (no tolerance stop; it stops early only
+    when every member has the same value, e.g. every one a failed run)."""
     from scipy.optimize import differential_evolution
 
     generation = [0]
 
     def objective(x: np.ndarray) -> np.ndarray:  # (D, S) -> (S,)
-        return -np.asarray(evaluate(x.T), dtype=float)
+        return -np.clip(np.asarray(evaluate(x.T), dtype=float), -BIG, BIG)
+
+    def value(energy: float) -> float:
+        return -math.copysign(math.inf, energy) if abs(energy) >= BIG else -float(energy)
 
     def report(intermediate_result) -> None:
         generation[0] += 1
         if callback is not None:
-            callback(generation[0], intermediate_result.x, -float(intermediate_result.fun))
+            callback(generation[0], intermediate_result.x, value(intermediate_result.fun))
 
     result = differential_evolution(objective, box, maxiter=generations, popsize=popsize, rng=seed, vectorized=True,
                                     updating="deferred", polish=False, tol=0.0, atol=0.0, init="latinhypercube",
                                     callback=report)
-    return result.x, -float(result.fun), int(result.nfev)
+    return result.x, value(result.fun), generation[0]
 
 
 @dataclass
@@ -80,6 +86,7 @@ class Worst:
     evaluations: int
     refused: int  # candidates whose set-up cannot run (no run, never the worst)
     stored: int  # distinct runs (candidates repeat, e.g. on the box's edge)
+    generations: int  # run (fewer than asked when every member came out the same)
 
 
 class Search:
@@ -161,7 +168,7 @@ def search_worst(study: Study, root: Path, metric: str, controller: str, generat
         if progress is not None:
             progress(f"generation {generation}/{generations}: worst {metric} so far {value:.6g}")
 
-    x, value, _ = maximise(evaluate, search_box(study), generations, popsize, seed, show)
+    x, value, ran = maximise(evaluate, search_box(study), generations, popsize, seed, show)
     best = search.run_of(x)
     return Worst(controller, metric, value, best, outcome[best.run_id][0], evaluations[0], search.refused,
-                 len(runs_of))
+                 len(runs_of), ran)

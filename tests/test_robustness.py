@@ -275,6 +275,17 @@ def test_the_worst_case_search_finds_a_known_maximum():
     again = maximise(bump, [(0.0, 1.0), (-5.0, 5.0)], generations=40, popsize=10, seed=2)
     assert np.array_equal(again[0], x)  # seeded: the same search
 
+    # a failed run (inf) is the worst there is, a candidate that cannot run (-inf) never is;
+    # scipy takes an infinite energy for "not evaluated yet", so they reach it finite
+    def failing(x):
+        y = bump(x)
+        y[x[:, 1] > 4.0] = np.inf
+        y[np.abs(x[:, 0] - 0.3) < 0.1] = -np.inf
+        return y
+
+    x, value, _ = maximise(failing, [(0.0, 1.0), (-5.0, 5.0)], generations=10, popsize=10, seed=2)
+    assert value == math.inf and x[1] > 4.0
+
 
 WORST = """
 [study]

@@ -11,9 +11,10 @@ analysed over its complete blocks (a base sample and its D + 2 evaluations); a b
 run is left out whole, so the estimator keeps its structure. Given-data methods use the ok runs.
 Either way the indices are those of the runs that finished, conditioned on finishing; the table
 says how many were used and left out, and where runs failed an extra output, the failure
-indicator (1: not ok) over every run, says which parameter drives the failures. RBD-FAST needs ``MIN_USED`` ok runs, the rank correlation
-``MIN_RANK``, Sobol ``MIN_BLOCKS`` complete blocks; with fewer an index is not computed. RBD-FAST's
-spread on Ishigami's function from Latin-hypercube draws: about 0.1-0.2 at 32 runs, 0.03 at 256.
+indicator (1: not ok) over every run, says which parameter drives the failures. RBD-FAST needs
+``MIN_USED`` ok runs, the rank correlation ``MIN_RANK``, Sobol ``MIN_BLOCKS`` complete blocks;
+with fewer an index is not computed. RBD-FAST's spread on Ishigami's function from
+Latin-hypercube draws: about 0.1-0.2 at 32 runs, 0.03 at 256.
 """
 
 from __future__ import annotations
