@@ -294,17 +294,24 @@ def static_problems(robot: RobotParams, scenario: ScenarioParams, impact: Impact
                             f"the desired path from the initial to the goal task state leaves the arm's reach "
                             f"{100 * x:.0f}% of the way: {text}"))
                 break
-    if impact.enabled:
-        if impact.t >= scenario.t_end:
-            out.append(("impact.t", f"expected an impact before scenario.t_end = {scenario.t_end:g} s, "
-                                    f"got {impact.t:g} s (set impact.enabled = false for none)"))
-        elif impact.t + impact.duration >= scenario.t_end:
-            out.append(("impact.duration", f"the blackout lasts to t = {impact.t + impact.duration:g} s, at or after "
-                                           f"scenario.t_end = {scenario.t_end:g} s: nothing after it to measure"))
+    out += impact_problems(scenario, impact)
     if scenario.record_dt > scenario.t_end:
         out.append(("scenario.record_dt", f"expected at most scenario.t_end = {scenario.t_end:g} s, "
                                           f"got {scenario.record_dt:g} s"))
     return out
+
+
+def impact_problems(scenario: ScenarioParams, impact: ImpactParams) -> list[tuple[str, str]]:
+    """The part of :func:`static_problems` that the impact's timing decides."""
+    if not impact.enabled:
+        return []
+    if impact.t >= scenario.t_end:
+        return [("impact.t", f"expected an impact before scenario.t_end = {scenario.t_end:g} s, "
+                             f"got {impact.t:g} s (set impact.enabled = false for none)")]
+    if impact.t + impact.duration >= scenario.t_end:
+        return [("impact.duration", f"the blackout lasts to t = {impact.t + impact.duration:g} s, at or after "
+                                    f"scenario.t_end = {scenario.t_end:g} s: nothing after it to measure")]
+    return []
 
 
 RAISE_ENV = "SRFM_RAISE_ERRORS"

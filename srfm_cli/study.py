@@ -33,7 +33,7 @@ from .params import _INERTIA_FIELDS as INERTIA_FIELDS
 from .params import _MASS_FIELDS as MASS_FIELDS
 from .params import _RANGE_OF as RANGE_OF
 from .params import RANGES, ImpactParams, RobotParams, ScenarioParams
-from .simulate import RunConfig, static_problems
+from .simulate import RunConfig, impact_problems, static_problems
 from .uncertainty import Plan
 from .uncertainty import parse as parse_plan
 
@@ -448,8 +448,8 @@ def _draw_problem(config: RunConfig) -> str:
         _, impact = config.plant_params()
     except ParameterError as exc:
         return f"the drawn plant leaves the model's range: {exc}"
-    if impact is not config.impact:
-        for _, message in static_problems(config.robot, config.scenario, impact):
+    if impact.t != config.impact.t:  # (the rest of the impact does not enter the set-up's checks)
+        for _, message in impact_problems(config.scenario, impact):
             return f"the drawn impact: {message}"
     return ""
 
@@ -577,6 +577,8 @@ def load_study(path: str | Path, before_plugins=None) -> Study:
     checked: set = set()
     checked_deltas: dict = {}
     smoked: set = set()
+    setups: dict = {}  # (robot, scenario, impact) -> its number
+    drawn_plants: dict = {}  # (set-up, draw, delta) -> why the plant cannot be built ("": it can)
     # each draw's values: every key (the run index's columns), those the controllers know, the plant's
     if plan is None:
         draw_rows = [({}, {}, None)]
@@ -631,7 +633,9 @@ def load_study(path: str | Path, before_plugins=None) -> Study:
         }
         if plugin is not None:  # the file's content is part of the run; its path is not
             common["plugin"] = {"path": plugin.path, "sha256": plugin.sha256}
-        return RunConfig(robot=rb, impact=im, scenario=sc, controller=ctrl), common, _Canonical(common, plan is not None)
+        setup = setups.setdefault((rb, sc, im), len(setups))  # (what a draw's plant check depends on, hashed once)
+        return RunConfig(robot=rb, impact=im, scenario=sc, controller=ctrl), common, _Canonical(common, plan is not None), \
+            setup
 
     for cname, cspec in controllers.items():
         keys = _keys_of(sweep, cname)
@@ -642,7 +646,7 @@ def load_study(path: str | Path, before_plugins=None) -> Study:
                 tag = tuple(known.items())
                 if tag not in configured:
                     configured[tag] = configure(cname, cspec, values, known)
-                base, common, canon = configured[tag]
+                base, common, canon, setup = configured[tag]
                 rb = base.robot
                 plant = tuple(sorted(unknown.items())) if unknown is not None else ()
                 plants = checked_deltas.setdefault(rb, set())  # (the robot hashed once, not once a delta)
@@ -656,7 +660,10 @@ def load_study(path: str | Path, before_plugins=None) -> Study:
                             raise ctx.error("uncertainty.delta", problem)
                         plants.add(delta)
                     if plant:
-                        problem = _draw_problem(config)
+                        key = (setup, sample, delta)  # (the same for every controller)
+                        problem = drawn_plants.get(key)
+                        if problem is None:
+                            problem = drawn_plants[key] = _draw_problem(config)
                         if problem:
                             drawn_text = ", ".join(f"{k} = {v:.6g}" for k, v in drawn.items())
                             raise ctx.error("uncertainty.plant", f"draw {sample} ({drawn_text}), delta = {delta:g}: "
