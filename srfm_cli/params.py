@@ -198,8 +198,8 @@ class ScenarioParams:
         over one integration segment (the segments: before the impact, the blackout, after it)
     divergence_bound : float  A run whose |q| or |q'| exceeds this is diverged
     tail : float  Length of the final window of the ``_tail_`` metrics [s]
-    noise_q : float  Std of the measurement noise on every coordinate of q the controllers see
-        [m, rad] (0: none)
+    noise_q : float  Std (averaged over time) of the measurement noise on every coordinate of q
+        the controllers see [m, rad] (0: none)
     noise_qd : float  Std of the noise on every rate q' the controllers see [m/s, rad/s]
     noise_bandwidth : float  The noise's band [Hz]: samples every 1 / (2 bandwidth), linearly
         interpolated

@@ -50,8 +50,9 @@ class RunConfig:
     impact: ImpactParams = field(default_factory=ImpactParams)
     scenario: ScenarioParams = field(default_factory=ScenarioParams)
     controller: Controller = field(default_factory=NmpcLqr)
-    # where the plant departs from what the controllers know: (dotted key, value), sorted by key;
-    # robot.X replaces the scaled robot's X, impact.X (impact.velocity[i]: a component) the impact's
+    # the plant's drawn values: (dotted key, value), sorted by key; robot.X replaces the scaled
+    # robot's X, impact.X (impact.velocity[i]: a component) the impact's (where the controllers
+    # know a key too, ``robot`` or ``impact`` holds the same value)
     plant: tuple[tuple[str, float], ...] = ()
 
     def plant_params(self) -> tuple[RobotParams, ImpactParams]:
@@ -147,7 +148,10 @@ def _exogenous(sc: ScenarioParams, n: int) -> tuple[np.ndarray, int, int]:
     if sc.noisy:
         dt = 0.5 / sc.noise_bandwidth
         m = int(math.floor(sc.t_end / dt)) + 2
-        table = np.random.default_rng(sc.noise_seed).standard_normal((m, 2 * n))
+        # linear interpolation between independent samples has the variance ((1 - f)^2 + f^2)
+        # sigma^2, 2/3 sigma^2 on average over f: the samples' std is sqrt(3/2) times the
+        # setting, so that the noise the law sees has the set std, averaged over time
+        table = np.random.default_rng(sc.noise_seed).standard_normal((m, 2 * n)) * math.sqrt(1.5)
         table[:, :n] *= sc.noise_q
         table[:, n:] *= sc.noise_qd
         noise_at = 0
@@ -157,6 +161,20 @@ def _exogenous(sc: ScenarioParams, n: int) -> tuple[np.ndarray, int, int]:
         dist_at = sum(p.size for p in parts)
         parts.append(np.array([start, stop, sc.disturbance_frequency, *sc.disturbance]))
     return (np.concatenate(parts) if parts else np.empty(0)), noise_at, dist_at
+
+
+def _measured_q(exo: tuple[np.ndarray, int, int], t: float, q: np.ndarray) -> np.ndarray:
+    """The q the controller sees at t (integrator.measured's arithmetic, in numpy): what a
+    design at a segment's start is made at."""
+    values, noise_at, _ = exo
+    if noise_at < 0:
+        return q.copy()
+    n = q.shape[0]
+    dt, m = values[noise_at], int(values[noise_at + 1])
+    table = values[noise_at + 2 : noise_at + 2 + m * 2 * n].reshape(m, 2 * n)
+    i = min(max(int(math.floor(t / dt)), 0), m - 2)
+    f = min(max(t / dt - i, 0.0), 1.0)
+    return q + (1.0 - f) * table[i, :n] + f * table[i + 1, :n]
 
 
 def _with_exogenous(cp: np.ndarray, exo: tuple[np.ndarray, int, int]) -> np.ndarray:
@@ -453,7 +471,7 @@ def _simulate(config: RunConfig, wall0: float) -> RunResult:
         active = seg.nominal is not None and ctrl.active
         if active:
             seg_notes: list[str] = []
-            cp = ctrl.pack(Design(seg.nominal, y[:n].copy(), traj), seg_notes)
+            cp = ctrl.pack(Design(seg.nominal, _measured_q(exo, seg.t0, y[:n]), traj), seg_notes)
             notes += [f"t = {seg.t0:g} s: {note}" for note in seg_notes]
             pn = seg.nominal.p
             if seg.object is not None:

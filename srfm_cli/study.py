@@ -565,6 +565,11 @@ def load_study(path: str | Path, before_plugins=None) -> Study:
                     (key.startswith("impact.velocity[") and "impact.velocity" in sweep):
                 raise ctx.error(f'uncertainty.plant."{key}"', "is swept too: a key is either swept or drawn")
     draws = plan.draws if plan is not None else 1
+    if plan is not None and impact.get("enabled", True) is False and "impact.enabled" not in sweep:
+        for key in plan.keys:
+            if key.startswith("impact."):
+                raise ctx.error(f'uncertainty.plant."{key}"', "impact.enabled = false: no object is captured, so a "
+                                                              "drawn impact setting has no effect")
 
     total = 0
     for cname in controllers:
@@ -586,8 +591,8 @@ def load_study(path: str | Path, before_plugins=None) -> Study:
         draw_rows = []
         for row in plan.values.tolist():
             values = dict(zip(plan.keys, row, strict=True))
-            draw_rows.append((values, {k: v for k, v in values.items() if k in plan.known},
-                              {k: v for k, v in values.items() if k not in plan.known}))
+            # (every draw is the plant's, after delta's scaling; a known one the controllers' too)
+            draw_rows.append((values, {k: v for k, v in values.items() if k in plan.known}, values))
 
     def configure(cname, cspec, values, known):
         """The run set-up of one sweep cell with the known draws put in: (config of delta 0,
@@ -645,7 +650,14 @@ def load_study(path: str | Path, before_plugins=None) -> Study:
             for sample, (drawn, known, unknown) in enumerate(draw_rows):
                 tag = tuple(known.items())
                 if tag not in configured:
-                    configured[tag] = configure(cname, cspec, values, known)
+                    try:
+                        configured[tag] = configure(cname, cspec, values, known)
+                    except StudyError as exc:  # a known draw the controllers' model cannot take
+                        if not known:
+                            raise
+                        drawn_text = ", ".join(f"{k} = {v:.6g}" for k, v in drawn.items())
+                        raise ctx.error("uncertainty.plant", f"draw {sample} ({drawn_text}), known to the controllers: "
+                                                             + str(exc).removeprefix(f"{ctx.path}: ")) from None
                 base, common, canon, setup = configured[tag]
                 rb = base.robot
                 plant = tuple(sorted(unknown.items())) if unknown is not None else ()

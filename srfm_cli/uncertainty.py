@@ -4,7 +4,7 @@ Each key is a numeric robot or impact setting with a distribution; ``samples`` d
 them together come from one seeded design on the unit hypercube (``random``, ``lhs``: a Latin
 hypercube, or ``sobol``: a Saltelli design for Sobol indices), mapped through each
 distribution's inverse CDF. The plant takes the drawn values; the controllers keep the study's
-values, except for the keys listed in ``known``.
+values, except for the keys listed in ``known`` (their draws go to both).
 """
 
 from __future__ import annotations
@@ -38,7 +38,12 @@ class Dispersion:
     high: float = math.inf
 
     def ppf(self, u: np.ndarray) -> np.ndarray:
-        """The values at the unit samples ``u`` (the inverse CDF)."""
+        """The values at the unit samples ``u`` (the inverse CDF; a value that overflows is inf,
+        which the plant's check then refuses)."""
+        with np.errstate(all="ignore"):
+            return self._ppf(u)
+
+    def _ppf(self, u: np.ndarray) -> np.ndarray:
         from scipy import stats
 
         if self.dist == "uniform":
@@ -144,6 +149,9 @@ def parse(table: dict, error, robot_keys: dict[str, str]) -> Plan | None:
             raise error(where, "expected a numeric robot key robot.X (not modes) or one of impact."
                                + ", impact.".join(IMPACT_KEYS))
         dispersions.append(_dispersion(where, key, spec, error))
+    if sampling == "sobol" and len(dispersions) < 2:
+        raise error("uncertainty.sampling", "expected at least two [uncertainty.plant] keys for \"sobol\" (with one, "
+                                            "S1 = ST = 1 and the Saltelli design repeats its runs): use \"lhs\"")
     known = table.get("known", [])
     if not isinstance(known, list) or not all(isinstance(k, str) for k in known):
         raise error("uncertainty.known", f"expected a list of [uncertainty.plant] keys, got {known!r}")

@@ -111,10 +111,9 @@ class Search:
         t = self.template
         resolved = copy.deepcopy(t.resolved)
         draws = {k: float(v) for k, v in zip(self.plan.keys, x, strict=True)}
-        plant = {}
+        plant = dict(draws)  # (every draw is the plant's; a known one the controllers' too)
         for key, value in draws.items():
             if key not in self.plan.known:
-                plant[key] = value
                 continue
             section, _, name = key.partition(".")
             if name == "alpha_deg":

@@ -101,7 +101,13 @@ def test_the_controllers_keep_the_study_values_unless_a_key_is_known(tmp_path):
     k = known.runs[0]
     assert k.draws == run.draws and k.run_id != run.run_id
     assert k.config.impact.mass == run.draws["impact.mass"]  # the controllers know the object's mass
-    assert dict(k.config.plant) == {"robot.mb": run.draws["robot.mb"], "robot.EI1": run.draws["robot.EI1"]}
+    assert dict(k.config.plant) == run.draws and k.config.plant_params()[1].mass == run.draws["impact.mass"]
+    # a known robot draw is the plant's value under delta too (delta scales the masses not drawn),
+    # and the controllers' model has it unscaled: the same value
+    text = DRAWS.replace('seed = 3', 'seed = 3\ndelta = [0.1]\nknown = ["robot.mb"]')
+    r = load_study(write(tmp_path, text, "kd.toml")).runs[0]
+    robot, _ = r.config.plant_params()
+    assert r.config.robot.mb == robot.mb == r.draws["robot.mb"] and robot.mL1 == pytest.approx(2.2)
 
 
 def test_draws_combine_with_delta_and_sweep(tmp_path):
@@ -125,6 +131,7 @@ BAD = [
      'uncertainty.plant."robot.EI1".std: missing'),
     ('sampling = "lhs"', 'sampling = "sobol"', "uncertainty.samples: expected a power of 2"),
     ('sampling = "lhs"', 'sampling = "grid"', "uncertainty.sampling: expected one of random, lhs, sobol"),
+    ('[impact]\n', '[impact]\nenabled = false\n', 'uncertainty.plant."impact.mass": impact.enabled = false'),
     ('seed = 3', 'seed = 3\nknown = ["robot.Ib"]', "uncertainty.known: 'robot.Ib' is not a key of [uncertainty.plant]"),
     ('seed = 3', 'seed = 3\nknown = ["impact.t"]', "uncertainty.known: 'impact.t' is not a key"),
     # a draw that takes the plant out of the model's range names the draw and its values
@@ -140,6 +147,20 @@ def test_bad_dispersions_are_refused_with_the_key(tmp_path, old, new, message):
         load_study(write(tmp_path, DRAWS.replace(old, new)))
     assert message in str(err.value)
     assert str(err.value).startswith(str(tmp_path / "study.toml"))
+
+
+def test_more_refusals_name_the_draw_or_the_setting(tmp_path):
+    # a known draw the controllers' model cannot take names the draw, not a key of the file
+    wide = '"robot.EI1" = { dist = "normal", mean = 1.0, std = 50.0 }'
+    text = DRAWS.replace("seed = 3", 'seed = 3\nknown = ["robot.EI1"]').replace(
+        '"robot.EI1" = { dist = "normal", mean = 50.0, std = 5.0 }', wide)
+    with pytest.raises(StudyError, match=r"uncertainty.plant: draw \d+ \(.*robot.EI1 = -.*known to the controllers: robot.EI1"):
+        load_study(write(tmp_path, text))
+    # one key under sobol: the Saltelli design would repeat its runs
+    one = SOBOL.replace('"robot.EI1" = { dist = "uniform", low = 40.0, high = 60.0 }\n', "").replace(
+        '"impact.mass" = { dist = "uniform", low = 1.0, high = 5.0 }\n', "")
+    with pytest.raises(StudyError, match='uncertainty.sampling: expected at least two'):
+        load_study(write(tmp_path, one, "one.toml"))
 
 
 def test_a_key_swept_and_drawn_is_refused(tmp_path):
@@ -323,11 +344,13 @@ def test_srfm_worst_finds_the_heaviest_object_and_stores_every_candidate(tmp_pat
     results = tmp_path / "results"
     args = ["worst", str(study), "--metric", "u1_tip_max", "--generations", "3", "--popsize", "4", "--results",
             str(results), "-q", "--jobs", "1"]
+    grid_run = CliRunner().invoke(app, ["run", str(study), "--results", str(results), "-q", "--jobs", "1"])
+    assert grid_run.exit_code == 0, grid_run.output
     r = CliRunner().invoke(app, args)
     assert r.exit_code == 0, r.output
     store = StudyStore(results / "worst")
     runs = store.runs(["run_id", "search", "in_study", "status", "draw.impact.mass", "u1_tip_max"])
-    found = runs[runs["search"].notna()]
+    found = runs[runs["search"].notna()]  # (the 4 of the grid beside them)
     # 5 candidates a generation (scipy's least population), the first one's and 3 more
     assert f"20 candidates in 3 generations, {len(found)} distinct runs" in r.output
     assert 10 <= len(found) <= 20 and not found["in_study"].any() and (found["status"] == "ok").all()
@@ -335,6 +358,10 @@ def test_srfm_worst_finds_the_heaviest_object_and_stores_every_candidate(tmp_pat
     assert best["draw.impact.mass"] > 4.8  # the known worst: the heaviest object
     assert f"impact.mass = {best['draw.impact.mass']:.6g}" in r.output
     assert f"srfm simulate --run {results / 'worst'} {best['run_id']}" in r.output
+    # the study's own grid stays as it was: its runs in the study, the search's beside them
+    grid = json.loads((results / "worst" / "resolved.json").read_text())["runs"]
+    assert len(grid) == 4 and {g["run_id"] for g in grid} == set(runs.loc[runs["in_study"], "run_id"])
+    assert runs.loc[runs["in_study"], "search"].isna().all()
     # the same search again computes nothing: its runs are stored
     before = {p.name for p in (results / "worst" / "runs").glob("b*.parquet")}
     again = CliRunner().invoke(app, args)
@@ -366,6 +393,10 @@ def test_a_base_disturbance_changes_the_momentum_by_its_impulse():
     assert r.metrics["audit_energy"] < 1e-6 and r.metrics["audit_momentum"] < 1e-6
     # the inputs stored are the controller's: none here
     assert np.all(ts[["Fx", "Fy", "tau_b"]].to_numpy() == 0.0)
+    # under a coupled law, whose evaluation of the dynamics the plant shares, the balances hold too
+    r = simulate(RunConfig(controller=make_controller("smc_lqr"), scenario=replace(FREE, disturbance_frequency=1.0),
+                           impact=ImpactParams(t=1.5, duration=0.2)))
+    assert r.status == "ok" and r.metrics["audit_energy"] < 1e-6 and r.metrics["audit_momentum"] < 1e-6
 
 
 def test_measurement_noise_reaches_the_plant_only_through_the_controller():
@@ -375,13 +406,18 @@ def test_measurement_noise_reaches_the_plant_only_through_the_controller():
     a = simulate(RunConfig(controller=make_controller("none"), scenario=noisy, impact=IMPACT))
     b = simulate(RunConfig(controller=make_controller("none"), scenario=clean, impact=IMPACT))
     assert np.array_equal(a.block, b.block)
-    # with one, the inputs follow the noise; the same seed gives the same run, another seed another
+    # with one, the inputs follow the noise; the same seed gives the same run, another seed another;
+    # the plant's own balances hold (the audit integrates the plant, never the measured state: at
+    # rtol 1e-6 SMC-LQR's energy residual is 5.5e-5 with the noise, 1.8e-10 at rtol 1e-9)
     for kind, extra in (("smc_lqr", {}), ("pd", {"control_period": 0.005})):
         ctrl = make_controller(kind, **extra)
         runs = [simulate(RunConfig(controller=ctrl, scenario=sc, impact=IMPACT))
                 for sc in (noisy, noisy, clean, replace(noisy, noise_seed=4))]
         assert all(r.status == "ok" for r in runs), [r.reason for r in runs]
         assert np.array_equal(runs[0].block, runs[1].block)
+        # (the noisy input's work is integrated at the step control's accuracy: a tight tolerance)
+        tight = simulate(RunConfig(controller=ctrl, scenario=replace(noisy, rtol=1e-9, atol=1e-11), impact=IMPACT))
+        assert tight.metrics["audit_energy"] < 1e-8 and tight.metrics["audit_momentum"] < 1e-8
         u = [r.timeseries["tau_1"].to_numpy() for r in runs]
         assert not np.allclose(u[0], u[2], rtol=0, atol=1e-9) and not np.allclose(u[0], u[3], rtol=0, atol=1e-9)
 
@@ -395,9 +431,16 @@ def test_the_noise_table_has_the_set_std_and_band():
     dt, m = values[0], int(values[1])
     assert dt == pytest.approx(1.0 / 40.0) and m == 4002  # samples every 1 / (2 bandwidth), to t_end
     table = values[2:].reshape(m, 18)
-    assert table[:, :9].std() == pytest.approx(2e-3, rel=0.02) and table[:, 9:].std() == pytest.approx(5e-2, rel=0.02)
-    # independent samples: no correlation from one to the next
+    # independent samples, their std sqrt(3/2) times the setting: linear interpolation between
+    # them has 2/3 of their variance on average over time
+    assert table[:, :9].std() == pytest.approx(2e-3 * math.sqrt(1.5), rel=0.02)
+    assert table[:, 9:].std() == pytest.approx(5e-2 * math.sqrt(1.5), rel=0.02)
     assert abs(np.corrcoef(table[:-1, 0], table[1:, 0])[0, 1]) < 0.05
+    # what the law sees (the loop's interpolation): the set std, averaged over time
+    from srfm_cli.simulate import _measured_q
+
+    seen = np.array([_measured_q((values, noise_at, dist_at), t, np.zeros(9)) for t in np.arange(0.0, 100.0, 0.003)])
+    assert seen.std() == pytest.approx(2e-3, rel=0.03)
 
 
 NOISY = """
