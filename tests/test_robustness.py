@@ -266,6 +266,10 @@ def test_a_failed_run_leaves_its_sobol_block_out_instead_of_zeroing_the_indices(
     assert (table["runs left out"] == 5).all() and (table["runs used"] == 5115).all()
     assert table.loc["robot.mb", "ST"] == pytest.approx(0.558, abs=0.04)
     assert "1 of 1024 blocks left out" in table["note"].iloc[0]
+    # a block missing from the store (a study still running) counts as left out too
+    last = runs[runs["sample"] < 5115]
+    cut = sensitivity_table(last, settings.sampling, outputs=(("e_xb_median", "x"),), base=settings.samples)
+    assert settings.samples == 1024 and "2 of 1024 blocks left out" in cut["note"].iloc[0]
     # and the failures get an output of their own, over every run
     failures = every[every.metric == "not_ok"]
     assert len(failures) == 3 and (failures["runs used"] == 5120).all()

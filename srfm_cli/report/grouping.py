@@ -128,6 +128,7 @@ class StudySettings:
     draws: bool = False
     baseline: str | None = None
     sampling: str | None = None
+    samples: int = 0  # [uncertainty] samples (sobol: the base samples N)
 
 
 def study_settings(store: StudyStore) -> StudySettings:
@@ -143,8 +144,9 @@ def study_settings(store: StudyStore) -> StudySettings:
     baseline = report.get("baseline")
     unc = doc.get("uncertainty") if isinstance(doc.get("uncertainty"), dict) else {}
     sampling = unc.get("sampling", "lhs") if isinstance(unc.get("plant"), dict) else None
+    samples = unc.get("samples", 0) if isinstance(unc.get("samples"), int) else 0
     return StudySettings((isinstance(delta, dict) and "samples" in delta) or sampling is not None,
-                         baseline if isinstance(baseline, str) else None, sampling)
+                         baseline if isinstance(baseline, str) else None, sampling, samples)
 
 
 def delta_groups(deltas: np.ndarray) -> tuple[list[str], list[str]]:

@@ -109,7 +109,8 @@ def write_report(study_folder: str | Path, progress: bool = False, jobs: int = 0
         early = pool.figures([*timeseries_tasks(store.folder, runs, figs), *motion_tasks(store.folder, runs, figs)])
         scan = pool.scan(store, runs, progress)
         summary = summary_table(runs, scan, sweep_keys)
-        sensitivity = sensitivity_table(runs, settings.sampling) if settings.sampling else pd.DataFrame()
+        sensitivity = sensitivity_table(runs, settings.sampling, base=settings.samples) if settings.sampling else \
+            pd.DataFrame()
         late = pool.figures([*sensitivity_tasks(runs, sensitivity, settings.sampling, figs),
                              *distribution_tasks(runs, scan, summary, figs), *effort_tasks(runs, figs),
                              *sweep_tasks(runs, summary, cell_keys, ctrl_keys, figs)])

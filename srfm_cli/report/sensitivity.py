@@ -51,9 +51,10 @@ def plant_keys(runs: pd.DataFrame) -> list[str]:
     return [c[len(DRAW_PREFIX):] for c in runs.columns if c.startswith(DRAW_PREFIX)]
 
 
-def sensitivity_table(runs: pd.DataFrame, sampling: str, outputs=OUTPUTS, seed: int = 0) -> pd.DataFrame:
+def sensitivity_table(runs: pd.DataFrame, sampling: str, outputs=OUTPUTS, seed: int = 0, base: int = 0) -> pd.DataFrame:
     """One row per cell, controller variant, delta, output and drawn key: the indices, their
-    95% intervals and the runs used and left out (see the module's text)."""
+    95% intervals and the runs used and left out (see the module's text). ``base``: a Saltelli
+    design's base samples N (a block missing from the store counts as left out)."""
     keys = plant_keys(runs)
     if not keys or "sample" not in runs.columns:
         return pd.DataFrame()
@@ -71,13 +72,13 @@ def sensitivity_table(runs: pd.DataFrame, sampling: str, outputs=OUTPUTS, seed: 
                 y = np.where(ok, pd.to_numeric(g[column], errors="coerce").to_numpy(float), np.nan)
             else:
                 continue
-            base = {"cell": cell, "controller": variant, "delta": delta, "output": label, "metric": column}
+            head = {"cell": cell, "controller": variant, "delta": delta, "output": label, "metric": column}
             if sampling == "sobol":
-                found = _sobol(g["sample"].to_numpy(int), y, keys, seed)
+                found = _sobol(g["sample"].to_numpy(int), y, keys, seed, base)
             else:
                 found = _given_data(g[cols].to_numpy(float), y, keys, seed)
             for key, values in found.items():
-                rows.append({**base, "parameter": key, **values})
+                rows.append({**head, "parameter": key, **values})
     out = pd.DataFrame(rows)
     if len(out) and not (out["cell"] != "").any():
         out = out.drop(columns="cell")
@@ -86,13 +87,14 @@ def sensitivity_table(runs: pd.DataFrame, sampling: str, outputs=OUTPUTS, seed: 
     return out
 
 
-def _sobol(sample: np.ndarray, y: np.ndarray, keys: list[str], seed: int) -> dict[str, dict]:
-    """S1 and ST over the complete blocks of the Saltelli design (rows ``sample`` of it)."""
+def _sobol(sample: np.ndarray, y: np.ndarray, keys: list[str], seed: int, base: int = 0) -> dict[str, dict]:
+    """S1 and ST over the complete blocks of the Saltelli design (rows ``sample`` of it; ``base``
+    blocks in all, if known)."""
     from SALib.analyze import sobol
 
     d = len(keys)
     block = d + 2
-    n = int(sample.max()) // block + 1 if len(sample) else 0
+    n = max(base, int(sample.max()) // block + 1 if len(sample) else 0)
     full = np.full(n * block, np.nan)
     full[sample] = y
     blocks = full.reshape(n, block)
