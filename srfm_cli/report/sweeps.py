@@ -129,6 +129,10 @@ def _sweep_page(plt, label: str, d: pd.DataFrame, others: list[str], combos: lis
                 ax.set_xlim(-0.5, len(order) - 0.5)
             elif (d["_x"].astype(float) > 0).all() and d["_x"].astype(float).max() / d["_x"].astype(float).min() > 20:
                 _log(ax, "x")
+            elif (d["_x"].astype(float) >= 0).all() and (d["_x"].astype(float) > 0).sum():
+                positive = d["_x"].astype(float)[d["_x"].astype(float) > 0]
+                if positive.max() / positive.min() > 20:  # decades and a zero (a noise level, say): linear below
+                    ax.set_xscale("symlog", linthresh=float(positive.min()), linscale=0.5)
             if i == 0:
                 ax.set_title(f"{ch.label} [{ch.unit}]", fontsize=7)
             if j == 0:
