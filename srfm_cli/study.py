@@ -509,17 +509,21 @@ class _Canonical:
         if len(self.ident) != 2 + plant or len(self.stored) != 2 + plant:  # pragma: no cover - in no value
             raise AssertionError("a mark appears in the configuration")
 
-    def of(self, delta: float, plant: dict | None = None) -> tuple[str, str]:
+    @staticmethod
+    def texts(plant: dict) -> tuple[str, str]:
+        """A draw's plant values as the two canonical texts put in (once per draw)."""
+        return json.dumps(plant, sort_keys=True, separators=(",", ":")), json.dumps(plant, sort_keys=True)
+
+    def of(self, delta: float, plant: tuple[str, str] | None = None) -> tuple[str, str]:
         # (json writes a finite float as its repr; json.dumps of one number costs ~13 us; "delta"
-        # sorts before "plant")
+        # sorts before "plant"; ``plant``: :meth:`texts`)
         d = float.__repr__(delta) if isinstance(delta, float) and math.isfinite(delta) else json.dumps(delta)
         if plant is None:
             return hashlib.sha256((self.ident[0] + d + self.ident[1]).encode()).hexdigest()[:16], \
                 self.stored[0] + d + self.stored[1]
-        ident = self.ident[0] + d + self.ident[1] + json.dumps(plant, sort_keys=True, separators=(",", ":")) \
-            + self.ident[2]
-        return hashlib.sha256(ident.encode()).hexdigest()[:16], \
-            self.stored[0] + d + self.stored[1] + json.dumps(plant, sort_keys=True) + self.stored[2]
+        ident = self.ident[0] + d + self.ident[1] + plant[0] + self.ident[2]
+        return hashlib.sha256(ident.encode()).hexdigest()[:16], self.stored[0] + d + self.stored[1] + plant[1] + \
+            self.stored[2]
 
 
 def load_study(path: str | Path, before_plugins=None) -> Study:
@@ -586,13 +590,14 @@ def load_study(path: str | Path, before_plugins=None) -> Study:
     drawn_plants: dict = {}  # (set-up, draw, delta) -> why the plant cannot be built ("": it can)
     # each draw's values: every key (the run index's columns), those the controllers know, the plant's
     if plan is None:
-        draw_rows = [({}, {}, None)]
+        draw_rows = [({}, {}, None, (), None)]
     else:
         draw_rows = []
         for row in plan.values.tolist():
             values = dict(zip(plan.keys, row, strict=True))
             # (every draw is the plant's, after delta's scaling; a known one the controllers' too)
-            draw_rows.append((values, {k: v for k, v in values.items() if k in plan.known}, values))
+            draw_rows.append((values, {k: v for k, v in values.items() if k in plan.known}, values,
+                              tuple(sorted(values.items())), _Canonical.texts(values)))
 
     def configure(cname, cspec, values, known):
         """The run set-up of one sweep cell with the known draws put in: (config of delta 0,
@@ -647,7 +652,7 @@ def load_study(path: str | Path, before_plugins=None) -> Study:
         for combo in itertools.product(*(sweep[k] for k in keys)):
             values = dict(zip(keys, combo, strict=True))
             configured = {}  # known draws -> the cell's set-up (one without known keys)
-            for sample, (drawn, known, unknown) in enumerate(draw_rows):
+            for sample, (drawn, known, unknown, plant, plant_texts) in enumerate(draw_rows):
                 tag = tuple(known.items())
                 if tag not in configured:
                     try:
@@ -660,12 +665,10 @@ def load_study(path: str | Path, before_plugins=None) -> Study:
                                                              + str(exc).removeprefix(f"{ctx.path}: ")) from None
                 base, common, canon, setup = configured[tag]
                 rb = base.robot
-                plant = tuple(sorted(unknown.items())) if unknown is not None else ()
                 plants = checked_deltas.setdefault(rb, set())  # (the robot hashed once, not once a delta)
                 for delta in deltas:
-                    config = dataclasses.replace(base, delta=delta, plant=plant) if plan is not None else \
-                        RunConfig(robot=rb, delta=delta, impact=base.impact, scenario=base.scenario,
-                                  controller=base.controller)
+                    config = RunConfig(robot=rb, delta=delta, impact=base.impact, scenario=base.scenario,
+                                       controller=base.controller, plant=plant)
                     if delta not in plants:
                         problem = _plant_problem(rb, delta)
                         if problem:
@@ -684,8 +687,8 @@ def load_study(path: str | Path, before_plugins=None) -> Study:
                         resolved = {**common, "delta": delta}
                         rid, config_text = canon.of(delta)
                     else:
-                        resolved = {**common, "delta": delta, "plant": dict(unknown)}
-                        rid, config_text = canon.of(delta, resolved["plant"])
+                        resolved = {**common, "delta": delta, "plant": unknown}  # (one dict per draw, shared)
+                        rid, config_text = canon.of(delta, plant_texts)
                     if rid in seen:
                         continue  # the same run listed twice (e.g. a repeated delta) runs once
                     seen[rid] = True
