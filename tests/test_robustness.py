@@ -219,7 +219,7 @@ kind = "pd"
 
 def _stored_study(tmp_path, text, metric, fail=()):
     """A study whose runs are stored with ``metric(draws)`` as their e_xb_median (no simulation),
-    the runs of ``fail`` (sample numbers) stored as diverged; returns (runs as the report loads
+    the runs of ``fail`` (sample numbers, or a test of the draws) stored as diverged; returns (runs as the report loads
     them, the study settings)."""
     study = load_study(write(tmp_path, text))
     keys = study.plan.keys
@@ -229,7 +229,7 @@ def _stored_study(tmp_path, text, metric, fail=()):
         with store.batches() as writer:
             for run in study.runs:
                 x = np.array([[run.draws[k] for k in keys]])
-                bad = run.sample in fail
+                bad = fail(run.draws) if callable(fail) else run.sample in fail
                 result = SimpleNamespace(status="diverged" if bad else "ok", reason="", stats={}, warning="",
                                          traceback="", metrics={"e_xb_median": math.nan if bad else float(metric(x)[0])})
                 writer.add(run.run_id, summary_row(study.name, run, result))
@@ -503,3 +503,23 @@ def test_noise_disturbance_and_draws_are_equal_to_the_bit_across_backends(tmp_pa
         pd.testing.assert_frame_equal(runs, base_runs)
         for rid in ts:
             pd.testing.assert_frame_equal(ts[rid], base_ts[rid], check_exact=True)
+
+
+def test_failures_get_their_own_index_and_map(tmp_path):
+    # runs fail where the base is heavy (mb > 11 kg): the failure indicator's index names robot.mb
+    # (a step at the 75th percentile of a uniform: rank correlation 0.75)
+    # first, and the failure map (fig19) is drawn over it
+    from srfm_cli.report.sensitivity import failure_figure, failure_tasks
+
+    text = SOBOL.replace('samples = 1024\nsampling = "sobol"', 'samples = 200\nsampling = "lhs"')
+    runs, settings = _stored_study(tmp_path, text, lambda x: x[:, 1] / 10.0, fail=lambda d: d["robot.mb"] > 11.0)
+    runs["variant"] = runs["controller"]
+    table = sensitivity_table(runs, settings.sampling, outputs=(("e_xb_median", "x"),))
+    failures = table[table.metric == "not_ok"].set_index("parameter")
+    assert failures["S1"].idxmax() == "robot.mb" and failures.loc["robot.mb", "rank correlation"] > 0.7
+    assert (failures["runs used"] == 200).all()  # every run, ok or not
+    tasks = failure_tasks(runs, table, tmp_path)
+    assert len(tasks) == 1 and tasks[0][0] is failure_figure
+    (variant, top, xy, bad), = tasks[0][1][0]
+    assert top[0] == "robot.mb" and bad.sum() == 50  # a quarter of the Latin hypercube's strata
+    assert failure_figure(*tasks[0][1])[0].name == "fig19_failures.png"

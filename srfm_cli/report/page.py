@@ -16,7 +16,7 @@ from .effort import effort_tasks
 from .grouping import MAX_GROUPS_PER_VALUE, _load_runs, study_settings
 from .motion_figures import motion_tasks
 from .pool import _Pool
-from .sensitivity import plant_keys, sensitivity_digest, sensitivity_table, sensitivity_tasks, sensitivity_title
+from .sensitivity import failure_tasks, plant_keys, sensitivity_digest, sensitivity_table, sensitivity_tasks, sensitivity_title
 from .statistics import (
     aggregate_table,
     comparison_digest,
@@ -57,7 +57,7 @@ def _section_of(name: str) -> str:
         return "comparison"
     if name.startswith("fig16"):
         return "motion"
-    if name.startswith("fig18"):
+    if name.startswith(("fig18", "fig19")):
         return "sensitivity"
     return "distributions"
 
@@ -112,6 +112,7 @@ def write_report(study_folder: str | Path, progress: bool = False, jobs: int = 0
         sensitivity = sensitivity_table(runs, settings.sampling, base=settings.samples) if settings.sampling else \
             pd.DataFrame()
         late = pool.figures([*sensitivity_tasks(runs, sensitivity, settings.sampling, figs),
+                             *failure_tasks(runs, sensitivity, figs),
                              *distribution_tasks(runs, scan, summary, figs), *effort_tasks(runs, figs),
                              *sweep_tasks(runs, summary, cell_keys, ctrl_keys, figs)])
         tables: dict[str, pd.DataFrame] = {}

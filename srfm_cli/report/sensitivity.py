@@ -235,3 +235,35 @@ def sensitivity_digest(table: pd.DataFrame, sampling: str, top: int = 3) -> pd.D
     out = pd.DataFrame(rows)
     empty = [c for c in out.columns if c.startswith("#") and c != "#1" and (out[c] == "-").all()]
     return out.drop(columns=empty + ([] if (out["note"] != "").any() else ["note"]))
+
+
+def failure_tasks(runs: pd.DataFrame, table: pd.DataFrame, folder: Path) -> list:
+    """Where in the box the runs fail (fig19): per controller variant with failures, the draws
+    over the two parameters with the largest failure index."""
+    if table.empty or FAILED not in set(table["metric"]):
+        return []
+    panels = []
+    for variant, g in table[table["metric"] == FAILED].groupby("controller", sort=False):
+        rank = g["S1"] if g["S1"].notna().any() else g["rank correlation"].abs()
+        top = list(g.assign(_r=rank).sort_values("_r", ascending=False)["parameter"][:2])
+        if len(top) < 2:
+            continue
+        r = runs[runs["variant"] == variant]
+        panels.append((variant, top, r[[DRAW_PREFIX + top[0], DRAW_PREFIX + top[1]]].to_numpy(float),
+                       (r["status"] != "ok").to_numpy()))
+    return [(failure_figure, (panels, folder))] if panels else []
+
+
+def failure_figure(panels: list, folder: Path) -> list[Path]:
+    plt = _setup_matplotlib()
+    fig, axes = plt.subplots(1, len(panels), figsize=(max(7.0, 5.0 * len(panels)), 4.6), layout="constrained",
+                             squeeze=False)
+    for ax, (variant, top, xy, bad) in zip(axes[0], panels, strict=True):
+        ax.scatter(xy[~bad, 0], xy[~bad, 1], s=12, color="#7f7f7f", alpha=0.7, linewidths=0, label="ok")
+        ax.scatter(xy[bad, 0], xy[bad, 1], s=16, color="#d62728", marker="x", linewidths=1.0, label="not ok")
+        ax.set(xlabel=top[0], ylabel=top[1], title=f"{variant}: {int(bad.sum())} of {len(bad)} runs not ok")
+        ax.legend(fontsize=7, loc="upper right")
+    fig.suptitle("Where the runs fail: each draw over the two parameters\nwith the largest failure index", fontsize=10)
+    files = _save(fig, folder, "fig19_failures")
+    plt.close(fig)
+    return files
