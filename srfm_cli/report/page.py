@@ -16,7 +16,17 @@ from .effort import effort_tasks
 from .grouping import MAX_GROUPS_PER_VALUE, _load_runs, study_settings
 from .motion_figures import motion_tasks
 from .pool import _Pool
-from .sensitivity import failure_tasks, plant_keys, sensitivity_digest, sensitivity_table, sensitivity_tasks, sensitivity_title
+from .sensitivity import (
+    OUTPUTS,
+    failure_tasks,
+    plant_keys,
+    sensitivity_digest,
+    sensitivity_parts,
+    sensitivity_rows,
+    sensitivity_tasks,
+    sensitivity_title,
+    tidy,
+)
 from .statistics import (
     aggregate_table,
     comparison_digest,
@@ -107,10 +117,11 @@ def write_report(study_folder: str | Path, progress: bool = False, jobs: int = 0
     with _Pool(jobs if jobs else (os.cpu_count() or 1), ["png", "svg"] if svg else ["png"]) as pool:
         # the figures that need no statistics are drawn while the workers scan the time series
         early = pool.figures([*timeseries_tasks(store.folder, runs, figs), *motion_tasks(store.folder, runs, figs)])
+        indices = [pool.submit(sensitivity_rows, part, settings.sampling, OUTPUTS, 0, settings.samples)
+                   for part in sensitivity_parts(runs)] if settings.sampling else []
         scan = pool.scan(store, runs, progress)
         summary = summary_table(runs, scan, sweep_keys)
-        sensitivity = sensitivity_table(runs, settings.sampling, base=settings.samples) if settings.sampling else \
-            pd.DataFrame()
+        sensitivity = tidy(pd.concat([p.result() for p in indices], ignore_index=True)) if indices else pd.DataFrame()
         late = pool.figures([*sensitivity_tasks(runs, sensitivity, settings.sampling, figs),
                              *failure_tasks(runs, sensitivity, figs),
                              *distribution_tasks(runs, scan, summary, figs), *effort_tasks(runs, figs),

@@ -43,6 +43,7 @@ FAILED = "not_ok"  # the failure indicator's output
 MIN_USED = 16  # RBD-FAST: fewest ok runs
 MIN_RANK = 5  # the rank correlation: fewest ok runs
 MIN_BLOCKS = 8  # Sobol: fewest complete Saltelli blocks
+RESAMPLES = 100  # the bootstrap's resamples for the 95% intervals (SALib's default)
 RBD_M = 6  # RBD-FAST's harmonics (10 is SALib's default: a larger spread below a few hundred runs)
 
 
@@ -55,6 +56,31 @@ def sensitivity_table(runs: pd.DataFrame, sampling: str, outputs=OUTPUTS, seed: 
     """One row per cell, controller variant, delta, output and drawn key: the indices, their
     95% intervals and the runs used and left out (see the module's text). ``base``: a Saltelli
     design's base samples N (a block missing from the store counts as left out)."""
+    return tidy(sensitivity_rows(runs, sampling, outputs, seed, base))
+
+
+def sensitivity_parts(runs: pd.DataFrame, outputs=OUTPUTS) -> list[pd.DataFrame]:
+    """What :func:`sensitivity_rows` needs of the runs, a part per controller variant (the
+    report's workers analyse them in parallel with the scan of the time series)."""
+    keys = plant_keys(runs)
+    if not keys or "sample" not in runs.columns:
+        return []
+    cols = ["cell", "variant", "delta", "status", "sample", *(DRAW_PREFIX + k for k in keys),
+            *(c for c, _ in outputs if c in runs.columns)]
+    return [g[cols] for _, g in runs.groupby("variant", sort=False)]
+
+
+def tidy(out: pd.DataFrame) -> pd.DataFrame:
+    """The table without a cell or delta column that says nothing (one value)."""
+    if len(out) and not (out["cell"] != "").any():
+        out = out.drop(columns="cell")
+    if len(out) and out["delta"].nunique() == 1:
+        out = out.drop(columns="delta")
+    return out.reset_index(drop=True)
+
+
+def sensitivity_rows(runs: pd.DataFrame, sampling: str, outputs=OUTPUTS, seed: int = 0, base: int = 0) -> pd.DataFrame:
+    """:func:`sensitivity_table` before :func:`tidy`."""
     keys = plant_keys(runs)
     if not keys or "sample" not in runs.columns:
         return pd.DataFrame()
@@ -79,12 +105,7 @@ def sensitivity_table(runs: pd.DataFrame, sampling: str, outputs=OUTPUTS, seed: 
                 found = _given_data(g[cols].to_numpy(float), y, keys, seed)
             for key, values in found.items():
                 rows.append({**head, "parameter": key, **values})
-    out = pd.DataFrame(rows)
-    if len(out) and not (out["cell"] != "").any():
-        out = out.drop(columns="cell")
-    if len(out) and out["delta"].nunique() == 1:
-        out = out.drop(columns="delta")
-    return out
+    return pd.DataFrame(rows)
 
 
 def _sobol(sample: np.ndarray, y: np.ndarray, keys: list[str], seed: int, base: int = 0) -> dict[str, dict]:
@@ -108,7 +129,7 @@ def _sobol(sample: np.ndarray, y: np.ndarray, keys: list[str], seed: int, base: 
     problem = {"num_vars": d, "names": keys, "bounds": [[0.0, 1.0]] * d}
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        si = sobol.analyze(problem, blocks[keep].ravel(), calc_second_order=False, num_resamples=200, seed=seed)
+        si = sobol.analyze(problem, blocks[keep].ravel(), calc_second_order=False, num_resamples=RESAMPLES, seed=seed)
     note = f"{left} of {n} blocks left out (a failed run)" if left else ""
     return {k: {"S1": float(si["S1"][j]), "S1 95%": float(si["S1_conf"][j]), "ST": float(si["ST"][j]),
                 "ST 95%": float(si["ST_conf"][j]), **count, "note": note} for j, k in enumerate(keys)}
@@ -133,7 +154,7 @@ def _given_data(x: np.ndarray, y: np.ndarray, keys: list[str], seed: int) -> dic
         problem = {"num_vars": len(keys), "names": keys, "bounds": [[float(c.min()), float(c.max())] for c in xs.T]}
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
-            si = rbd_fast.analyze(problem, xs, ys, M=RBD_M, num_resamples=200, seed=seed)
+            si = rbd_fast.analyze(problem, xs, ys, M=RBD_M, num_resamples=RESAMPLES, seed=seed)
     else:
         notes.append(f"S1 not computed: {used} ok runs (at least {MIN_USED} needed)")
     out = {}
