@@ -287,7 +287,7 @@ def run(
 
 @app.command()
 def worst(
-    study_file: Annotated[Path, typer.Argument(help="The study's TOML file, with [uncertainty.plant].",
+    study_file: Annotated[Path, typer.Argument(help="The study's TOML file, with \\[uncertainty.plant].",
                                                show_default=False)],
     metric: Annotated[str, typer.Option(help=(
         "The run-index metric to maximise, e.g. e_xe_actual_tail_max, u1_tip_max, effort."), show_default=False)],
@@ -295,7 +295,7 @@ def worst(
                                                    show_default=False)] = None,
     generations: Annotated[int, typer.Option(help="Generations of the differential evolution.")] = 10,
     popsize: Annotated[int, typer.Option(help="Population per generation: popsize x the drawn keys, at least 5.")] = 8,
-    seed: Annotated[int, typer.Option(help="The search's seed (default: the study's [uncertainty] seed).",
+    seed: Annotated[int, typer.Option(help="The search's seed (default: the study's \\[uncertainty] seed).",
                                       show_default=False)] = -1,
     results: ResultsOpt = None,
     jobs: Annotated[int, typer.Option("--jobs", "-j", help="Parallel workers; 0: every core.")] = 0,
@@ -303,7 +303,7 @@ def worst(
     scheduler: Annotated[str | None, typer.Option(help="Dask scheduler address for --backend dask.")] = None,
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No line per generation.")] = False,
 ):
-    """Search the box of [uncertainty.plant] for the draw that maximises a metric.
+    """Search the box of \\[uncertainty.plant] for the draw that maximises a metric.
 
     Differential evolution (seeded), each generation's population run as one batch; every run
     is stored in the study's folder (in_study = false, column search), so a search run again
