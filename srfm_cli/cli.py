@@ -60,7 +60,7 @@ def _as_option(key: str, message: str) -> str:
 @app.command()
 def simulate(
     controller: Annotated[str, typer.Argument(help=(
-        "Controller kind, as a study's [controllers.NAME] kind (an unknown kind lists the known ones)."))] = "nmpc_lqr",
+        "Controller kind, as a study's \\[controllers.NAME] kind (an unknown kind lists the known ones)."))] = "nmpc_lqr",
     slow_model: Annotated[str, typer.Option(help="Slow model the law inverts: coupled or rigid.")] = "coupled",
     lqr: Annotated[bool, typer.Option("--lqr/--no-lqr", help="Fast part on or off.")] = True,
     fast: Annotated[str, typer.Option(help=(
