@@ -311,9 +311,10 @@ def worst(
     parameter set and the command that re-runs it. Example:
     srfm worst studies/robustness.toml --metric e_xe_actual_tail_max --controller smc_lqr
     """
+    from .metrics import metric_names
     from .runner import check_engine
     from .store import results_root
-    from .worst import metric_names, search_worst
+    from .worst import search_worst
 
     study = _load(study_file)
     if study.plan is None:

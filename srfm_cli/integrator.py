@@ -114,6 +114,8 @@ def rhs_ws(t, y, pp, cp, law, pn, active, hold, u_hold, dy, u, w, lw, tau, qdd):
     qd = y[n : 2 * n]
     z = y[2 * n : a]
     dz = dy[2 * n : a]
+    # the base disturbance (once: the plant's forces and the audit's work and impulse)
+    d0, d1, d2 = disturbance_at(cp, t, 0), disturbance_at(cp, t, 1), disturbance_at(cp, t, 2)
     if active and not hold and cp[L.CP_SHARE] != 0.0:
         # one evaluation of the dynamics serves law and plant (mass-linearity, see simulate):
         # the plant's H, c are the nominal ones when s = 1 (no uncertainty), s H and s c before
@@ -136,8 +138,9 @@ def rhs_ws(t, y, pp, cp, law, pn, active, hold, u_hold, dy, u, w, lw, tau, qdd):
             scale = 1.0
         for i in range(n):
             rhs_[i] = (u[i] if i < 5 else 0.0) - scale * cn[i] - fp[i]
-        for i in range(3):
-            rhs_[i] += disturbance_at(cp, t, i)
+        rhs_[0] += d0
+        rhs_[1] += d1
+        rhs_[2] += d2
         if with_object:
             if not k.cholesky_solve(Hn, rhs_, qdd):
                 return ST_INERTIA
@@ -160,14 +163,14 @@ def rhs_ws(t, y, pp, cp, law, pn, active, hold, u_hold, dy, u, w, lw, tau, qdd):
             dz[:] = 0.0  # no control: the controller's states are frozen
         for i in range(5):
             tau[i] = u[i]
-        for i in range(3):
-            tau[i] += disturbance_at(cp, t, i)
+        tau[0] += d0
+        tau[1] += d1
+        tau[2] += d2
         if not k.accel_ws(pp, q, qd, tau, qdd, w):
             return ST_INERTIA
     for i in range(n):
         dy[i] = qd[i]
         dy[n + i] = qdd[i]
-    d0, d1, d2 = disturbance_at(cp, t, 0), disturbance_at(cp, t, 1), disturbance_at(cp, t, 2)
     power = d0 * qd[0] + d1 * qd[1] + d2 * qd[2]  # (the audit: the work of every external force)
     for i in range(5):
         power += u[i] * qd[i]

@@ -9,6 +9,14 @@ from .model.jit import njit
 ERROR_CHANNELS = ("e_xb", "e_yb", "e_theta0", "e_xe", "e_ye", "e_xe_actual", "e_ye_actual", "u1_tip", "u2_tip")
 SHIFT_CHANNELS = ("s_xb", "s_yb", "s_theta0", "s_xe", "s_ye")  # the reference shift of the fast part
 INPUTS = ("Fx", "Fy", "tau_b", "tau_1", "tau_2")
+ERROR_STATS = ("max", "rms", "median", "final", "tail_max", "tail_rms")  # of every error channel
+INPUT_STATS = ("peak", "rms", "peak_all", "rms_all")  # of every input
+
+
+def metric_names() -> list[str]:
+    """The metrics of :func:`channel_metrics` that every run has (the reference shift's aside)."""
+    return [*(f"{c}_{s}" for c in ERROR_CHANNELS for s in ERROR_STATS),
+            *(f"{u}_{s}" for u in INPUTS for s in INPUT_STATS), "effort", "effort_all"]
 
 
 def tail_mask(t: np.ndarray, t_from: float, tail: float) -> np.ndarray:
@@ -42,7 +50,7 @@ def channel_metrics(t: np.ndarray, columns: dict[str, np.ndarray], t_from: float
             out[f"{name}_max"], out[f"{name}_median"], out[f"{name}_tail_max"] = mx, med, tmx
     for name in ERROR_CHANNELS:
         stats = _abs_stats(np.ascontiguousarray(columns[name]), m, mt)
-        for key, v in zip(("max", "rms", "median", "final", "tail_max", "tail_rms"), stats, strict=True):
+        for key, v in zip(ERROR_STATS, stats, strict=True):
             out[f"{name}_{key}"] = v
     effort = effort_all = 0.0
     tt = np.ascontiguousarray(t)

@@ -565,8 +565,7 @@ def load_study(path: str | Path, before_plugins=None) -> Study:
     _report_settings(ctx, doc, controllers)
     if plan is not None:
         for key in plan.keys:
-            if key in sweep or (key == "robot.alpha_deg" and "robot.alpha_deg" in sweep) or \
-                    (key.startswith("impact.velocity[") and "impact.velocity" in sweep):
+            if key in sweep or (key.startswith("impact.velocity[") and "impact.velocity" in sweep):
                 raise ctx.error(f'uncertainty.plant."{key}"', "is swept too: a key is either swept or drawn")
     draws = plan.draws if plan is not None else 1
     if plan is not None and impact.get("enabled", True) is False and "impact.enabled" not in sweep:
@@ -588,15 +587,15 @@ def load_study(path: str | Path, before_plugins=None) -> Study:
     smoked: set = set()
     setups: dict = {}  # (robot, scenario, impact) -> its number
     drawn_plants: dict = {}  # (set-up, draw, delta) -> why the plant cannot be built ("": it can)
-    # each draw's values: every key (the run index's columns), those the controllers know, the plant's
+    # each draw: its values (the plant's, after delta's scaling; the run index's columns), those
+    # the controllers know too, the plant's as RunConfig.plant, and its canonical texts
     if plan is None:
-        draw_rows = [({}, {}, None, (), None)]
+        draw_rows = [({}, {}, (), None)]
     else:
         draw_rows = []
         for row in plan.values.tolist():
             values = dict(zip(plan.keys, row, strict=True))
-            # (every draw is the plant's, after delta's scaling; a known one the controllers' too)
-            draw_rows.append((values, {k: v for k, v in values.items() if k in plan.known}, values,
+            draw_rows.append((values, {k: v for k, v in values.items() if k in plan.known},
                               tuple(sorted(values.items())), _Canonical.texts(values)))
 
     def configure(cname, cspec, values, known):
@@ -652,7 +651,7 @@ def load_study(path: str | Path, before_plugins=None) -> Study:
         for combo in itertools.product(*(sweep[k] for k in keys)):
             values = dict(zip(keys, combo, strict=True))
             configured = {}  # known draws -> the cell's set-up (one without known keys)
-            for sample, (drawn, known, unknown, plant, plant_texts) in enumerate(draw_rows):
+            for sample, (drawn, known, plant, plant_texts) in enumerate(draw_rows):
                 tag = tuple(known.items())
                 if tag not in configured:
                     try:
@@ -687,7 +686,7 @@ def load_study(path: str | Path, before_plugins=None) -> Study:
                         resolved = {**common, "delta": delta}
                         rid, config_text = canon.of(delta)
                     else:
-                        resolved = {**common, "delta": delta, "plant": unknown}  # (one dict per draw, shared)
+                        resolved = {**common, "delta": delta, "plant": drawn}  # (one dict per draw, shared)
                         rid, config_text = canon.of(delta, plant_texts)
                     if rid in seen:
                         continue  # the same run listed twice (e.g. a repeated delta) runs once

@@ -20,18 +20,10 @@ from pathlib import Path
 import numpy as np
 
 from .errors import StudyError
-from .metrics import ERROR_CHANNELS, INPUTS
 from .study import ResolvedRun, Study, config_from_resolved, run_id_of, run_problems
 
 SIGMAS = 3.0  # an unbounded normal's side of the box: mean +- 3 std
 BIG = 1e150  # +-inf values go to scipy as +-BIG: it takes an infinite energy for one not yet evaluated
-
-
-def metric_names() -> list[str]:
-    """The run-index metrics a search can maximise."""
-    errors = [f"{c}_{s}" for c in ERROR_CHANNELS for s in ("max", "rms", "median", "final", "tail_max", "tail_rms")]
-    inputs = [f"{u}_{s}" for u in INPUTS for s in ("peak", "rms", "peak_all", "rms_all")]
-    return [*errors, *inputs, "effort", "effort_all"]
 
 
 def search_box(study: Study) -> list[tuple[float, float]]:

@@ -285,6 +285,13 @@ def test_given_data_indices_from_latin_hypercube_draws(tmp_path):
     assert table.loc["robot.mb", "rank correlation"] > 0.9 and abs(table.loc["robot.EI1", "rank correlation"]) < 0.15
 
 
+def test_every_metric_a_search_offers_is_one_a_run_stores():
+    from srfm_cli.metrics import metric_names
+
+    r = simulate(RunConfig(controller=make_controller("pd"), scenario=SHORT, impact=IMPACT))
+    assert r.status == "ok" and len(metric_names()) == 9 * 6 + 5 * 4 + 2 and set(metric_names()) <= set(r.metrics)
+
+
 def test_the_worst_case_search_finds_a_known_maximum():
     from srfm_cli.worst import maximise
 
