@@ -28,6 +28,7 @@ RANGES = {
 _RANGE_OF = {**dict.fromkeys(_MASS_FIELDS, "mass"), **dict.fromkeys(_INERTIA_FIELDS, "inertia"),
              "Lb": "length", "L1": "length", "L2": "length", "EI1": "stiffness", "EI2": "stiffness"}
 MAX_RECORDS = 1_000_000  # samples of one run's stored time series (t_end / record_dt + 1)
+MAX_NOISE = 1e3  # the std of measurement noise (the default divergence bound: beyond, no run means anything)
 MAX_SPEED = 1e3  # the captured object's speed [m/s] and angular rate [rad/s]
 
 
@@ -248,6 +249,9 @@ class ScenarioParams:
             v = _finite(name, getattr(self, name))
             if v < 0.0:
                 raise ParameterError(f"{name}: expected a number >= 0, got {v!r}")
+            if name != "disturbance_frequency" and v > MAX_NOISE:
+                raise ParameterError(f"{name}: expected a std of at most {MAX_NOISE:g} (m, rad; per s for rates), "
+                                     f"got {v!r}")
             object.__setattr__(self, name, v)
         if isinstance(self.noise_seed, bool) or not isinstance(self.noise_seed, int) or self.noise_seed < 0:
             raise ParameterError(f"noise_seed: expected a non-negative integer, got {self.noise_seed!r}")
