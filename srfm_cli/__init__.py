@@ -8,7 +8,7 @@ import os
 import sys
 from pathlib import Path
 
-__version__ = "0.5.0"
+__version__ = "0.6.0"
 
 
 def _source_digest() -> str:

@@ -87,8 +87,3 @@ def _input_stats(t, u, m):
     for i in range(1, v.shape[0]):
         e += 0.5 * (v[i] * v[i] + v[i - 1] * v[i - 1]) * (tt[i] - tt[i - 1])
     return float(np.max(np.abs(v))), float(np.sqrt(np.mean(v * v))), e
-
-
-def energy_residual(energy, energy0, work, work0, dissipated, dissipated0) -> np.ndarray:
-    """E(t) - E(t0) - (W(t) - W(t0)) + (D(t) - D(t0)) [J]: zero for an exact integration."""
-    return (energy - energy0) - (work - work0) + (dissipated - dissipated0)

@@ -25,9 +25,9 @@ from .controllers.laws import SINGULAR_SIN
 from .controllers.layout import size as controller_size
 from .controllers.nmpc_lqr import NmpcLqr
 from .errors import KinematicsError, SrfmError
-from .metrics import channel_metrics, energy_residual
+from .metrics import channel_metrics
 from .model import kernel as k
-from .model.impact import object_momentum, post_impact_robot, velocity_jump
+from .model.impact import model_velocity_jump, object_momentum, post_impact_robot
 from .model.jit import njit
 from .model.robot import INPUT_NAMES, SHIFT_NAMES, TASK_NAMES, Model, coordinate_names, initial_state, inverse_kinematics
 from .model.taskspace import rigid_kinematics
@@ -112,7 +112,8 @@ class _Segment:
     object: tuple[float, float] | None = None  # (mo, Io) carried by the payload after capture
 
 
-def _mass_linear(pp: np.ndarray, pn: np.ndarray, y: np.ndarray, n: int) -> bool:
+@njit(cache=True, nogil=True)
+def _mass_linear(pp, pn, y, n):
     """Whether the plant is the nominal robot scaled by s = mb_plant / mb_nominal plus the
     object, checked on H and c at the current state: then one dynamics evaluation per
     right-hand side serves both the coupled control law and the plant."""
@@ -124,9 +125,12 @@ def _mass_linear(pp: np.ndarray, pn: np.ndarray, y: np.ndarray, n: int) -> bool:
     k.mass_bias_ws(pn, q, qd, H, c, w)
     k.payload_rows(w, E, eh)
     k.scale_plant(pn, pp[k.P_MB] / pn[k.P_MB], H, c, E, eh)  # what rhs does (lower triangle)
-    low = np.tril_indices(n)
     scale = np.max(np.abs(Hp))
-    return bool(np.max(np.abs(H[low] - Hp[low])) <= 1e-12 * scale and np.max(np.abs(c - cp_)) <= 1e-12 * max(scale, 1.0))
+    worst = 0.0
+    for i in range(n):
+        for j in range(i + 1):
+            worst = max(worst, abs(H[i, j] - Hp[i, j]))
+    return worst <= 1e-12 * scale and np.max(np.abs(c - cp_)) <= 1e-12 * max(scale, 1.0)
 
 
 def _status_of(code: int) -> str:
@@ -464,7 +468,7 @@ def _simulate(config: RunConfig, wall0: float) -> RunResult:
         if captured and seg.t0 == imp.t and seg.nominal is None:
             qd_minus = y[n : 2 * n].copy()
             before = plant_pre.momentum(y[:n], qd_minus) + object_momentum(plant_pre, y[:n], imp)
-            y[n : 2 * n] = velocity_jump(plant_pre.robot, imp, y[:n], qd_minus)
+            y[n : 2 * n] = model_velocity_jump(plant_pre, plant_post, imp, y[:n], qd_minus)
             after = plant_post.momentum(y[:n], y[n : 2 * n])
             jump = {"jump_momentum_residual": float(np.max(np.abs(after - before)))}
         starts.append((seg.t0, y.copy(), seg.plant))
@@ -572,27 +576,48 @@ def _audit(cols: dict[str, np.ndarray], starts, segments, n) -> dict:
     t = cols["t"]
     if len(t) == 0:
         return {}
-    e_worst = 0.0
-    m_worst = 0.0
-    energy, work, diss = cols["energy"], cols["work"], cols["dissipated"]
+    k_ = len(starts)
+    t0, t1 = np.empty(k_), np.empty(k_)
+    E0, M0, aux0 = np.empty(k_), np.empty((k_, 3)), np.empty((k_, ig.NAUX))
+    for i, ((t_start, y0, plant), seg) in enumerate(zip(starts, segments, strict=False)):
+        q0, qd0 = y0[:n], y0[n : 2 * n]
+        t0[i], t1[i] = t_start, seg.t1
+        E0[i] = sum(plant.energy(q0, qd0))
+        M0[i] = plant.momentum(q0, qd0)
+        aux0[i] = y0[len(y0) - ig.NAUX :]
     mom = np.column_stack([cols["px"], cols["py"], cols["lz"]])
     imp = np.column_stack([cols["impulse_x"], cols["impulse_y"], cols["angular_impulse"]])
-    last = len(starts) - 1
-    for i, ((t0, y0, plant), seg) in enumerate(zip(starts, segments, strict=False)):
-        # samples of this segment: [t0, t1), the last segment closed at t_end
-        m = (t >= t0 - 1e-12) & ((t < seg.t1 - 1e-12) | (i == last))
-        if not np.any(m):
-            continue
-        q0, qd0 = y0[:n], y0[n : 2 * n]
-        E0 = sum(plant.energy(q0, qd0))
-        M0 = plant.momentum(q0, qd0)
-        aux0 = y0[len(y0) - ig.NAUX :]
-        E = energy[m]
-        res = energy_residual(E, E0, work[m], aux0[0], diss[m], aux0[1])
-        scale = max(np.max(np.abs(E)), np.max(np.abs(work[m] - aux0[0])), 1e-12)
-        e_worst = max(e_worst, float(np.max(np.abs(res)) / scale))
-        P = mom[m]
-        I = imp[m] - aux0[2:5]
-        mscale = max(np.max(np.abs(P)), np.max(np.abs(I)), 1e-12)
-        m_worst = max(m_worst, float(np.max(np.abs(P - M0 - I)) / mscale))
+    e_worst, m_worst = _audit_residuals(np.ascontiguousarray(t), *(np.ascontiguousarray(cols[c]) for c in (
+        "energy", "work", "dissipated")), mom, imp, t0, t1, E0, M0, aux0)
     return {"audit_energy": e_worst, "audit_momentum": m_worst}
+
+
+@njit(cache=True, nogil=True)
+def _audit_residuals(t, energy, work, diss, mom, imp, t0, t1, E0, M0, aux0):
+    """(energy, momentum) balance residuals of :func:`_audit`: per segment [t0, t1) (the last
+    closed at t_end), max |E - E0 - (W - W0) + (D - D0)| over max(|E|, |W - W0|), and
+    max |P - P0 - (I - I0)| over max(|P|, |I - I0|) (``aux0``: [W0, D0, I0] at the segment's
+    start); the largest over the segments."""
+    e_worst = 0.0
+    m_worst = 0.0
+    last = t0.size - 1
+    for s in range(t0.size):
+        seen = False
+        e_max = w_max = r_max = p_max = i_max = d_max = 0.0
+        for i in range(t.size):
+            if not (t[i] >= t0[s] - 1e-12 and (t[i] < t1[s] - 1e-12 or s == last)):
+                continue
+            seen = True
+            res = (energy[i] - E0[s]) - (work[i] - aux0[s, 0]) + (diss[i] - aux0[s, 1])  # E - E0 - (W - W0) + (D - D0)
+            e_max = max(e_max, abs(energy[i]))
+            w_max = max(w_max, abs(work[i] - aux0[s, 0]))
+            r_max = max(r_max, abs(res))
+            for c in range(3):
+                impulse = imp[i, c] - aux0[s, 2 + c]
+                p_max = max(p_max, abs(mom[i, c]))
+                i_max = max(i_max, abs(impulse))
+                d_max = max(d_max, abs(mom[i, c] - M0[s, c] - impulse))
+        if seen:
+            e_worst = max(e_worst, r_max / max(e_max, w_max, 1e-12))
+            m_worst = max(m_worst, d_max / max(p_max, i_max, 1e-12))
+    return e_worst, m_worst

@@ -15,3 +15,16 @@ def random_state(rng, modes, deflection=0.05, rate=0.5):
     q[5:] = rng.uniform(-deflection, deflection, 2 * modes)
     qd = rng.uniform(-rate, rate, n)
     return q, qd
+
+
+def without_mode(A, B, pair):
+    """B with the beams' input rows stripped of their component along one beam mode pair (its left
+    eigenvectors): that pair alone is then unreachable from the input, the others untouched."""
+    lam, V = np.linalg.eig(A[:8, :8])
+    W = np.linalg.inv(V)
+    order = np.argsort(np.abs(lam))  # the pairs by frequency: (0, 1), (2, 3), ...
+    modal = W @ B[:8]
+    modal[order[2 * pair : 2 * pair + 2]] = 0.0
+    B2 = B.copy()
+    B2[:8] = (V @ modal).real
+    return B2, np.sort(np.abs(lam))[2 * pair]

@@ -21,7 +21,7 @@ from srfm_cli.params import RobotParams, ScenarioParams
 from srfm_cli.simulate import SHIFT_NAMES, RunConfig, simulate
 from srfm_cli.trajectory import pack_quintic
 
-from .helpers import TABLE2_TASK
+from .helpers import TABLE2_TASK, without_mode
 
 
 def _flexible_rows(model, qR, qF, qFd, a):
@@ -152,19 +152,6 @@ def test_weights_count_the_beams_strain_energy_in_units_of_the_tolerance_energy(
         assert weight(other) == pytest.approx(1.0, rel=1e-11), j
 
 
-def _without_mode(A, B, pair):
-    """B with the beams' input rows stripped of their component along one beam mode pair (its left
-    eigenvectors): that pair alone is then unreachable from the input, the others untouched."""
-    lam, V = np.linalg.eig(A[:8, :8])
-    W = np.linalg.inv(V)
-    order = np.argsort(np.abs(lam))  # the pairs by frequency: (0, 1), (2, 3), ...
-    modal = W @ B[:8]
-    modal[order[2 * pair : 2 * pair + 2]] = 0.0
-    B2 = B.copy()
-    B2[:8] = (V @ modal).real
-    return B2, np.sort(np.abs(lam))[2 * pair]
-
-
 @pytest.mark.parametrize("pair", [0, 2])
 def test_pbh_test_finds_the_one_mode_the_input_cannot_reach(pair):
     # a constructed loss of controllability: one beam mode pair decoupled from the input by its
@@ -176,7 +163,7 @@ def test_pbh_test_finds_the_one_mode_the_input_cannot_reach(pair):
     A, B = reference_design_model(model, q)
     Q, R = reference_weights(model, q, 5e-3, 2e-3, 1e-2, 1e-2, 0.2)
     assert uncontrollable_modes(A, B, Q, R) == []
-    B2, frequency = _without_mode(A, B, pair)
+    B2, frequency = without_mode(A, B, pair)
     lost = uncontrollable_modes(A, B2, Q, R)
     assert len(lost) == 1 and abs(lost[0]) == pytest.approx(frequency, rel=1e-9), (lost, frequency)
     # undamped (the default damping ratio 0), no gain can stabilise it: the error names the mode

@@ -30,6 +30,7 @@ from ..model.robot import Model
 from ..model.split import fast_subsystem, reference_design_model
 from ..params import require
 from . import layout as L
+from . import riccati
 from .base import Controller, Design
 
 SLOW_MODELS = {"rigid": L.MODEL_RIGID, "coupled": L.MODEL_COUPLED}
@@ -46,22 +47,22 @@ def lqr_weights(nf: int, q_deflection: float, q_rate: float, r_base: float, r_jo
 
 
 def _lqr(A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(K, P) of the continuous LQR: P solves A^T P + P A - P B R^-1 B^T P + Q = 0, K = R^-1 B^T P.
+    """(K, P) of the continuous LQR: P solves A^T P + P A - P B R^-1 B^T P + Q = 0, K = R^-1 B^T P,
+    with A - B K stable beyond round-off (an unreachable undamped mode stays at Re ~ 1e-15 x
+    |lambda|).
 
-    The Riccati equation is solved by scipy's ``solve_continuous_are``, which is what
-    python-control's ``lqr`` calls as well (without slycot); calling it directly spares every
-    process the 1.5-4 s import of python-control (scipy.signal, matplotlib), which the runs of a
-    study would pay per worker. The tests check the gain against ``control.lqr``."""
-    from scipy.linalg import solve_continuous_are
+    The Riccati equation is solved by the compiled :func:`~srfm_cli.controllers.riccati.care`
+    (the stable subspace of the balanced Hamiltonian, as scipy's ``solve_continuous_are``
+    computes it, without the interpreter and without holding the GIL). The tests check the gain
+    against python-control's ``lqr`` and scipy."""
+    def f64(x):
+        return np.ascontiguousarray(np.atleast_2d(x), dtype=float)
 
     try:
-        P = solve_continuous_are(A, B, Q, R)
+        status, P, K = riccati.care(f64(A), f64(B), f64(Q), f64(R))
     except (ValueError, np.linalg.LinAlgError) as exc:
         raise ParameterError(f"fast part: the LQR design failed ({exc})") from None
-    K = np.linalg.solve(R, B.T @ P)
-    closed = np.linalg.eigvals(A - B @ K) if np.all(np.isfinite(K)) else np.array([np.nan])
-    # stabilising beyond round-off: an unreachable undamped mode stays at Re ~ 1e-15 x |lambda|
-    if not np.max(closed.real) < -1e-9 * max(1.0, float(np.max(np.abs(closed)))):
+    if status != riccati.CARE_OK:
         raise ParameterError("fast part: the LQR design failed (no stabilising solution of the Riccati equation)")
     return K, P
 
@@ -74,14 +75,17 @@ def one_blas_thread():
     """Run a design on one BLAS thread, whatever the process allows: LAPACK's results depend on
     its thread count in the last bits, and a design at the capture pose changes a run's steps
     (measured: 123 of 600 short runs differed, by up to 4e-6 in a median, between a design on
-    one thread and on the machine's two). `srfm run` limits its whole process already; this
-    covers a design made by a library caller (35 us a design)."""
+    one thread and on the machine's two). `srfm run` limits its whole process already (then
+    this costs a 2 us check); this covers a design made by a library caller (35 us a design)."""
     global _BLAS
     if _BLAS is None:
         import scipy.linalg  # noqa: F401 - its own OpenBLAS, loaded so that the controller sees it
         from threadpoolctl import ThreadpoolController
 
         _BLAS = ThreadpoolController()
+    if all(lib.num_threads == 1 for lib in _BLAS.lib_controllers if lib.user_api == "blas"):
+        yield
+        return
     with _BLAS.limit(limits=1, user_api="blas"):
         yield
 
@@ -111,26 +115,10 @@ def reference_weights(model, q, deflection: float, base: float, attitude: float,
 
     The shift rates s' carry no weight.
     """
-    nf = model.n - 5
-    N = model.modes
-    H = model.mass_matrix(np.r_[np.asarray(q, float)[:5], np.zeros(nf)])
-    Kff = model.K_FF
-    tip_value = mode_shapes(np.array([1.0]), N)[0, 0]  # first cantilever mode at the tip (2.0)
-    energy = 0.5 * Kff[0, 0] * (deflection / tip_value) ** 2
-    Q = np.zeros((2 * nf + 10, 2 * nf + 10))
-    Q[:nf, :nf] = Kff / (2.0 * energy)
-    Q[nf : 2 * nf, nf : 2 * nf] = H[5:, 5:] / (2.0 * energy)
-    tol = np.array([base, base, attitude, end_effector, end_effector])
-    Q[2 * nf : 2 * nf + 5, 2 * nf : 2 * nf + 5] = np.diag(1.0 / tol**2)
-    if tip == "actual":  # the end-effector rows weigh y = s_ee + J_eF q_F instead of s_ee
-        JF = model.task_jacobian(np.r_[np.asarray(q, float)[:5], np.zeros(nf)])[0][3:5, 5:]
-        C = np.zeros((2, 2 * nf + 10))
-        C[:, :nf] = JF
-        C[:, 2 * nf + 3 : 2 * nf + 5] = np.eye(2)
-        Q[2 * nf + 3 : 2 * nf + 5, 2 * nf + 3 : 2 * nf + 5] = 0.0
-        Q += C.T @ C / end_effector**2
-    R = np.eye(5) / accel**2
-    return Q, R
+    q = model._check(q)
+    tip_value = mode_shapes(np.array([1.0]), model.modes)[0, 0]  # first cantilever mode at the tip (2.0)
+    energy = 0.5 * model.K_FF[0, 0] * (deflection / tip_value) ** 2
+    return riccati.reference_weights(model.p, q, energy, base, attitude, end_effector, accel, tip == "actual")
 
 
 def uncontrollable_modes(A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: np.ndarray, rel: float = 1e-9) -> list[complex]:
@@ -140,24 +128,8 @@ def uncontrollable_modes(A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: np.ndar
     integrators are controllable by construction) when the smallest singular value falls below
     ``rel`` times the largest. (A plain rank of [B, AB, ..., A^(n-1) B] is meaningless here: its
     columns span ~20 orders of magnitude.)"""
-    n = A.shape[0]
-    nf = (n - 10) // 2
-    d = np.diag(Q).copy()
-    scale = np.ones(n)
-    scale[d > 0] = 1.0 / np.sqrt(d[d > 0])
-    scale[2 * nf + 5 :] = scale[2 * nf : 2 * nf + 5]
-    rs = 1.0 / np.sqrt(np.diag(R))
-    As = A * scale[None, :] / scale[:, None]
-    Bs = B * rs[None, :] / scale[:, None]
-    lams = [lam for lam in np.linalg.eigvals(As[: 2 * nf, : 2 * nf]) if lam.imag >= 0]
-    if not lams:
-        return []
-    pencils = np.empty((len(lams), n, n + Bs.shape[1]), dtype=complex)  # one stacked SVD call
-    for i, lam in enumerate(lams):
-        pencils[i, :, :n] = As - lam * np.eye(n)
-        pencils[i, :, n:] = Bs
-    sv = np.linalg.svd(pencils, compute_uv=False)
-    return [complex(lam) for lam, s in zip(lams, sv, strict=True) if s[-1] < rel * s[0]]
+    f64 = np.ascontiguousarray
+    return [complex(lam) for lam in riccati.pbh_lost(f64(A, float), f64(B, float), f64(Q, float), f64(R, float), rel)]
 
 
 @lru_cache(maxsize=256)
@@ -176,11 +148,19 @@ def _reference_design(robot, q: bytes, tolerances: tuple) -> tuple[np.ndarray, t
 def reference_lqr(A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: np.ndarray) -> tuple[np.ndarray, list[complex]]:
     """(K, uncontrollable beam eigenvalues) of the reference-shift LQR. A beam mode the shift
     cannot move (PBH test) is left as it is; undamped, it leaves the Riccati equation without a
-    stabilising solution, and the error names it."""
-    lost = uncontrollable_modes(A, B, Q, R)
+    stabilising solution, and the error names it.
+
+    The PBH test runs where its answer can differ from none: when the design fails (to name the
+    mode) and when the beams are damped (a damped mode that the shift cannot move leaves a
+    stabilising gain, and is reported). Undamped beams with a stabilising gain have no such mode:
+    it would have stayed on the imaginary axis (0.24 ms a design saved)."""
+    nf = (A.shape[0] - 10) // 2
+    damped = bool(np.any(A[nf : 2 * nf, nf : 2 * nf] != 0.0))
+    lost = uncontrollable_modes(A, B, Q, R) if damped else []
     try:
         K, _ = _lqr(A, B, Q, R)
     except ParameterError:
+        lost = lost if damped else uncontrollable_modes(A, B, Q, R)
         if not lost:
             raise
         modes = ", ".join(f"{abs(lam):.4g} rad/s (real part {lam.real:.2g} 1/s)" for lam in lost)

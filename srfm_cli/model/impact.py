@@ -33,8 +33,12 @@ def object_impulse(model: Model, q, impact: ImpactParams) -> np.ndarray:
 
 def velocity_jump(robot: RobotParams, impact: ImpactParams, q, qd_minus) -> np.ndarray:
     """Generalized velocities just after capture, q'+ [n] (momentum conservation)."""
-    pre = Model(robot)
-    post = Model(post_impact_robot(robot, impact))
+    return model_velocity_jump(Model(robot), Model(post_impact_robot(robot, impact)), impact, q, qd_minus)
+
+
+def model_velocity_jump(pre: Model, post: Model, impact: ImpactParams, q, qd_minus) -> np.ndarray:
+    """:func:`velocity_jump` between the models of the robot before and after the capture (a run
+    has them already)."""
     H = pre.mass_matrix(q)
     Hs = post.mass_matrix(q)
     rhs = H @ np.asarray(qd_minus, dtype=float) + object_impulse(pre, q, impact)

@@ -107,7 +107,7 @@ class Model:
         o = k.offsets(self.modes)
         return np.diag(self.p[o[11] : o[11] + 2 * self.modes])
 
-    @property
+    @cached_property
     def eps(self) -> float:
         """Singular-perturbation parameter eps = 1 / sqrt(min K_FF) (Section 4)."""
         return 1.0 / np.sqrt(np.min(np.diag(self.K_FF)))

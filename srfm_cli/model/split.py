@@ -9,7 +9,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..errors import KinematicsError
+from . import kernel as k
 from . import taskspace as ts
+from .jit import njit
 from .robot import Model
 
 
@@ -81,21 +83,48 @@ def reference_design_model(model: Model, q) -> tuple[np.ndarray, np.ndarray]:
         B = [0; -H_FF^-1 H_FR J_R^-1; 0; I]
 
     (the known p_d'' enters like v and is left to the servo). H at the locked joints of
-    ``model`` (robot, or robot plus object after the capture), J_R the slow task Jacobian."""
-    qr = rigid_configuration(model._check(q))
-    H = model.mass_matrix(qr)
-    JR = model.task_jacobian(qr)[0][:, :5]
-    nf = model.n - 5
-    HFF = H[5:, 5:]
+    ``model`` (robot, or robot plus object after the capture), J_R the slow task Jacobian.
+    Compiled (:func:`design_model`): a study designs at every run's capture pose."""
     try:
-        drive = -np.linalg.solve(HFF, np.column_stack([model.K_FF, model.D_FF, H[5:, :5] @ np.linalg.inv(JR)]))
+        return design_model(model.p, model._check(q))
     except np.linalg.LinAlgError:
         raise KinematicsError("reference design model: singular J_R (straight arm) or H_FF") from None
+
+
+@njit(cache=True, nogil=True)
+def rigid_pose(p, q):
+    """(H, J) at the locked joints of q (q_F = 0): the mass matrix and the task Jacobian."""
+    n = q.size
+    qr = q.copy()
+    qr[5:] = 0.0
+    zero = np.zeros(n)
+    H = np.empty((n, n))
+    k.mass_bias(p, qr, zero, H, np.empty(n))
+    J = np.empty((5, n))
+    k.task_jacobian(p, qr, zero, J, np.empty(5))
+    return H, J
+
+
+@njit(cache=True, nogil=True)
+def design_model(p, q):
+    """(A, B) of :func:`reference_design_model` from the packed robot ``p``; raises numpy's
+    LinAlgError if J_R or H_FF is singular."""
+    nf = q.size - 5
+    H, J = rigid_pose(p, q)
+    o = k.offsets(nf // 2)
+    rhs = np.zeros((nf, 2 * nf + 5))
+    for i in range(nf):
+        rhs[i, i] = p[o[10] + i]  # K_FF (diagonal)
+        rhs[i, nf + i] = p[o[11] + i]  # D_FF (diagonal)
+    rhs[:, 2 * nf :] = H[5:, :5].copy() @ np.linalg.inv(J[:, :5].copy())
+    drive = -np.linalg.solve(H[5:, 5:].copy(), rhs)
     A = np.zeros((2 * nf + 10, 2 * nf + 10))
     B = np.zeros((2 * nf + 10, 5))
-    A[:nf, nf : 2 * nf] = np.eye(nf)
+    for i in range(nf):
+        A[i, nf + i] = 1.0
     A[nf : 2 * nf, : 2 * nf] = drive[:, : 2 * nf]
-    A[2 * nf : 2 * nf + 5, 2 * nf + 5 :] = np.eye(5)
+    for i in range(5):
+        A[2 * nf + i, 2 * nf + 5 + i] = 1.0
+        B[2 * nf + 5 + i, i] = 1.0
     B[nf : 2 * nf] = drive[:, 2 * nf :]
-    B[2 * nf + 5 :] = np.eye(5)
     return A, B
