@@ -3,6 +3,7 @@ kinematics, energy and momentum (docs/model.md)."""
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from functools import cached_property, lru_cache
 
@@ -43,10 +44,19 @@ def pack(robot: RobotParams) -> np.ndarray:
 
 
 @lru_cache(maxsize=16)
-def _tip(L: float, N: int) -> tuple[np.ndarray, np.ndarray]:
-    """The beam basis and the modes' slopes at the tip (what the masses do not change: a
-    robot scaled by 1 + delta packs without them)."""
-    return beam_basis(np.array([L]), L, N)[:, 0], mode_shapes(np.array([1.0]), N, derivative=1)[:, 0] / L
+def _unit_beam(L: float, N: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """What a beam's packing owes to its length alone: the Gram matrix of a beam of unit mass and
+    its Cholesky factor (a beam of mass m has m M and sqrt(m) L: every delta and plant draw
+    scales the masses, so every run packs its own robots), the basis and the modes' slopes at
+    the tip."""
+    M = beam_gram(L, 1.0, N)
+    tip = beam_basis(np.array([L]), L, N)[:, 0]
+    slope = mode_shapes(np.array([1.0]), N, derivative=1)[:, 0] / L
+    for a in (M, tip, slope):
+        a.setflags(write=False)
+    C = np.linalg.cholesky(M)
+    C.setflags(write=False)
+    return M, C, tip, slope
 
 
 @lru_cache(maxsize=128)
@@ -63,11 +73,10 @@ def _pack(robot: RobotParams) -> np.ndarray:
         (o[5:10], robot.L2, robot.mL2),
     ):
         nb = N + 2
-        M = beam_gram(L, m, N)
-        p[go : go + nb * nb] = M.ravel()
-        p[co : co + nb * nb] = np.linalg.cholesky(M).ravel()
-        p[mo : mo + nb] = M[0]  # rho int b_k dx = M_0k since b_0 = 1
-        tip, slope = _tip(L, N)
+        M, C, tip, slope = _unit_beam(L, N)
+        p[go : go + nb * nb] = (m * M).ravel()
+        p[co : co + nb * nb] = (math.sqrt(m) * C).ravel()
+        p[mo : mo + nb] = m * M[0]  # rho int b_k dx = M_0k since b_0 = 1
         p[to : to + nb] = tip
         p[so : so + N] = slope
     p[o[10] : o[10] + 2 * N] = np.concatenate(
