@@ -27,7 +27,7 @@ from .controllers.nmpc_lqr import NmpcLqr
 from .errors import KinematicsError, SrfmError
 from .metrics import channel_metrics
 from .model import kernel as k
-from .model.impact import model_velocity_jump, object_momentum, post_impact_robot
+from .model.impact import capture, object_state, post_impact_robot
 from .model.jit import njit
 from .model.robot import INPUT_NAMES, SHIFT_NAMES, TASK_NAMES, Model, coordinate_names, initial_state, inverse_kinematics
 from .model.taskspace import rigid_kinematics
@@ -466,11 +466,9 @@ def _simulate(config: RunConfig, wall0: float) -> RunResult:
     t_reached = 0.0
     for seg in segments:
         if captured and seg.t0 == imp.t and seg.nominal is None:
-            qd_minus = y[n : 2 * n].copy()
-            before = plant_pre.momentum(y[:n], qd_minus) + object_momentum(plant_pre, y[:n], imp)
-            y[n : 2 * n] = model_velocity_jump(plant_pre, plant_post, imp, y[:n], qd_minus)
-            after = plant_post.momentum(y[:n], y[n : 2 * n])
-            jump = {"jump_momentum_residual": float(np.max(np.abs(after - before)))}
+            y[n : 2 * n], residual = capture(plant_pre.p, plant_post.p, y[:n].copy(), y[n : 2 * n].copy(),
+                                             object_state(imp))
+            jump = {"jump_momentum_residual": float(residual)}
         starts.append((seg.t0, y.copy(), seg.plant))
         active = seg.nominal is not None and ctrl.active
         if active:
@@ -576,31 +574,34 @@ def _audit(cols: dict[str, np.ndarray], starts, segments, n) -> dict:
     t = cols["t"]
     if len(t) == 0:
         return {}
-    k_ = len(starts)
-    t0, t1 = np.empty(k_), np.empty(k_)
-    E0, M0, aux0 = np.empty(k_), np.empty((k_, 3)), np.empty((k_, ig.NAUX))
-    for i, ((t_start, y0, plant), seg) in enumerate(zip(starts, segments, strict=False)):
-        q0, qd0 = y0[:n], y0[n : 2 * n]
-        t0[i], t1[i] = t_start, seg.t1
-        E0[i] = sum(plant.energy(q0, qd0))
-        M0[i] = plant.momentum(q0, qd0)
-        aux0[i] = y0[len(y0) - ig.NAUX :]
+    t0 = np.array([start[0] for start in starts])
+    t1 = np.array([seg.t1 for seg in segments[: len(starts)]])
+    y0 = np.stack([start[1] for start in starts])
+    plants = np.stack([start[2].p for start in starts])  # (a robot's packed length is its modes')
     mom = np.column_stack([cols["px"], cols["py"], cols["lz"]])
     imp = np.column_stack([cols["impulse_x"], cols["impulse_y"], cols["angular_impulse"]])
     e_worst, m_worst = _audit_residuals(np.ascontiguousarray(t), *(np.ascontiguousarray(cols[c]) for c in (
-        "energy", "work", "dissipated")), mom, imp, t0, t1, E0, M0, aux0)
+        "energy", "work", "dissipated")), mom, imp, t0, t1, y0, plants, n)
     return {"audit_energy": e_worst, "audit_momentum": m_worst}
 
 
 @njit(cache=True, nogil=True)
-def _audit_residuals(t, energy, work, diss, mom, imp, t0, t1, E0, M0, aux0):
+def _audit_residuals(t, energy, work, diss, mom, imp, t0, t1, y0, plants, n):
     """(energy, momentum) balance residuals of :func:`_audit`: per segment [t0, t1) (the last
     closed at t_end), max |E - E0 - (W - W0) + (D - D0)| over max(|E|, |W - W0|), and
-    max |P - P0 - (I - I0)| over max(|P|, |I - I0|) (``aux0``: [W0, D0, I0] at the segment's
-    start); the largest over the segments."""
+    max |P - P0 - (I - I0)| over max(|P|, |I - I0|), with E0, P0 of the segment's plant
+    (``plants[s]``) at its start state ``y0[s]`` and [W0, D0, I0] its auxiliary states; the
+    largest over the segments."""
     e_worst = 0.0
     m_worst = 0.0
     last = t0.size - 1
+    E0 = np.empty(t0.size)
+    M0 = np.empty((t0.size, 3))
+    aux0 = y0[:, y0.shape[1] - ig.NAUX :]
+    for s in range(t0.size):
+        T, V, px, py, lz = k.energy_momentum(plants[s], y0[s, :n].copy(), y0[s, n : 2 * n].copy())
+        E0[s] = T + V
+        M0[s, 0], M0[s, 1], M0[s, 2] = px, py, lz
     for s in range(t0.size):
         seen = False
         e_max = w_max = r_max = p_max = i_max = d_max = 0.0

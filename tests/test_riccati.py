@@ -95,10 +95,39 @@ def test_a_damped_mode_the_shift_cannot_move_is_reported_with_a_stabilising_gain
     assert uncontrollable_modes(A, B2, Q, R) == lost2
 
 
-def test_the_design_runs_without_the_gil():
-    # what lets two threads design two runs' fast parts at once: every compiled step of the
-    # design releases the GIL
-    from srfm_cli.model import split
+def test_the_design_and_the_runs_set_up_run_without_the_gil():
+    # what lets two threads set up two runs at once: every compiled step of the design, the
+    # capture's jump and the audit release the GIL
+    from srfm_cli import simulate
+    from srfm_cli.model import impact, split
 
-    for fn in (riccati.care, riccati.pbh_lost, riccati.reference_weights, riccati.stable_schur, split.design_model):
+    for fn in (riccati._care, riccati._pbh_lost, riccati._design_gain, riccati.reference_weights, riccati.stable_schur,
+               split.design_model, impact.capture, simulate._audit_residuals, simulate._mass_linear):
         assert fn.targetoptions.get("nogil") is True, fn.__name__
+
+
+def test_the_one_call_design_is_the_design_of_its_parts():
+    # the design of a run (riccati.design_gain: model, weights and gain in one compiled call)
+    # against the same steps called one by one from Python: equal to the bit
+    from srfm_cli.controllers.composite import _unit_energy
+
+    model = Model(RobotParams().scaled(0.1))
+    q = np.zeros(model.n)
+    q[3:5] = POSES[1]
+    c = make_controller("smc_lqr")
+    tol = (c.ref_base, math.radians(c.ref_attitude_deg), c.ref_end_effector, c.ref_accel)
+    status, K, A, B, Q, R = riccati.design_gain(model.p, q, _unit_energy(model, c.ref_deflection), *tol, True)
+    assert status == riccati.CARE_OK
+    A1, B1 = reference_design_model(model, q)
+    Q1, R1 = reference_weights(model, q, c.ref_deflection, *tol, "actual")
+    K1, _ = _lqr(A1, B1, Q1, R1)
+    for a, b in ((A, A1), (B, B1), (Q, Q1), (R, R1), (K, K1)):
+        np.testing.assert_array_equal(a, b)
+    np.testing.assert_array_equal(c.reference_gain(_pose_design(model, q))[0], K1)
+
+
+def _pose_design(model, q):
+    from srfm_cli.controllers import Design
+    from srfm_cli.trajectory import pack_quintic
+
+    return Design(model, q, pack_quintic(np.zeros(5), np.zeros(5), 0, 1))

@@ -24,10 +24,10 @@ from typing import ClassVar
 
 import numpy as np
 
-from ..errors import ParameterError
+from ..errors import KinematicsError, ParameterError
 from ..model.modes import mode_shapes
 from ..model.robot import Model
-from ..model.split import fast_subsystem, reference_design_model
+from ..model.split import fast_subsystem
 from ..params import require
 from . import layout as L
 from . import riccati
@@ -115,10 +115,14 @@ def reference_weights(model, q, deflection: float, base: float, attitude: float,
 
     The shift rates s' carry no weight.
     """
-    q = model._check(q)
+    return riccati.reference_weights(model.p, model._check(q), _unit_energy(model, deflection), base, attitude,
+                                     end_effector, accel, tip == "actual")
+
+
+def _unit_energy(model: Model, deflection: float) -> float:
+    """The strain energy of link 1's first cantilever mode at the tip deflection ``deflection`` [J]."""
     tip_value = mode_shapes(np.array([1.0]), model.modes)[0, 0]  # first cantilever mode at the tip (2.0)
-    energy = 0.5 * model.K_FF[0, 0] * (deflection / tip_value) ** 2
-    return riccati.reference_weights(model.p, q, energy, base, attitude, end_effector, accel, tip == "actual")
+    return 0.5 * model.K_FF[0, 0] * (deflection / tip_value) ** 2
 
 
 def uncontrollable_modes(A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: np.ndarray, rel: float = 1e-9) -> list[complex]:
@@ -135,12 +139,21 @@ def uncontrollable_modes(A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: np.ndar
 @lru_cache(maxsize=256)
 def _reference_design(robot, q: bytes, tolerances: tuple) -> tuple[np.ndarray, tuple[complex, ...]]:
     """The reference-shift LQR of ``robot`` at the pose ``q`` (cached: every run of a study
-    starts from the same pose, and an LQR with its checks costs ~6 ms)."""
+    starts from the same pose). One compiled call (0.6-0.8 ms) makes the design model, the
+    weights and the gain; the PBH test and the errors of :func:`reference_lqr` follow where the
+    design failed or the beams are damped."""
     model = Model(robot)
     qv = np.frombuffer(q, dtype=float)
-    A, B = reference_design_model(model, qv)
-    Q, R = reference_weights(model, qv, *tolerances)
-    K, lost = reference_lqr(A, B, Q, R)
+    deflection, base, attitude, end_effector, accel, tip = tolerances
+    try:
+        status, K, A, B, Q, R = riccati.design_gain(model.p, qv, _unit_energy(model, deflection), base, attitude,
+                                                    end_effector, accel, tip == "actual")
+    except np.linalg.LinAlgError:
+        raise KinematicsError("reference design model: singular J_R (straight arm) or H_FF") from None
+    if status != riccati.CARE_OK or robot.damping_ratio > 0:
+        K, lost = reference_lqr(A, B, Q, R)
+    else:
+        lost = []
     K.setflags(write=False)
     return K, tuple(lost)
 

@@ -24,30 +24,40 @@ declared to LLVM by name so that the compiled code is cached like the rest of th
 
 from __future__ import annotations
 
-import llvmlite.binding as llvm
 import numpy as np
 from numba import types
-from numba.extending import get_cython_function_address
 
 from ..model import kernel as k
 from ..model.jit import njit
-from ..model.split import rigid_pose
+from ..model.split import design_model, rigid_pose
 
 CARE_OK, CARE_NO_SCHUR, CARE_NOT_STABILISING = 0, 1, 2
 
-
-def _lapack(name: str, nargs: int):
-    """The LAPACK routine ``name`` of scipy as an external function of ``nargs`` pointers."""
-    symbol = f"srfm_{name}"
-    llvm.add_symbol(symbol, get_cython_function_address("scipy.linalg.cython_lapack", name))
-    return types.ExternalFunction(symbol, types.void(*([types.voidptr] * nargs)))
+_ROUTINES = {"dgebal": 8, "dgees": 15, "dtrsen": 18, "dgeev": 14, "zgesvd": 15}  # name: number of arguments
+_bound = False
 
 
-_dgebal = _lapack("dgebal", 8)
-_dgees = _lapack("dgees", 15)
-_dtrsen = _lapack("dtrsen", 18)
-_dgeev = _lapack("dgeev", 14)
-_zgesvd = _lapack("zgesvd", 15)
+def bind_lapack() -> None:
+    """Give LLVM the addresses of the LAPACK routines (once per process, before the first call
+    of a compiled function here: :func:`care`, :func:`pbh_lost` and :func:`design_gain` do it).
+    Deferred to the first design, since it imports scipy.linalg (~0.17 s), which a ``srfm run``
+    with every run stored never needs."""
+    global _bound
+    if not _bound:
+        import llvmlite.binding as llvm
+        from numba.extending import get_cython_function_address
+
+        for name in _ROUTINES:
+            llvm.add_symbol(f"srfm_{name}", get_cython_function_address("scipy.linalg.cython_lapack", name))
+        _bound = True
+
+
+def _lapack(name: str):
+    """The LAPACK routine ``name`` as an external function of pointers, by its symbol name."""
+    return types.ExternalFunction(f"srfm_{name}", types.void(*([types.voidptr] * _ROUTINES[name])))
+
+
+_dgebal, _dgees, _dtrsen, _dgeev, _zgesvd = (_lapack(name) for name in _ROUTINES)
 
 
 @njit(cache=True, nogil=True)
@@ -135,7 +145,7 @@ def stable_schur(H):
 
 
 @njit(cache=True, nogil=True)
-def care(A, B, Q, R):
+def _care(A, B, Q, R):
     """(status, P, K) of the continuous LQR: P solves A^T P + P A - P B R^-1 B^T P + Q = 0 and
     K = R^-1 B^T P, by the ordered Schur form of the scaled, balanced Hamiltonian (see the module).
 
@@ -181,7 +191,7 @@ def care(A, B, Q, R):
 
 
 @njit(cache=True, nogil=True)
-def pbh_lost(A, B, Q, R, rel):
+def _pbh_lost(A, B, Q, R, rel):
     """The beam eigenvalues (upper half plane) that the reference shift cannot move: the
     smallest singular value of [A - lambda I, B] below ``rel`` times the largest, on states and
     inputs scaled by their Bryson tolerances (see
@@ -247,3 +257,32 @@ def reference_weights(p, q, energy, base, attitude, end_effector, accel, actual_
         Q += C.T @ C / end_effector**2
     R = np.eye(5) / accel**2
     return Q, R
+
+
+@njit(cache=True, nogil=True)
+def _design_gain(p, q, energy, base, attitude, end_effector, accel, actual_tip):
+    """(status, K, A, B, Q, R): the reference-shift LQR at the pose q in one call (one compiled
+    library to load per process instead of three)."""
+    A, B = design_model(p, q)
+    Q, R = reference_weights(p, q, energy, base, attitude, end_effector, accel, actual_tip)
+    status, _, K = _care(A, B, Q, R)
+    return status, K, A, B, Q, R
+
+
+def care(A, B, Q, R):
+    """(status, P, K) of the continuous LQR (compiled; see :func:`_care`): C-ordered float arrays."""
+    bind_lapack()
+    return _care(A, B, Q, R)
+
+
+def pbh_lost(A, B, Q, R, rel):
+    """The beam eigenvalues the reference shift cannot move (compiled; see :func:`_pbh_lost`)."""
+    bind_lapack()
+    return _pbh_lost(A, B, Q, R, rel)
+
+
+def design_gain(p, q, energy, base, attitude, end_effector, accel, actual_tip):
+    """(status, K, A, B, Q, R) of the reference-shift design (compiled; see :func:`_design_gain`);
+    raises numpy's LinAlgError where the design model is singular."""
+    bind_lapack()
+    return _design_gain(p, q, energy, base, attitude, end_effector, accel, actual_tip)

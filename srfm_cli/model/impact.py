@@ -15,6 +15,8 @@ from __future__ import annotations
 import numpy as np
 
 from ..params import ImpactParams, RobotParams
+from . import kernel as k
+from .jit import njit
 from .robot import Model
 
 
@@ -23,26 +25,15 @@ def post_impact_robot(robot: RobotParams, impact: ImpactParams) -> RobotParams:
     return robot.with_payload(impact.mass, impact.inertia)
 
 
-def object_impulse(model: Model, q, impact: ImpactParams) -> np.ndarray:
-    """J_E^T [mo vo; Io wo]: the object's momentum as a generalized impulse [n]."""
-    JE = model.payload_jacobian(q)
-    m = np.array([impact.mass * impact.velocity[0], impact.mass * impact.velocity[1],
-                  impact.inertia * impact.angular_velocity])
-    return JE.T @ m
-
-
 def velocity_jump(robot: RobotParams, impact: ImpactParams, q, qd_minus) -> np.ndarray:
     """Generalized velocities just after capture, q'+ [n] (momentum conservation)."""
-    return model_velocity_jump(Model(robot), Model(post_impact_robot(robot, impact)), impact, q, qd_minus)
+    pre, post = Model(robot), Model(post_impact_robot(robot, impact))
+    return capture(pre.p, post.p, pre._check(q), np.ascontiguousarray(qd_minus, dtype=float), object_state(impact))[0]
 
 
-def model_velocity_jump(pre: Model, post: Model, impact: ImpactParams, q, qd_minus) -> np.ndarray:
-    """:func:`velocity_jump` between the models of the robot before and after the capture (a run
-    has them already)."""
-    H = pre.mass_matrix(q)
-    Hs = post.mass_matrix(q)
-    rhs = H @ np.asarray(qd_minus, dtype=float) + object_impulse(pre, q, impact)
-    return np.linalg.solve(Hs, rhs)
+def object_state(impact: ImpactParams) -> np.ndarray:
+    """[mo, vx, vy, Io, wo] of the object, as :func:`capture` takes it."""
+    return np.array([impact.mass, impact.velocity[0], impact.velocity[1], impact.inertia, impact.angular_velocity])
 
 
 def object_momentum(model: Model, q, impact: ImpactParams) -> np.ndarray:
@@ -51,3 +42,25 @@ def object_momentum(model: Model, q, impact: ImpactParams) -> np.ndarray:
     mo, (vx, vy) = impact.mass, impact.velocity
     return np.array([mo * vx, mo * vy, mo * (xe * vy - ye * vx) + impact.inertia * impact.angular_velocity])
 
+
+@njit(cache=True, nogil=True)
+def capture(p_pre, p_post, q, qd_minus, obj):
+    """(q'+, momentum residual): the velocities just after the capture, H* q'+ = H q'- + J_E^T
+    [mo vo; Io wo], and max |[Px, Py, Lz] after - (robot's + object's) before| [kg m/s, kg m^2/s]
+    (``obj`` = [mo, vx, vy, Io, wo]; ``p_pre``, ``p_post`` the packed robot before and after)."""
+    n = q.size
+    H, Hs, c = np.empty((n, n)), np.empty((n, n)), np.empty(n)
+    k.mass_bias(p_pre, q, qd_minus, H, c)
+    k.mass_bias(p_post, q, qd_minus, Hs, c)
+    JE = np.empty((3, n))
+    k.payload_jacobian(p_pre, q, JE)
+    mo, vx, vy, Io, wo = obj[0], obj[1], obj[2], obj[3], obj[4]
+    m = np.array([mo * vx, mo * vy, Io * wo])
+    qd_plus = np.linalg.solve(Hs, H @ qd_minus + JE.T @ m)
+    _, _, px, py, lz = k.energy_momentum(p_pre, q, qd_minus)
+    J, kap = np.empty((5, n)), np.empty(5)
+    xe, ye = k.task_jacobian(p_pre, q, np.zeros(n), J, kap)
+    _, _, px2, py2, lz2 = k.energy_momentum(p_post, q, qd_plus)
+    residual = max(abs(px2 - (px + mo * vx)), abs(py2 - (py + mo * vy)),
+                   abs(lz2 - (lz + mo * (xe * vy - ye * vx) + Io * wo)))
+    return qd_plus, residual
