@@ -16,6 +16,7 @@ run is ever computed twice at once.
 from __future__ import annotations
 
 import contextlib
+import itertools
 import math
 import os
 import threading
@@ -299,15 +300,29 @@ def _thread_pool(work: Callable[[ResolvedRun], str], todo: list[ResolvedRun],
     def guarded(run):
         return None if stop.is_set() else work(run)
 
+    # a window of 4 runs a thread in flight, not the whole study: ``wait`` takes the lock of every
+    # pending future at each call, once per finished run (measured: 0.41 ms a call with 600
+    # pending, 8 us with 8), so with every run submitted the study's thread spent O(runs^2)
+    # holding the GIL that the runs' threads need between their compiled parts (0.25 s at 600
+    # runs, hours at 100,000)
+    window = 4 * n_jobs
+    queue = iter(todo)
     pool = ThreadPoolExecutor(max_workers=n_jobs, thread_name_prefix="srfm-run")
+
+    def refill(pending: set) -> set:
+        for run in itertools.islice(queue, max(0, window - len(pending))):
+            pending.add(pool.submit(guarded, run))
+        return pending
+
     try:
-        pending = {pool.submit(guarded, run) for run in todo}
+        pending = refill(set())
         while pending:
             done, pending = wait(pending, timeout=0.25, return_when=FIRST_COMPLETED)
             for future in done:
                 out = future.result()
                 if out is not None:
                     yield [out]
+            pending = refill(pending)
     finally:
         stop.set()
         pool.shutdown(wait=True, cancel_futures=True)

@@ -716,3 +716,29 @@ def test_a_study_of_many_short_runs_is_a_few_files(tmp_path):
     pq.write_table(pa.Table.from_pandas(StudyStore(folder).timeseries(index.run_id[0]), preserve_index=False), one,
                    compression="zstd", use_dictionary=["run_id"])
     assert len(one.getvalue()) > 11 * columns * 8
+
+
+def test_the_thread_backend_keeps_a_window_of_runs_in_flight(monkeypatch):
+    # 200 runs on 2 threads: at most 4 a thread are submitted ahead of what has come back (a
+    # wait over every submitted run takes every future's lock at each finished run: O(runs^2)
+    # of the study's thread holding the GIL), and every run comes back exactly once
+    from concurrent.futures import ThreadPoolExecutor
+
+    from srfm_cli import runner
+
+    submitted = []
+
+    class Counting(ThreadPoolExecutor):
+        def submit(self, fn, *args):
+            submitted.append(args[0])
+            return super().submit(fn, *args)
+
+    monkeypatch.setattr(runner, "ThreadPoolExecutor", Counting)
+    todo = [f"r{i}" for i in range(200)]
+    back, ahead = [], 0
+    for out in runner._thread_pool(lambda run: (time.sleep(0.0005), run)[1], todo, 2):
+        back += out
+        ahead = max(ahead, len(submitted) - len(back))
+    assert sorted(back) == sorted(todo) and len(back) == 200
+    assert ahead <= 8, ahead
+    assert submitted == todo  # submitted in the study's order
