@@ -32,12 +32,15 @@ from campaign import campaign_study  # noqa: E402
 ROOT = Path(__file__).resolve().parents[1]
 
 def run(code: Path | None, study: Path, res: Path, jobs: int) -> float:
+    """Wall time of one `srfm run` of ``study`` under the checkout ``code`` (None: this one)."""
     env = dict(os.environ)
     if code is not None:
         env["PYTHONPATH"] = f"{code}{os.pathsep}{env.get('PYTHONPATH', '')}"
     t = time.perf_counter()
+    # run from the version's own folder: ``python -m`` puts the working directory ahead of
+    # PYTHONPATH, so from this checkout every "old" run was this version (before 0.6.0)
     subprocess.run([sys.executable, "-m", "srfm_cli", "run", str(study), "--results", str(res), "--force",
-                    "--jobs", str(jobs), "-q"], check=True, cwd=ROOT, env=env, stdout=subprocess.DEVNULL)
+                    "--jobs", str(jobs), "-q"], check=True, cwd=code or ROOT, env=env, stdout=subprocess.DEVNULL)
     return time.perf_counter() - t
 
 
@@ -54,6 +57,13 @@ def main() -> None:
         studies["short600"].write_text(campaign_study("short600", 600))
         studies["mc"].write_text(MC)
         versions = {"old": args.old.resolve(), "new": None}
+        for v, code in versions.items():  # what each side runs, checked the way it runs
+            env = dict(os.environ, PYTHONPATH=f"{code}{os.pathsep}{os.environ.get('PYTHONPATH', '')}") if code \
+                else None
+            where = subprocess.run([sys.executable, "-c", "import srfm_cli; print(srfm_cli.__version__, "
+                                    "srfm_cli.__file__)"], cwd=code or ROOT, env=env, capture_output=True,
+                                   text=True, check=True).stdout.strip()
+            print(f"{v}: srfm {where}", flush=True)
         for name in args.only.split(","):
             walls = {(v, j): [] for v in versions for j in (1, 2)}
             order = [(v, j) for v in versions for j in (1, 2)]
