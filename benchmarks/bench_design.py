@@ -8,7 +8,7 @@
   PBH test besides), with the largest relative gain difference and the Riccati residuals;
 - per run: the campaign's short runs (2 s, capture at 0.5 s, both composites; seeded deltas) in
   this process on one thread, the wall time per run and the part of it outside the integrator's
-  compiled segments (design, capture, audit, metrics, the run's table and every Python step
+  compiled segments (explicit and Radau; design, capture, audit, metrics, the run's table and every Python step
   between), after 20 runs that load the compiled code.
 
 One BLAS thread throughout, as under `srfm run`.
@@ -62,10 +62,10 @@ def design(reps: int) -> None:
             def compiled(q=q, model=model, energy=energy):
                 return riccati.design_gain(model.p, q, energy, *tol, True)
 
-            status, K, A, B, Q, R = compiled()
+            status, K, A, B, Q, R, _ = compiled()
             P0 = solve_continuous_are(A, B, Q, R)
             K0 = np.linalg.solve(R, B.T @ P0)
-            _, P, _ = riccati.care(A, B, Q, R)
+            _, P, _, _ = riccati.care(A, B, Q, R)
             res = [np.linalg.norm(A.T @ X + X @ A - X @ B @ np.linalg.solve(R, B.T @ X) + Q) / np.linalg.norm(Q)
                    for X in (P, P0)]
             worst_dk = max(worst_dk, float(np.max(np.abs(K - K0)) / np.max(np.abs(K0))))
@@ -88,16 +88,20 @@ def per_run(runs: int) -> None:
         path = Path(tmp) / "campaign.toml"
         path.write_text(campaign_study("campaign", runs + 20))
         configs = [r.config for r in load_study(path).runs]
-    segment = ig.rk_segment
+    import srfm_cli.simulate as sim
+
     inside = [0.0]
 
-    def timed(*args):
-        t = time.perf_counter()
-        out = segment(*args)
-        inside[0] += time.perf_counter() - t
-        return out
+    def timed(segment):
+        def run(*args):
+            t = time.perf_counter()
+            out = segment(*args)
+            inside[0] += time.perf_counter() - t
+            return out
+        return run
 
-    ig.rk_segment = timed
+    segments = (ig.rk_segment, sim.radau_segment)  # (the explicit one through ig, Radau imported by name)
+    ig.rk_segment, sim.radau_segment = (timed(s) for s in segments)
     try:
         for config in configs[:20]:
             simulate(config)
@@ -107,7 +111,7 @@ def per_run(runs: int) -> None:
             simulate(config)
         wall = time.perf_counter() - t
     finally:
-        ig.rk_segment = segment
+        ig.rk_segment, sim.radau_segment = segments
     n = len(configs) - 20
     print(f"per run, {n} short runs on one thread: {wall / n * 1e3:.1f} ms, of which outside the integration "
           f"{(wall - inside[0]) / n * 1e3:.2f} ms")

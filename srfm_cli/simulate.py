@@ -357,6 +357,15 @@ def warm_up() -> None:
     for method in ("dop853", "radau"):
         simulate(RunConfig(delta=0.1, impact=impact, scenario=ScenarioParams(method=method, **short)))
     closed_loop_poles(RunConfig())
+    # the fast part's solve and PBH test called from Python (damped beams, a failed design, the
+    # paper's fast part): the runs above design in one compiled call
+    from .controllers.composite import reference_lqr, reference_weights
+    from .model.split import reference_design_model
+
+    damped = Model(RobotParams(damping_ratio=0.01))
+    q = initial_state(damped.robot, ScenarioParams().start_task())[0]
+    A, B = reference_design_model(damped, q)
+    reference_lqr(A, B, *reference_weights(damped, q, 2e-2, 1e-6, 1e-6, 1.6e-2, 0.2, "actual"))
     from .controllers import REGISTRY
 
     for cls in REGISTRY.values():  # every built-in law (each is compiled on its own)
@@ -604,6 +613,7 @@ def _audit_residuals(t, energy, work, diss, mom, imp, t0, t1, y0, plants, n):
         M0[s, 0], M0[s, 1], M0[s, 2] = px, py, lz
     for s in range(t0.size):
         seen = False
+        e_nan = m_nan = False  # (a segment with a NaN residual is left out, as numpy's max and Python's did)
         e_max = w_max = r_max = p_max = i_max = d_max = 0.0
         for i in range(t.size):
             if not (t[i] >= t0[s] - 1e-12 and (t[i] < t1[s] - 1e-12 or s == last)):
@@ -613,12 +623,16 @@ def _audit_residuals(t, energy, work, diss, mom, imp, t0, t1, y0, plants, n):
             e_max = max(e_max, abs(energy[i]))
             w_max = max(w_max, abs(work[i] - aux0[s, 0]))
             r_max = max(r_max, abs(res))
+            e_nan = e_nan or np.isnan(res) or np.isnan(energy[i]) or np.isnan(work[i] - aux0[s, 0])
             for c in range(3):
                 impulse = imp[i, c] - aux0[s, 2 + c]
                 p_max = max(p_max, abs(mom[i, c]))
                 i_max = max(i_max, abs(impulse))
-                d_max = max(d_max, abs(mom[i, c] - M0[s, c] - impulse))
-        if seen:
+                d = mom[i, c] - M0[s, c] - impulse
+                d_max = max(d_max, abs(d))
+                m_nan = m_nan or np.isnan(d) or np.isnan(mom[i, c]) or np.isnan(impulse)
+        if seen and not e_nan:
             e_worst = max(e_worst, r_max / max(e_max, w_max, 1e-12))
+        if seen and not m_nan:
             m_worst = max(m_worst, d_max / max(p_max, i_max, 1e-12))
     return e_worst, m_worst

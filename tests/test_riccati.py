@@ -17,6 +17,9 @@ from srfm_cli.params import RobotParams
 from .helpers import without_mode
 
 POSES = [(0.6, 1.2), (0.3, 2.0), (1.0, 0.5), (-0.5, 1.5)]
+# tolerances [m, m, rad, m, m/s^2] far from the shipped ones where the compiled solve's scaled
+# residual (1.1e-11 of |Q| unscaled; scipy's 5.1e-13) fails its 1e-10 test (a seeded search)
+REFUSED = {"delta": 0.269, "tolerances": (3.32e-4, 1.24, 9.31e-4, 2.25e-3, 2.69)}
 
 
 def _design(delta, pose, tip="actual", damping=0.0):
@@ -68,11 +71,12 @@ def test_a_full_input_weight_matrix_is_honoured():
 
 def test_an_undamped_mode_the_input_cannot_reach_has_no_stabilising_solution():
     # x1'' = -x1 (unreached, undamped) and x2' = u: the Hamiltonian keeps +-i on the imaginary
-    # axis, so it has no n stable eigenvalues; the error says so instead of returning a gain
+    # axis: no stabilising solution exists, the compiled solve takes none (whichever of its tests
+    # sees it first) and neither does scipy; the error says so instead of returning a gain
     A = np.array([[0.0, 1.0, 0.0], [-1.0, 0.0, 0.0], [0.0, 0.0, 0.0]])
     B = np.array([[0.0], [0.0], [1.0]])
-    status, _, _ = riccati.care(A, B, np.eye(3), np.eye(1))
-    assert status in (riccati.CARE_NO_SCHUR, riccati.CARE_NOT_STABILISING)
+    status, _, _, _ = riccati.care(A, B, np.eye(3), np.eye(1))
+    assert status != riccati.CARE_OK
     with pytest.raises(ParameterError, match="no stabilising solution of the Riccati equation"):
         _lqr(A, B, np.eye(3), np.eye(1))
     with pytest.raises(ParameterError, match="LQR design failed"):  # R not positive definite
@@ -101,33 +105,76 @@ def test_the_design_and_the_runs_set_up_run_without_the_gil():
     from srfm_cli import simulate
     from srfm_cli.model import impact, split
 
-    for fn in (riccati._care, riccati._pbh_lost, riccati._design_gain, riccati.reference_weights, riccati.stable_schur,
+    for fn in (riccati._care, riccati._pbh_lost, riccati._design_gain, riccati.reference_weights, riccati._stable_schur,
                split.design_model, impact.capture, simulate._audit_residuals, simulate._mass_linear):
         assert fn.targetoptions.get("nogil") is True, fn.__name__
 
 
-def test_the_one_call_design_is_the_design_of_its_parts():
-    # the design of a run (riccati.design_gain: model, weights and gain in one compiled call)
-    # against the same steps called one by one from Python: equal to the bit
-    from srfm_cli.controllers.composite import _unit_energy
+def test_a_fresh_process_binds_lapack_before_its_first_solve():
+    # the compiled solve finds LAPACK by a symbol the package gives LLVM at the first call of a
+    # public entry point: in a new process (loading the cached code, nothing bound before) the
+    # scalar LQR x' = x + u, q = r = 1 must come out as P = 1 + sqrt(2) (a missing binding crashes)
+    import subprocess
+    import sys
 
-    model = Model(RobotParams().scaled(0.1))
-    q = np.zeros(model.n)
-    q[3:5] = POSES[1]
-    c = make_controller("smc_lqr")
-    tol = (c.ref_base, math.radians(c.ref_attitude_deg), c.ref_end_effector, c.ref_accel)
-    status, K, A, B, Q, R = riccati.design_gain(model.p, q, _unit_energy(model, c.ref_deflection), *tol, True)
-    assert status == riccati.CARE_OK
-    A1, B1 = reference_design_model(model, q)
-    Q1, R1 = reference_weights(model, q, c.ref_deflection, *tol, "actual")
-    K1, _ = _lqr(A1, B1, Q1, R1)
-    for a, b in ((A, A1), (B, B1), (Q, Q1), (R, R1), (K, K1)):
-        np.testing.assert_array_equal(a, b)
-    np.testing.assert_array_equal(c.reference_gain(_pose_design(model, q))[0], K1)
+    code = ("import numpy as np; from srfm_cli.controllers import riccati; "
+            "s, P, K, z = riccati.care(np.eye(1), np.eye(1), np.eye(1), np.eye(1)); print(s, repr(float(P[0, 0])))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr[-2000:]
+    status, p = out.stdout.split()
+    assert int(status) == riccati.CARE_OK and float(p) == pytest.approx(1.0 + math.sqrt(2.0), rel=1e-13)
 
 
-def _pose_design(model, q):
+@pytest.mark.parametrize("eps", [1e-6, 1e-5, 1e-4])
+def test_a_mode_barely_within_reach_is_reported_with_undamped_beams(eps, monkeypatch):
+    # undamped beams, one mode coupled to the input only by eps of its share: the gain stabilises
+    # it, barely (measured: closed-loop damping ratio 3.4e-6 at 1e-5, 3.4e-5 at 1e-4, below
+    # WEAK_DAMPING), so the design's PBH test runs and the run's warning names that mode, as it
+    # did when the test ran at every design; at 1e-6 the compiled solve is not accurate enough
+    # and the design goes the way of a failed one (scipy, then the PBH test)
     from srfm_cli.controllers import Design
+    from srfm_cli.controllers import composite as C
     from srfm_cli.trajectory import pack_quintic
 
-    return Design(model, q, pack_quintic(np.zeros(5), np.zeros(5), 0, 1))
+    A, B, Q, R = _design(0.0, POSES[0])
+    B0, frequency = without_mode(A, B, 1)
+    B2 = B0 + eps * (B - B0)
+    status, _, K, zeta = riccati.care(A, B2, Q, R)
+    assert (status == riccati.CARE_OK and zeta < 0.1 * C.WEAK_DAMPING) if eps > 1e-6 else \
+        status == riccati.CARE_INACCURATE, (status, zeta)
+    lost = uncontrollable_modes(A, B2, Q, R)
+    assert len(lost) == 1 and abs(lost[0]) == pytest.approx(frequency, rel=1e-6)
+    # the same through a controller's design, with the design model's B replaced
+    model = Model(RobotParams())
+    q = np.zeros(model.n)
+    q[3:5] = POSES[0]
+    real = riccati.design_gain
+
+    def weakened(*args):
+        status, K, A_, B_, Q_, R_, zeta = real(*args)
+        st, _, K2, z2 = riccati.care(A_, B0 + eps * (B_ - B0), Q_, R_)
+        return st, K2, A_, B0 + eps * (B_ - B0), Q_, R_, z2
+
+    C._reference_design.cache_clear()
+    monkeypatch.setattr(riccati, "design_gain", weakened)
+    notes = []
+    make_controller("nmpc_lqr").pack(Design(model, q, pack_quintic(np.zeros(5), np.zeros(5), 0, 1)), notes)
+    C._reference_design.cache_clear()
+    assert len(notes) == 1 and f"{frequency:.3g} rad/s (PBH test)" in notes[0], notes
+
+
+def test_a_design_the_compiled_solve_refuses_is_solved_by_scipy():
+    # far from the shipped tolerances the Schur form of the generally balanced Hamiltonian can be
+    # less accurate than scipy's QZ of the extended pencil, or miss the stable subspace: _lqr then
+    # takes scipy's solution, so no design scipy solves is refused or solved worse
+    model = Model(RobotParams().scaled(REFUSED["delta"]))
+    q = np.zeros(model.n)
+    q[3:5] = POSES[0]
+    A, B = reference_design_model(model, q)
+    Q, R = reference_weights(model, q, *REFUSED["tolerances"], "actual")
+    status, *_ = riccati.care(A, B, Q, R)
+    assert status != riccati.CARE_OK
+    K, P = _lqr(A, B, Q, R)
+    P0 = solve_continuous_are(A, B, Q, R)
+    np.testing.assert_array_equal(P, P0)
+    assert np.max(np.linalg.eigvals(A - B @ K).real) < 0

@@ -24,10 +24,10 @@ from typing import ClassVar
 
 import numpy as np
 
-from ..errors import KinematicsError, ParameterError
+from ..errors import ParameterError
 from ..model.modes import mode_shapes
 from ..model.robot import Model
-from ..model.split import fast_subsystem
+from ..model.split import fast_subsystem, reference_design_model
 from ..params import require
 from . import layout as L
 from . import riccati
@@ -51,18 +51,35 @@ def _lqr(A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: np.ndarray) -> tuple[np
     with A - B K stable beyond round-off (an unreachable undamped mode stays at Re ~ 1e-15 x
     |lambda|).
 
-    The Riccati equation is solved by the compiled :func:`~srfm_cli.controllers.riccati.care`
-    (the stable subspace of the balanced Hamiltonian, as scipy's ``solve_continuous_are``
-    computes it, without the interpreter and without holding the GIL). The tests check the gain
-    against python-control's ``lqr`` and scipy."""
-    def f64(x):
-        return np.ascontiguousarray(np.atleast_2d(x), dtype=float)
+    Solved by the compiled :func:`~srfm_cli.controllers.riccati.care` (0.3-0.6 ms, without
+    holding the GIL); where it finds no accurate stabilising solution, by scipy's
+    ``solve_continuous_are`` (:func:`_scipy_lqr`), so that no design scipy solves is refused.
+    The tests check the gains against scipy and python-control's ``lqr``."""
+    A, B, Q, R = (np.ascontiguousarray(np.atleast_2d(x), dtype=float) for x in (A, B, Q, R))
+    for name, M in (("Q", Q), ("R", R)):
+        if not np.allclose(M, M.T, rtol=1e-12, atol=0.0):
+            raise ParameterError(f"fast part: the LQR design failed ({name} is not symmetric)")
+    try:
+        status, P, K, _ = riccati.care(A, B, Q, R)
+    except np.linalg.LinAlgError:
+        status = -1
+    if status != riccati.CARE_OK:
+        return _scipy_lqr(A, B, Q, R)
+    return K, P
+
+
+def _scipy_lqr(A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`_lqr` by scipy's ``solve_continuous_are`` (QZ of the extended pencil: 2-3 ms, the GIL
+    held): the fallback where the compiled solve finds no accurate stabilising solution."""
+    from scipy.linalg import solve_continuous_are
 
     try:
-        status, P, K = riccati.care(f64(A), f64(B), f64(Q), f64(R))
+        P = solve_continuous_are(A, B, Q, R)
     except (ValueError, np.linalg.LinAlgError) as exc:
         raise ParameterError(f"fast part: the LQR design failed ({exc})") from None
-    if status != riccati.CARE_OK:
+    K = np.linalg.solve(R, B.T @ P)
+    closed = np.linalg.eigvals(A - B @ K) if np.all(np.isfinite(K)) else np.array([np.nan])
+    if not np.max(closed.real) < -1e-9 * max(1.0, float(np.max(np.abs(closed)))):
         raise ParameterError("fast part: the LQR design failed (no stabilising solution of the Riccati equation)")
     return K, P
 
@@ -136,22 +153,33 @@ def uncontrollable_modes(A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: np.ndar
     return [complex(lam) for lam in riccati.pbh_lost(f64(A, float), f64(B, float), f64(Q, float), f64(R, float), rel)]
 
 
+WEAK_DAMPING = 1e-3  # a closed-loop damping ratio below which the PBH test looks for a mode out of reach
+
+
 @lru_cache(maxsize=256)
 def _reference_design(robot, q: bytes, tolerances: tuple) -> tuple[np.ndarray, tuple[complex, ...]]:
     """The reference-shift LQR of ``robot`` at the pose ``q`` (cached: every run of a study
-    starts from the same pose). One compiled call (0.6-0.8 ms) makes the design model, the
-    weights and the gain; the PBH test and the errors of :func:`reference_lqr` follow where the
-    design failed or the beams are damped."""
+    starts from the same pose). One compiled call (0.3-0.6 ms) makes the design model, the
+    weights and the gain. The PBH test follows where it can find a mode the shift cannot move:
+    with damped beams (such a mode keeps its own damping and the gain stabilises); where the
+    closed loop has a mode damped less than WEAK_DAMPING (a mode barely within reach: 3.4e-6 and
+    3.4e-5 for a mode coupled by 1e-5 and 1e-4 of its share, against 0.015-0.039 in 72 designs of
+    the main job and the campaign's runs); and where the design fails (:func:`reference_lqr`
+    names the mode)."""
     model = Model(robot)
     qv = np.frombuffer(q, dtype=float)
     deflection, base, attitude, end_effector, accel, tip = tolerances
     try:
-        status, K, A, B, Q, R = riccati.design_gain(model.p, qv, _unit_energy(model, deflection), base, attitude,
-                                                    end_effector, accel, tip == "actual")
-    except np.linalg.LinAlgError:
-        raise KinematicsError("reference design model: singular J_R (straight arm) or H_FF") from None
-    if status != riccati.CARE_OK or robot.damping_ratio > 0:
+        status, K, A, B, Q, R, zeta = riccati.design_gain(model.p, qv, _unit_energy(model, deflection), base,
+                                                          attitude, end_effector, accel, tip == "actual")
+    except np.linalg.LinAlgError:  # a singular design model (KinematicsError) or Riccati subspace
+        A, B = reference_design_model(model, qv)
+        Q, R = reference_weights(model, qv, *tolerances)
+        status, zeta = -1, np.nan
+    if status != riccati.CARE_OK:
         K, lost = reference_lqr(A, B, Q, R)
+    elif robot.damping_ratio > 0 or not zeta >= WEAK_DAMPING:
+        lost = uncontrollable_modes(A, B, Q, R)
     else:
         lost = []
     K.setflags(write=False)
@@ -161,19 +189,11 @@ def _reference_design(robot, q: bytes, tolerances: tuple) -> tuple[np.ndarray, t
 def reference_lqr(A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: np.ndarray) -> tuple[np.ndarray, list[complex]]:
     """(K, uncontrollable beam eigenvalues) of the reference-shift LQR. A beam mode the shift
     cannot move (PBH test) is left as it is; undamped, it leaves the Riccati equation without a
-    stabilising solution, and the error names it.
-
-    The PBH test runs where its answer can differ from none: when the design fails (to name the
-    mode) and when the beams are damped (a damped mode that the shift cannot move leaves a
-    stabilising gain, and is reported). Undamped beams with a stabilising gain have no such mode:
-    it would have stayed on the imaginary axis (0.24 ms a design saved)."""
-    nf = (A.shape[0] - 10) // 2
-    damped = bool(np.any(A[nf : 2 * nf, nf : 2 * nf] != 0.0))
-    lost = uncontrollable_modes(A, B, Q, R) if damped else []
+    stabilising solution, and the error names it."""
+    lost = uncontrollable_modes(A, B, Q, R)
     try:
         K, _ = _lqr(A, B, Q, R)
     except ParameterError:
-        lost = lost if damped else uncontrollable_modes(A, B, Q, R)
         if not lost:
             raise
         modes = ", ".join(f"{abs(lam):.4g} rad/s (real part {lam.real:.2g} 1/s)" for lam in lost)

@@ -6,20 +6,25 @@ robot that changes with every delta or plant draw: in Python (scipy's ``solve_co
 with numpy around it) a design cost 2.5-3 ms and held the GIL, so two threads could not run two
 short runs at once. Here every step is compiled and releases the GIL.
 
-The Riccati equation A^T P + P A - P B R^-1 B^T P + Q = 0 is solved as scipy solves it, by the
-stable invariant subspace of the Hamiltonian, with two differences that make it cheap for the
-small, dense problems of the fast part (18 states, 5 inputs): the states are first scaled by the
-inverse square roots of Q's diagonal (Bryson's rule) and the inputs by R's Cholesky factor, and
-the Hamiltonian H = [[A, -B R^-1 B^T], [-Q, -A^T]] (2n x 2n) is then balanced (LAPACK dgebal)
-and brought to the real Schur form with its stable eigenvalues first (dgees, dtrsen): no QZ of
-the extended (2n + m) pencil. With [U11; U21] the basis of the stable subspace, P = U21 U11^-1.
-Measured against scipy over the reference design at 12 poses and deltas: gains equal to
-1.5e-14 (relative), Riccati residuals 1e-16-1e-14 of |Q| (scipy's 6e-15-2e-14). Without the
-balancing the residuals were 1e-11-1e-8: the shift's tolerances (1e-6 m) make B's rows span
-six orders of magnitude even after the scaling.
+The Riccati equation A^T P + P A - P B R^-1 B^T P + Q = 0 is solved by the stable invariant
+subspace of the Hamiltonian, as scipy does, but not by scipy's algorithm (QZ of the extended
+(2n + m) pencil with a structure-preserving balancing): the states are scaled by the inverse
+square roots of Q's diagonal (Bryson's rule) and the inputs by R's Cholesky factor, the
+Hamiltonian H = [[A, -B R^-1 B^T], [-Q, -A^T]] (2n x 2n) is balanced by a general diagonal
+similarity (LAPACK dgebal) and brought to the real Schur form with its stable eigenvalues first
+(dgees, dtrsen); with [U11; U21] the basis of the stable subspace, P = U21 U11^-1. A solution
+is taken only if its scaled residual is below RESIDUAL_LIMIT and A - B K is stable; otherwise
+(ill-conditioned problems far from the shipped tolerances) the caller falls back on scipy's
+``solve_continuous_are`` (``composite._lqr``). Measured against scipy over the reference design
+at the default tolerances, 12 poses and deltas (``benchmarks/bench_design.py``): gains within
+1.7e-14 (relative), Riccati residuals at most 1.0e-14 of |Q| (scipy's 2.1e-14). Without the
+balancing the residuals were 1e-11-1e-8: the base tolerance (1e-6 m) spreads B's rows over six
+decades even after the scaling.
 
 LAPACK is scipy's (``scipy.linalg.cython_lapack``, the library numba's own ``np.linalg`` calls),
-declared to LLVM by name so that the compiled code is cached like the rest of the package.
+declared to LLVM by name so that the compiled code is cached like the rest of the package. The
+addresses are given at the first call of :func:`care`, :func:`pbh_lost` or :func:`design_gain`
+(:func:`bind_lapack`): call the compiled functions (the underscored ones) only through these.
 """
 
 from __future__ import annotations
@@ -31,7 +36,8 @@ from ..model import kernel as k
 from ..model.jit import njit
 from ..model.split import design_model, rigid_pose
 
-CARE_OK, CARE_NO_SCHUR, CARE_NOT_STABILISING = 0, 1, 2
+CARE_OK, CARE_NO_SCHUR, CARE_NOT_STABILISING, CARE_INACCURATE = 0, 1, 2, 3
+RESIDUAL_LIMIT = 1e-10  # relative Riccati residual above which a solution is not taken
 
 _ROUTINES = {"dgebal": 8, "dgees": 15, "dtrsen": 18, "dgeev": 14, "zgesvd": 15}  # name: number of arguments
 _bound = False
@@ -71,7 +77,7 @@ def _int(v):
 
 
 @njit(cache=True, nogil=True)
-def balance(H):
+def _balance(H):
     """(D^-1 H D, diag D): H balanced by a diagonal similarity (dgebal, scaling only)."""
     n = H.shape[0]
     a = H.T.copy()  # the C-order transpose is the Fortran-order matrix
@@ -82,7 +88,7 @@ def balance(H):
 
 
 @njit(cache=True, nogil=True)
-def eigenvalues(M):
+def _eigenvalues(M):
     """The eigenvalues of the real square M, complex (dgeev without eigenvectors; numba's
     ``np.linalg.eigvals`` of a real matrix refuses complex eigenvalues); NaN if LAPACK failed."""
     n = M.shape[0]
@@ -100,7 +106,7 @@ def eigenvalues(M):
 
 
 @njit(cache=True, nogil=True)
-def singular_values(M):
+def _singular_values(M):
     """The singular values of the complex M, largest first (zgesvd without vectors; numba's
     ``np.linalg.svd`` always computes them); NaN if LAPACK failed."""
     rows, cols = M.shape
@@ -119,7 +125,7 @@ def singular_values(M):
 
 
 @njit(cache=True, nogil=True)
-def stable_schur(H):
+def _stable_schur(H):
     """(info, U, m): the orthogonal U of the real Schur form H = U T U^T with the m eigenvalues
     of negative real part leading (dgees, then dtrsen); info != 0 if LAPACK failed."""
     n = H.shape[0]
@@ -146,13 +152,17 @@ def stable_schur(H):
 
 @njit(cache=True, nogil=True)
 def _care(A, B, Q, R):
-    """(status, P, K) of the continuous LQR: P solves A^T P + P A - P B R^-1 B^T P + Q = 0 and
-    K = R^-1 B^T P, by the ordered Schur form of the scaled, balanced Hamiltonian (see the module).
+    """(status, P, K, zeta) of the continuous LQR: P solves A^T P + P A - P B R^-1 B^T P + Q = 0
+    and K = R^-1 B^T P, by the ordered Schur form of the scaled, balanced Hamiltonian (see the
+    module); zeta is the closed loop's least damping ratio, min -Re(lambda) / |lambda| over the
+    eigenvalues of A - B K.
 
     status : CARE_OK; CARE_NO_SCHUR (LAPACK failed, or the Hamiltonian has not n stable
         eigenvalues: an undamped mode that the input cannot move); CARE_NOT_STABILISING (A - B K
         is not stable beyond round-off: an uncontrollable mode on the imaginary axis stays at
-        Re ~ 1e-15 |lambda|, so the test is Re < -1e-9 max(1, |lambda|)).
+        Re ~ 1e-15 |lambda|, so the test is Re < -1e-9 max(1, |lambda|)); CARE_INACCURATE (the
+        scaled residual ||A~^T P~ + P~ A~ - P~ G~ P~ + Q~|| exceeds RESIDUAL_LIMIT times the sum
+        of its terms' norms: an ill-conditioned stable subspace).
 
     Raises numpy's LinAlgError if R is not positive definite or the stable subspace's U11 is
     singular (as numba's np.linalg does)."""
@@ -165,17 +175,18 @@ def _care(A, B, Q, R):
     As = A * sc.reshape(1, n) / sc.reshape(n, 1)
     Bs = (B / sc.reshape(n, 1)) @ Li.T
     Qs = Q * sc.reshape(1, n) * sc.reshape(n, 1)
+    G = Bs @ Bs.T
     H = np.empty((2 * n, 2 * n))
     H[:n, :n] = As
-    H[:n, n:] = -(Bs @ Bs.T)
+    H[:n, n:] = -G
     H[n:, :n] = -Qs
     H[n:, n:] = -As.T
-    Hb, d = balance(H)
+    Hb, d = _balance(H)
     P = np.zeros((n, n))
     K = np.zeros((m, n))
-    info, U, stable = stable_schur(Hb)
+    info, U, stable = _stable_schur(Hb)
     if info != 0 or stable != n:
-        return CARE_NO_SCHUR, P, K
+        return CARE_NO_SCHUR, P, K, np.nan
     U11 = U[:n, :n] * d[:n].reshape(n, 1)  # the stable subspace of H itself
     U21 = U[n:, :n] * d[n:].reshape(n, 1)
     Ps = np.linalg.solve(U11.T, U21.T).T
@@ -183,11 +194,16 @@ def _care(A, B, Q, R):
     K[:, :] = (Li.T @ (Bs.T @ Ps)) / sc.reshape(1, n)
     P[:, :] = Ps / np.outer(sc, sc)  # (symmetric to the bit)
     if not np.all(np.isfinite(K)):
-        return CARE_NOT_STABILISING, P, K
-    closed = eigenvalues(A - B @ K)
+        return CARE_NOT_STABILISING, P, K, np.nan
+    AP = As.T @ Ps
+    PGP = Ps @ G @ Ps
+    size = 2.0 * np.linalg.norm(AP) + np.linalg.norm(PGP) + np.linalg.norm(Qs)
+    if not np.linalg.norm(AP + AP.T - PGP + Qs) <= RESIDUAL_LIMIT * size:
+        return CARE_INACCURATE, P, K, np.nan
+    closed = _eigenvalues(A - B @ K)
     if not np.max(closed.real) < -1e-9 * max(1.0, np.max(np.abs(closed))):
-        return CARE_NOT_STABILISING, P, K
-    return CARE_OK, P, K
+        return CARE_NOT_STABILISING, P, K, np.nan
+    return CARE_OK, P, K, np.min(-closed.real / np.abs(closed))
 
 
 @njit(cache=True, nogil=True)
@@ -208,7 +224,7 @@ def _pbh_lost(A, B, Q, R, rel):
         rs[j] = 1.0 / np.sqrt(R[j, j])
     As = A * scale.reshape(1, n) / scale.reshape(n, 1)
     Bs = B * rs.reshape(1, -1) / scale.reshape(n, 1)
-    lams = eigenvalues(As[: 2 * nf, : 2 * nf].copy())
+    lams = _eigenvalues(As[: 2 * nf, : 2 * nf].copy())
     lost = np.zeros(lams.size, np.complex128)
     count = 0
     pencil = np.zeros((n, n + Bs.shape[1]), np.complex128)
@@ -221,7 +237,7 @@ def _pbh_lost(A, B, Q, R, rel):
             pencil[i, i] -= lam
             for j in range(Bs.shape[1]):
                 pencil[i, n + j] = Bs[i, j]
-        sv = singular_values(pencil)
+        sv = _singular_values(pencil)
         if sv[-1] < rel * sv[0]:
             lost[count] = lam
             count += 1
@@ -261,16 +277,16 @@ def reference_weights(p, q, energy, base, attitude, end_effector, accel, actual_
 
 @njit(cache=True, nogil=True)
 def _design_gain(p, q, energy, base, attitude, end_effector, accel, actual_tip):
-    """(status, K, A, B, Q, R): the reference-shift LQR at the pose q in one call (one compiled
-    library to load per process instead of three)."""
+    """(status, K, A, B, Q, R, zeta): the reference-shift LQR at the pose q in one call (one
+    compiled library to load per process instead of three); see :func:`_care`."""
     A, B = design_model(p, q)
     Q, R = reference_weights(p, q, energy, base, attitude, end_effector, accel, actual_tip)
-    status, _, K = _care(A, B, Q, R)
-    return status, K, A, B, Q, R
+    status, _, K, zeta = _care(A, B, Q, R)
+    return status, K, A, B, Q, R, zeta
 
 
 def care(A, B, Q, R):
-    """(status, P, K) of the continuous LQR (compiled; see :func:`_care`): C-ordered float arrays."""
+    """(status, P, K, zeta) of the continuous LQR (compiled; see :func:`_care`): C-ordered float arrays."""
     bind_lapack()
     return _care(A, B, Q, R)
 
@@ -282,7 +298,7 @@ def pbh_lost(A, B, Q, R, rel):
 
 
 def design_gain(p, q, energy, base, attitude, end_effector, accel, actual_tip):
-    """(status, K, A, B, Q, R) of the reference-shift design (compiled; see :func:`_design_gain`);
+    """(status, K, A, B, Q, R, zeta) of the reference-shift design (compiled; see :func:`_design_gain`);
     raises numpy's LinAlgError where the design model is singular."""
     bind_lapack()
     return _design_gain(p, q, energy, base, attitude, end_effector, accel, actual_tip)
