@@ -5,7 +5,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from srfm_cli.model.impact import object_momentum, post_impact_robot, velocity_jump
+from srfm_cli.model.impact import capture, object_state, post_impact_robot, velocity_jump
 from srfm_cli.model.robot import Model
 from srfm_cli.model.split import fast_subsystem, quasi_steady_deflection, slow_model, w_blocks
 from srfm_cli.params import ImpactParams, RobotParams
@@ -22,10 +22,21 @@ def test_capture_conserves_linear_and_angular_momentum(seed, mo, io, vx, vy, wo,
     robot = RobotParams(modes=modes)
     impact = ImpactParams(mass=mo, inertia=io, velocity=(vx, vy), angular_velocity=wo)
     q, qd = random_state(np.random.default_rng(seed), modes)
-    before = Model(robot).momentum(q, qd) + object_momentum(Model(robot), q, impact)
+    before = Model(robot).momentum(q, qd) + _object_momentum(Model(robot), q, impact)
     qd_plus = velocity_jump(robot, impact, q, qd)
     after = Model(post_impact_robot(robot, impact)).momentum(q, qd_plus)
     assert np.max(np.abs(after - before)) < 1e-10 * max(1.0, np.max(np.abs(before)))
+    # the run's own residual (compiled, from the same jump) is that difference
+    post = Model(post_impact_robot(robot, impact))
+    _, residual = capture(Model(robot).p, post.p, q, qd, object_state(impact))
+    assert residual == pytest.approx(np.max(np.abs(after - before)), rel=1e-6, abs=1e-12)
+
+
+def _object_momentum(model, q, impact):
+    """[Px, Py, Lz] of the free object just before capture, its centre at the end-effector."""
+    xe, ye = model.task_state(q)[3:]
+    mo, (vx, vy) = impact.mass, impact.velocity
+    return np.array([mo * vx, mo * vy, mo * (xe * vy - ye * vx) + impact.inertia * impact.angular_velocity])
 
 
 def test_post_impact_payload_and_energy_loss(rng):

@@ -36,13 +36,6 @@ def object_state(impact: ImpactParams) -> np.ndarray:
     return np.array([impact.mass, impact.velocity[0], impact.velocity[1], impact.inertia, impact.angular_velocity])
 
 
-def object_momentum(model: Model, q, impact: ImpactParams) -> np.ndarray:
-    """[Px, Py, Lz] of the free object just before capture, its centre at the end-effector."""
-    xe, ye = model.task_state(q)[3:]
-    mo, (vx, vy) = impact.mass, impact.velocity
-    return np.array([mo * vx, mo * vy, mo * (xe * vy - ye * vx) + impact.inertia * impact.angular_velocity])
-
-
 @njit(cache=True, nogil=True)
 def capture(p_pre, p_post, q, qd_minus, obj):
     """(q'+, momentum residual): the velocities just after the capture, H* q'+ = H q'- + J_E^T
