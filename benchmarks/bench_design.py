@@ -27,17 +27,7 @@ import numpy as np
 from threadpoolctl import threadpool_limits
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from campaign import campaign_study  # noqa: E402
-
-
-def _best(fn, reps: int) -> float:
-    fn()
-    best = math.inf
-    for _ in range(reps):
-        t = time.perf_counter()
-        fn()
-        best = min(best, time.perf_counter() - t)
-    return best
+from campaign import best, campaign_study  # noqa: E402
 
 
 def design(reps: int) -> None:
@@ -70,8 +60,10 @@ def design(reps: int) -> None:
                    for X in (P, P0)]
             worst_dk = max(worst_dk, float(np.max(np.abs(K - K0)) / np.max(np.abs(K0))))
             worst_res, worst_scipy = max(worst_res, res[0]), max(worst_scipy, res[1])
-            times_c.append(_best(compiled, reps))
-            times_s.append(_best(lambda A=A, B=B, Q=Q, R=R: solve_continuous_are(A, B, Q, R), reps))
+            solve = lambda A=A, B=B, Q=Q, R=R: solve_continuous_are(A, B, Q, R)  # noqa: E731
+            solve()
+            times_c.append(best(compiled, reps))
+            times_s.append(best(solve, reps))
     print(f"design of 18 states at 12 poses and deltas: compiled (model, weights, gain, checks) "
           f"{min(times_c) * 1e3:.2f}-{max(times_c) * 1e3:.2f} ms; scipy's solve_continuous_are alone "
           f"{min(times_s) * 1e3:.2f}-{max(times_s) * 1e3:.2f} ms (best of {reps} each)")

@@ -15,14 +15,15 @@ indices, and a run with measurement noise against one without.
 from __future__ import annotations
 
 import argparse
-import math
 import sys
 import tempfile
-import time
 from pathlib import Path
 from types import SimpleNamespace
 
 import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from campaign import best  # noqa: E402
 
 DRAWS = """
 [study]
@@ -49,15 +50,6 @@ DELTA = "delta = {{ samples = {n}, low = -0.2, high = 0.2, seed = 1 }}"
 ELEVEN = "\n".join(f'"robot.{k}" = {{ dist = "uniform", low = {0.8 * v}, high = {1.2 * v} }}' for k, v in (
     ("mb", 10.0), ("mL1", 2.0), ("mL2", 2.0), ("mH", 1.0), ("mE", 0.1), ("Ib", 10.0), ("IH", 1.0), ("IE", 0.1),
     ("EI1", 50.0), ("EI2", 50.0))) + '\n"impact.mass" = { dist = "uniform", low = 1.0, high = 5.0 }'
-
-
-def best(f, reps: int) -> float:
-    out = math.inf
-    for _ in range(reps):
-        t = time.perf_counter()
-        f()
-        out = min(out, time.perf_counter() - t)
-    return out
 
 
 def load(tmp: Path, runs: int, reps: int) -> None:

@@ -1,5 +1,9 @@
-"""The campaign's short-run study, shared by the benchmarks: seeded draws of delta of a 2 s run
-with the capture at 0.5 s, recorded every 50 ms (41 samples), both default composites."""
+"""What the benchmarks share: the campaign's short-run study (seeded draws of delta of a 2 s run
+with the capture at 0.5 s, recorded every 50 ms (41 samples), both default composites) and the
+best-of-N timer."""
+
+import math
+import time
 
 CAMPAIGN = """
 [study]
@@ -21,3 +25,13 @@ kind = "smc_lqr"
 def campaign_study(name: str, runs: int) -> str:
     """The study file of ``runs`` runs (two controllers, ``runs // 2`` draws)."""
     return CAMPAIGN.format(name=name, samples=runs // 2)
+
+
+def best(f, reps: int) -> float:
+    """The best wall time [s] of ``reps`` calls of ``f``."""
+    out = math.inf
+    for _ in range(reps):
+        t = time.perf_counter()
+        f()
+        out = min(out, time.perf_counter() - t)
+    return out
