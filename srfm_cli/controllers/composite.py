@@ -61,11 +61,9 @@ def _lqr(A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: np.ndarray) -> tuple[np
             raise ParameterError(f"fast part: the LQR design failed ({name} is not symmetric)")
     try:
         status, P, K, _ = riccati.care(A, B, Q, R)
-    except np.linalg.LinAlgError:
-        status = -1
-    if status != riccati.CARE_OK:
+    except np.linalg.LinAlgError:  # (a singular basis of the stable subspace)
         return _scipy_lqr(A, B, Q, R)
-    return K, P
+    return (K, P) if status == riccati.CARE_OK else _scipy_lqr(A, B, Q, R)
 
 
 def _scipy_lqr(A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
