@@ -88,8 +88,11 @@ def _run_batch(study: str, runs: list[ResolvedRun]) -> list[tuple]:
     whatever the worker was started with (a Dask worker without a nanny, say, lets BLAS use
     every core), so that the fast part's designs and with them the runs are equal to the bit on
     every worker."""
-    import scipy.linalg  # noqa: F401 - its own OpenBLAS, loaded now so that the limit covers it
     from threadpoolctl import threadpool_limits
+
+    from . import lapack
+
+    lapack.load()  # scipy's OpenBLAS, loaded now so that the limit covers it
 
     global _BLAS_LIMITED
     if not _BLAS_LIMITED:  # for the worker's whole life: batches on threads of one worker overlap
@@ -279,8 +282,11 @@ def _threads(work: Callable[[ResolvedRun], str], todo: list[ResolvedRun], n_jobs
     On Ctrl-C (or when the consumer stops early) the runs not started are cancelled and the
     ones under way finish and are stored (each takes a fraction of a second), then the
     interrupt goes on."""
-    import scipy.linalg  # noqa: F401 - its own OpenBLAS, loaded now so that the limit covers it
     from threadpoolctl import threadpool_limits
+
+    from . import lapack
+
+    lapack.load()  # scipy's OpenBLAS, loaded now so that the limit covers it
 
     # one BLAS thread per run: OpenBLAS's own threads spin beside the runs' threads (measured:
     # --jobs 1 took 22 s of CPU for 16 s of wall time, --jobs 2 10% longer than with one); the

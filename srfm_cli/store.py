@@ -741,13 +741,18 @@ class BatchWriter:
     """Collects finished runs and writes them in batches: the time series of a batch in one
     Parquet file (runs with the same columns together; row groups of whole runs, up to
     :data:`GROUP_SAMPLES` samples), then its summary rows in another, the batch's completion
-    mark. Threads may add at once (a lock; the one whose run fills a batch writes it)."""
+    mark. Threads may add at once (a lock; the one whose run fills a batch writes it).
+
+    A batch's row groups are compressed and written as they fill, to a temporary file that the
+    batch's completion renames into place: the study's last batch has at most one group left
+    to write when the runs end (the main job's 42 runs of 2,001 samples: 0.64 s of compression
+    after the last run, before this), and a batch holds in memory only its open group."""
 
     _names = itertools.count()
 
     def __init__(self, store: StudyStore):
         self.store = store
-        self.pending: dict[tuple[str, ...], list] = {}  # column names -> [(run id, summary, block)]
+        self.pending: dict[tuple[str, ...], _OpenBatch] = {}  # column names -> the batch being filled
         self.samples = 0
         self.since = None  # when the oldest pending run was added (not exact after a set's batch: earlier)
         self.added = 0  # runs added in all
@@ -765,20 +770,28 @@ class BatchWriter:
         else:
             key, block = (), None
         with self._lock:
-            entries = self.pending.setdefault(key, [])
-            entries.append((run_id, summary, block))
+            batch = self.pending.get(key)
+            if batch is None:
+                batch = self.pending[key] = _OpenBatch(self.store.folder, key, next(self._names))
+            try:
+                batch.add(run_id, summary, block)
+            except BaseException:  # (a full disk): the batch is lost, its runs are computed again next time
+                del self.pending[key]
+                batch.discard()
+                self.samples = sum(b.samples for b in self.pending.values())
+                raise
             self.samples += 0 if block is None else len(block)
             self.added += 1
             if self.since is None:
                 self.since = time.monotonic()
             if self.samples >= BATCH_SAMPLES or time.monotonic() - self.since >= BATCH_SECONDS:
                 self._flush()
-            elif len(entries) >= BATCH_RUNS:  # this set of columns is a full batch: the others wait
+            elif len(batch.entries) >= BATCH_RUNS:  # this set of columns is a full batch: the others wait
                 del self.pending[key]
-                self.samples -= sum(0 if b is None else len(b) for _, _, b in entries)
+                self.samples -= batch.samples
                 if not self.pending:
                     self.since = None
-                self._write(key, entries)
+                self._write(batch)
 
     def flush(self) -> None:
         """Write what is pending (a batch per set of columns)."""
@@ -788,8 +801,13 @@ class BatchWriter:
     def _flush(self) -> None:
         pending, self.pending = self.pending, {}
         self.samples, self.since = 0, None
-        for key, entries in pending.items():
-            self._write(key, entries)
+        batches = iter(pending.values())
+        try:
+            for batch in batches:
+                self._write(batch)
+        finally:  # (after a failure: the other batches' temporary files go too)
+            for batch in batches:
+                batch.discard()
 
     def _name(self) -> str:
         # batch names sort in the order they were written: the time in ns (later than every
@@ -797,55 +815,96 @@ class BatchWriter:
         self._last = max(time.time_ns(), self._last + 1)
         return f"b{self._last:016x}-{os.getpid()}-{next(self._names)}.parquet"
 
-    def _write(self, columns: tuple[str, ...], entries: list) -> None:
+    def _write(self, batch: _OpenBatch) -> None:
+        """Complete ``batch``: its time series file in place, then its summary rows."""
         name = self._name()
+        rel = f"{TS_DIR}/{name}"
+        if batch.columns:
+            batch.close(self.store.folder / rel)
         rows = []
-        if columns:
-            rel = f"{TS_DIR}/{name}"
-            locations = self._write_series(self.store.folder / rel, columns, entries)
-            for (run_id, summary, _), loc in zip(entries, locations, strict=True):
-                rows.append({**summary, "run_id": run_id, "timeseries": rel, **dict(zip(LOCATION, loc, strict=True))})
-        else:
-            rows = [{**summary, "run_id": run_id, "timeseries": None, **dict.fromkeys(LOCATION)}
-                    for run_id, summary, _ in entries]
-        # the run id first, as in a row of the index
-        rows = [{"run_id": r["run_id"], **{k: v for k, v in r.items() if k != "run_id"}} for r in rows]
+        for run_id, summary, loc in batch.entries:
+            where = {"timeseries": rel, **dict(zip(LOCATION, loc, strict=True))} if loc is not None else \
+                {"timeseries": None, **dict.fromkeys(LOCATION)}
+            # the run id first, as in a row of the index
+            rows.append({"run_id": run_id, **{k: v for k, v in summary.items() if k != "run_id"}, **where})
         _atomic_write_table(self.store.folder / SUMMARY_DIR / name, _rows_table(rows))
 
-    @staticmethod
-    def _write_series(path: Path, columns: tuple[str, ...], entries: list) -> list[tuple[int, int, int]]:
-        """The runs' blocks into one file, row groups of whole runs; each run's (group, offset, rows)."""
-        groups, current, size = [], [], 0
-        for entry in entries:
-            current.append(entry)
-            size += len(entry[2])
-            if size >= GROUP_SAMPLES:
-                groups.append(current)
-                current, size = [], 0
-        if current:
-            groups.append(current)
-        schema = pa.schema([("run_id", pa.string()), *[(c, pa.float64()) for c in columns]])
-        locations = []
 
-        def write(tmp):
-            # float samples do not repeat: dictionary-encode only the run id; byte-stream split
-            # takes the floats' bytes apart for zstd (-10% here); statistics for the run id only
-            # (min/max of a float column per group would cost ~55 bytes a column and a group)
-            with pq.ParquetWriter(tmp, schema, compression="zstd", compression_level=9, use_dictionary=["run_id"],
-                                  write_statistics=["run_id"], use_byte_stream_split=list(columns)) as out:
-                for g, group in enumerate(groups):
-                    counts = [len(b) for _, _, b in group]
-                    arrays = [_run_id_array([rid for rid, _, _ in group], counts)]
-                    for i in range(len(columns)):
-                        arrays.append(_float_array(np.concatenate([b[:, i] for _, _, b in group])))
-                    out.write_table(pa.Table.from_arrays(arrays, schema=schema), row_group_size=sum(counts))
-                    offset = 0
-                    for n in counts:
-                        locations.append((g, offset, n))
-                        offset += n
+class _OpenBatch:
+    """A batch being filled: its runs' summaries and where their samples went, and for runs with
+    a time series a Parquet writer on a temporary file in ``timeseries/`` (opened with its first
+    row group) and the open group's blocks."""
 
-        _written(path, write)
-        return locations
+    def __init__(self, folder: Path, columns: tuple[str, ...], number: int):
+        self.columns = columns
+        self.entries: list = []  # (run id, summary, (group, offset, rows) or None)
+        self.samples = 0
+        self._group: list = []  # (entry index, block) of the open row group
+        self._group_samples = 0
+        self._groups = 0
+        self._out = None
+        self._tmp = folder / TS_DIR / f"open-{os.getpid()}-{number}.parquet.tmp"
+
+    def add(self, run_id: str, summary: dict, block: np.ndarray | None) -> None:
+        self.entries.append((run_id, summary, None))
+        if block is None:
+            return
+        self._group.append((len(self.entries) - 1, block))
+        self._group_samples += len(block)
+        self.samples += len(block)
+        if self._group_samples >= GROUP_SAMPLES:
+            self._write_group()
+
+    def _write_group(self) -> None:
+        """The open group's runs as one row group (float samples do not repeat: only the run id is
+        dictionary-encoded; byte-stream split takes the floats' bytes apart for zstd (-10% here);
+        statistics for the run id only: min/max of a float column per group would cost ~55 bytes a
+        column and a group). zstd level 3: within 1% of level 9's size (12.2 against 12.1 kB a
+        2 s run), at a third of its time."""
+        group, self._group, self._group_samples = self._group, [], 0
+        schema = pa.schema([("run_id", pa.string()), *[(c, pa.float64()) for c in self.columns]])
+        counts = [len(b) for _, b in group]
+        arrays = [_run_id_array([self.entries[i][0] for i, _ in group], counts)]
+        for c in range(len(self.columns)):
+            arrays.append(_float_array(np.concatenate([b[:, c] for _, b in group])))
+        try:
+            if self._out is None:
+                self._out = pq.ParquetWriter(self._tmp, schema, compression="zstd", compression_level=3,
+                                             use_dictionary=["run_id"], write_statistics=["run_id"],
+                                             use_byte_stream_split=list(self.columns))
+            self._out.write_table(pa.Table.from_arrays(arrays, schema=schema), row_group_size=sum(counts))
+        except OSError as exc:
+            raise StoreError(f"{self._tmp.parent}: cannot write ({getattr(exc, 'strerror', None) or exc})") from None
+        offset = 0
+        for (i, _), n in zip(group, counts, strict=True):
+            run_id, summary, _ = self.entries[i]
+            self.entries[i] = (run_id, summary, (self._groups, offset, n))
+            offset += n
+        self._groups += 1
+
+    def close(self, path: Path) -> None:
+        """Write the open group, close the file and rename it to ``path``. A failure leaves neither
+        a torn file nor the temporary one, and raises StoreError naming the path and the cause."""
+        try:
+            if self._group:
+                self._write_group()
+            out, self._out = self._out, None
+            out.close()
+            os.replace(self._tmp, path)
+        except BaseException as exc:
+            self.discard()
+            if isinstance(exc, OSError):
+                raise StoreError(f"{path}: cannot write ({getattr(exc, 'strerror', None) or exc})") from None
+            raise
+
+    def discard(self) -> None:
+        """Drop the batch: its temporary file goes (its runs are computed again by the next run)."""
+        out, self._out = self._out, None
+        with contextlib.suppress(Exception):
+            if out is not None:
+                out.close()
+        with contextlib.suppress(OSError):
+            self._tmp.unlink(missing_ok=True)
 
 
 def list_studies(root: Path) -> list[Path]:

@@ -130,8 +130,10 @@ def test_a_mode_barely_within_reach_is_reported_with_undamped_beams(eps, monkeyp
     # undamped beams, one mode coupled to the input only by eps of its share: the gain stabilises
     # it, barely (measured: closed-loop damping ratio 3.4e-6 at 1e-5, 3.4e-5 at 1e-4, below
     # WEAK_DAMPING), so the design's PBH test runs and the run's warning names that mode, as it
-    # did when the test ran at every design; at 1e-6 the compiled solve is not accurate enough
-    # and the design goes the way of a failed one (scipy, then the PBH test)
+    # did when the test ran at every design; at 1e-6 the compiled solve is at the edge of its
+    # accuracy: refused (the design goes the way of a failed one: scipy, then the PBH test) or,
+    # with another OpenBLAS build, taken at a damping ratio of 3.4e-7 (seen with numpy 2.4 and
+    # scipy 1.17): either way the PBH test runs and names the mode
     from srfm_cli.controllers import Design
     from srfm_cli.controllers import composite as C
     from srfm_cli.trajectory import pack_quintic
@@ -140,8 +142,8 @@ def test_a_mode_barely_within_reach_is_reported_with_undamped_beams(eps, monkeyp
     B0, frequency = without_mode(A, B, 1)
     B2 = B0 + eps * (B - B0)
     status, _, K, zeta = riccati.care(A, B2, Q, R)
-    assert (status == riccati.CARE_OK and zeta < 0.1 * C.WEAK_DAMPING) if eps > 1e-6 else \
-        status == riccati.CARE_INACCURATE, (status, zeta)
+    weak = status == riccati.CARE_OK and zeta < 0.1 * C.WEAK_DAMPING
+    assert weak if eps > 1e-6 else weak or status == riccati.CARE_INACCURATE, (status, zeta)
     lost = uncontrollable_modes(A, B2, Q, R)
     assert len(lost) == 1 and abs(lost[0]) == pytest.approx(frequency, rel=1e-6)
     # the same through a controller's design, with the design model's B replaced

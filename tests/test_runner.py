@@ -371,8 +371,16 @@ def test_the_command_line_runs_blas_on_one_thread():
     assert libraries and all(n == 1 for _, n in libraries), libraries
 
 
-def test_a_study_run_does_not_load_pandas(tmp_path):
-    # pandas' import is ~0.5 s of every `srfm run`'s serial start (the reports use it)
+def test_a_study_run_loads_neither_pandas_nor_scipy_linalg_nor_numba_s_compiler(tmp_path):
+    # what a `srfm run` that computes does not import, each a part of its serial start: pandas
+    # (~0.5 s; the reports use it), scipy.linalg (0.17-0.34 s; its Cython BLAS and LAPACK are
+    # loaded alone) and the lowering implementations that numba's refresh before a cache load
+    # imports (0.4-0.45 s with the rest of the refresh), of which compiled code loaded from the
+    # cache needs only those its environments live in (np.linalg's). The runs computed that way are
+    # equal to the bit to the same runs computed in this process, where numba has compiled
+    from srfm_cli.simulate import ensure_compiled, simulate
+
+    ensure_compiled()  # (the cache is there: the subprocess only loads)
     path = tiny_study(tmp_path)
     script = textwrap.dedent(f"""
         import sys
@@ -383,10 +391,22 @@ def test_a_study_run_does_not_load_pandas(tmp_path):
         except SystemExit as exc:
             assert exc.code in (0, None), exc.code
         print(sorted(m for m in sys.modules if m.split(".")[0] == "pandas"))
+        print(sorted(m for m in sys.modules if m.startswith("scipy.linalg")))
+        refreshed = ("numba.np.random.generator_methods", "numba.typed.typeddict", "numba.core.inline_closurecall")
+        print(sorted(m for m in refreshed if m in sys.modules))
     """)
     out = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, check=True).stdout
-    assert out.strip().splitlines()[-1] == "[]"
-    assert len(pd.read_parquet(tmp_path / "r" / "tiny" / "runs.parquet")) == 6
+    lines = out.strip().splitlines()[-3:]
+    assert lines[0] == "[]" and lines[2] == "[]", out
+    assert eval(lines[1]) == ["scipy.linalg.cython_blas", "scipy.linalg.cython_lapack"], out  # (not the package)
+    folder = tmp_path / "r" / "tiny"
+    assert len(pd.read_parquet(folder / "runs.parquet")) == 6
+    store = StudyStore(folder)
+    for run in load_study(path).runs[::2]:
+        result = simulate(run.config)
+        stored = samples(folder, store.run_row(run.run_id)).drop(columns="run_id")
+        assert list(stored.columns) == list(result.columns)
+        assert np.array_equal(stored.to_numpy(), result.block, equal_nan=True), run.run_id
 
 
 def test_a_worker_batch_runs_with_one_blas_thread_whatever_the_process_allows(tmp_path, monkeypatch):
@@ -427,14 +447,16 @@ def test_a_full_disk_is_one_line_leaves_nothing_torn_and_a_rerun_completes(tmp_p
 
     ensure_compiled()  # (so that the once-per-installation notice is not a line of this run's output)
 
-    real = store_mod._written  # every file goes through it: written to a temporary name, renamed
-    batch_files = []
+    # every file but a batch's time series goes through _written (a temporary name, renamed); the
+    # time series are written a row group at a time by a ParquetWriter on a temporary file
+    real, real_writer = store_mod._written, store_mod.pq.ParquetWriter
+    summaries = []
 
     def filling(path, write):
-        if len(batch_files) == 4:  # full: every write from now on (the index's too) fails part-way
+        if len(summaries) == 2:  # full: every write from now on (the index's too) fails part-way
             return real(path, full)
-        if path.parent.name in ("runs", "timeseries"):
-            batch_files.append(path)
+        if path.parent.name == "runs":
+            summaries.append(path)
         return real(path, write)
 
     def full(tmp):
@@ -442,10 +464,17 @@ def test_a_full_disk_is_one_line_leaves_nothing_torn_and_a_rerun_completes(tmp_p
             fh.write(b"PAR1")
         raise OSError(errno.ENOSPC, "No space left on device")
 
+    class FillingWriter(real_writer):
+        def write_table(self, *args, **kw):
+            if len(summaries) == 2:
+                raise OSError(errno.ENOSPC, "No space left on device")
+            return super().write_table(*args, **kw)
+
     study = tiny_study(tmp_path)
     root = tmp_path / "results"
     monkeypatch.setattr(store_mod, "BATCH_RUNS", 2)
     monkeypatch.setattr(store_mod, "_written", filling)
+    monkeypatch.setattr(store_mod.pq, "ParquetWriter", FillingWriter)
     r = CliRunner().invoke(app, ["run", str(study), "--results", str(root), "-q", "--jobs", "1"])
     assert r.exit_code == 2, r.output
     lines = r.stderr.splitlines()
@@ -742,3 +771,38 @@ def test_the_thread_backend_keeps_a_window_of_runs_in_flight(monkeypatch):
     assert sorted(back) == sorted(todo) and len(back) == 200
     assert ahead <= 8, ahead
     assert submitted == todo  # submitted in the study's order
+
+
+def test_a_batch_s_row_groups_are_written_as_they_fill(tmp_path, monkeypatch):
+    # a batch writes each row group of its time series as soon as the group is full (to a
+    # temporary file, renamed into place when the batch is complete), so that the study's last
+    # batch does not compress every run's samples after the last run, and holds only the open
+    # group in memory; the runs lie where their summaries say, each whole in one group
+    from srfm_cli import store as store_mod
+
+    monkeypatch.setattr(store_mod, "GROUP_SAMPLES", 10)
+    folder = tmp_path / "study"
+    store = StudyStore(folder)
+    store.prepare("", b"{}")
+    columns = ("t", "x")
+    blocks = {f"r{i}": np.asfortranarray(np.column_stack([np.arange(6.0) + 10 * i, np.full(6, i + 0.5)]))
+              for i in range(5)}
+    with store.batches() as writer:
+        for i, (rid, block) in enumerate(blocks.items()):
+            writer.add(rid, {"status": "ok"}, columns, block)
+            (batch,) = writer.pending.values()
+            open_files = list((folder / "timeseries").glob("*.tmp"))
+            # runs 0-1 make the first group (12 samples >= 10), 2-3 the second; run 4 stays open
+            assert len(open_files) == (0 if i == 0 else 1)
+            assert len(batch._group) == (i + 1) % 2 and [e[2] is not None for e in batch.entries] == \
+                [j < i + 1 - (i + 1) % 2 for j in range(i + 1)]
+        assert not list((folder / "timeseries").glob("*.parquet"))  # nothing in place before the batch is done
+    assert not list(folder.rglob("*.tmp"))
+    (name,) = [p.name for p in (folder / "timeseries").iterdir()]
+    meta = pq.read_metadata(folder / "timeseries" / name)
+    assert meta.num_row_groups == 3 and [meta.row_group(g).num_rows for g in range(3)] == [12, 12, 6]
+    assert meta.row_group(0).column(1).compression == "ZSTD"
+    for row in pq.read_table(folder / "runs" / name).to_pylist():
+        got = samples(folder, row)
+        assert (got.run_id == row["run_id"]).all()
+        assert np.array_equal(got[list(columns)].to_numpy(), blocks[row["run_id"]])

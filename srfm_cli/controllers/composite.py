@@ -94,8 +94,11 @@ def one_blas_thread():
     this costs a 2 us check); this covers a design made by a library caller (35 us a design)."""
     global _BLAS
     if _BLAS is None:
-        import scipy.linalg  # noqa: F401 - its own OpenBLAS, loaded so that the controller sees it
         from threadpoolctl import ThreadpoolController
+
+        from .. import lapack
+
+        lapack.load()  # scipy's OpenBLAS, loaded so that the controller sees it
 
         _BLAS = ThreadpoolController()
     if all(lib.num_threads == 1 for lib in _BLAS.lib_controllers if lib.user_api == "blas"):

@@ -46,15 +46,16 @@ _bound = False
 def bind_lapack() -> None:
     """Give LLVM the addresses of the LAPACK routines (once per process, before the first call
     of a compiled function here: :func:`care`, :func:`pbh_lost` and :func:`design_gain` do it).
-    Deferred to the first design, since it imports scipy.linalg (~0.17 s), which a ``srfm run``
-    with every run stored never needs."""
+    Deferred to the first design, since it loads scipy's LAPACK, which a ``srfm run`` with every
+    run stored never needs (:mod:`srfm_cli.lapack`: without the rest of scipy.linalg)."""
     global _bound
     if not _bound:
         import llvmlite.binding as llvm
-        from numba.extending import get_cython_function_address
+
+        from .. import lapack
 
         for name in _ROUTINES:
-            llvm.add_symbol(f"srfm_{name}", get_cython_function_address("scipy.linalg.cython_lapack", name))
+            llvm.add_symbol(f"srfm_{name}", lapack.address(name))
         _bound = True
 
 

@@ -70,6 +70,59 @@ def _install_locator() -> None:
 _install_locator()
 
 
+def _load_without_refresh() -> None:
+    """Load cached code without refreshing numba's whole target first.
+
+    numba's ``Cache.load_overload`` calls ``target_context.refresh()`` before every load. Its
+    first call in a process imports ~40 modules of lowering implementations (``numba.np.linalg``,
+    ``numba.cpython.charseq``, the random generators, the typed containers ...) and installs their
+    registries: 0.5-0.67 s measured here, 60% of loading a run's compiled code, paid by the
+    first run of every process, serially. A cached function needs none of it: its machine code
+    is ready, and what it calls at run time is numba's runtime (initialised here, as the refresh
+    would) and its C helpers. Whatever compiles (a cache miss, a plug-in's law) still refreshes
+    first, as numba's compiler does that itself (``CompilerBase``), as does a lowering lookup.
+    What a loaded function's environment needs is still imported: numba's ``np.linalg`` module
+    for code that uses it (~0.2 s), with scipy's Cython BLAS and LAPACK, here loaded alone.
+
+    Only numba's method is replaced, by the same body without the refresh, and only where it has
+    the shape assumed here (numba 0.59 to at least 0.68); otherwise numba is left as it is.
+    """
+    cache = caching.Cache
+    load = getattr(cache, "load_overload", None)
+    if getattr(load, "_srfm", False) or not all(
+            hasattr(cache, name) for name in ("_load_overload", "_guard_against_spurious_io_errors")):
+        return
+    from numba.core.runtime import rtsys
+
+    if not callable(getattr(rtsys, "initialize", None)):
+        return
+
+    def load_overload(self, sig, target_context):
+        rtsys.initialize(target_context)  # (a no-op once done)
+        if not _lapack_loaded:
+            _load_lapack()
+        with self._guard_against_spurious_io_errors():
+            return self._load_overload(sig, target_context)
+
+    _lapack_loaded = False
+
+    def _load_lapack():
+        # cached code that uses np.linalg makes numba import scipy.linalg's Cython BLAS and LAPACK
+        # modules, which by the usual import is all of scipy.linalg: loaded alone (srfm_cli.lapack)
+        nonlocal _lapack_loaded
+        from .. import lapack
+
+        lapack.load()
+        _lapack_loaded = True
+
+    load_overload._srfm = True
+    load_overload.__doc__ = load.__doc__
+    cache.load_overload = load_overload
+
+
+_load_without_refresh()
+
+
 def njit_noref(fn=None, **options):
     """``numba.njit(cache=True)`` without numba's reference-counting runtime, for compiled
     functions that allocate nothing and return no array (they work on work arrays allocated
