@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import os
@@ -392,6 +393,23 @@ def _ensure_compiled() -> None:
     from .simulate import ensure_compiled
 
     ensure_compiled(lambda text: typer.echo(f"srfm: {text}", err=True))
+    _byte_compile()
+
+
+def _byte_compile() -> None:
+    """srfm's own sources as bytecode, where Python is told to write none (PYTHONDONTWRITEBYTECODE,
+    ``-B``) and the installation is editable (``pip install -e .``; a regular install has its
+    bytecode from pip): otherwise every process compiles srfm's ~50 modules again, 0.2-0.3 s of
+    each command's start (measured on the import of `srfm run`'s modules). Only stale files are
+    written (a check of ~2 ms); an unwritable installation keeps compiling in memory."""
+    import sys
+
+    if not sys.dont_write_bytecode:
+        return
+    import compileall
+
+    with contextlib.suppress(OSError):
+        compileall.compile_dir(Path(__file__).parent, quiet=2)
 
 
 @app.command()

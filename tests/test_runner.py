@@ -394,10 +394,12 @@ def test_a_study_run_loads_neither_pandas_nor_scipy_linalg_nor_numba_s_compiler(
         print(sorted(m for m in sys.modules if m.startswith("scipy.linalg")))
         refreshed = ("numba.np.random.generator_methods", "numba.typed.typeddict", "numba.core.inline_closurecall")
         print(sorted(m for m in refreshed if m in sys.modules))
+        import llvmlite.binding.ffi as ffi  # numba's timing events on LLVM calls: off during a load only
+        print(len(ffi.lib._lock._cblist))
     """)
     out = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, check=True).stdout
-    lines = out.strip().splitlines()[-3:]
-    assert lines[0] == "[]" and lines[2] == "[]", out
+    lines = out.strip().splitlines()[-4:]
+    assert lines[0] == "[]" and lines[2] == "[]" and int(lines[3]) >= 1, out
     assert eval(lines[1]) == ["scipy.linalg.cython_blas", "scipy.linalg.cython_lapack"], out  # (not the package)
     folder = tmp_path / "r" / "tiny"
     assert len(pd.read_parquet(folder / "runs.parquet")) == 6
@@ -806,3 +808,26 @@ def test_a_batch_s_row_groups_are_written_as_they_fill(tmp_path, monkeypatch):
         got = samples(folder, row)
         assert (got.run_id == row["run_id"]).all()
         assert np.array_equal(got[list(columns)].to_numpy(), blocks[row["run_id"]])
+
+
+def test_a_run_leaves_srfm_s_bytecode_where_python_writes_none(tmp_path, monkeypatch):
+    # under PYTHONDONTWRITEBYTECODE (or -B) an editable install would compile srfm's modules
+    # again in every process (0.2-0.3 s of each start): `srfm run` writes their bytecode, stale
+    # files only, as pip does for a regular install
+    import importlib.util
+
+    from srfm_cli import cli
+
+    package = Path(cli.__file__).parent
+    target = importlib.util.cache_from_source(str(package / "errors.py"))
+    Path(target).unlink(missing_ok=True)
+    monkeypatch.setattr(sys, "dont_write_bytecode", True)
+    cli._byte_compile()
+    assert Path(target).exists()
+    for source in package.rglob("*.py"):
+        cached = Path(importlib.util.cache_from_source(str(source)))
+        header = cached.read_bytes()[8:12]  # the source's mtime, as the import checks it
+        assert int.from_bytes(header, "little") == int(source.stat().st_mtime) & 0xFFFFFFFF, source
+    before = Path(target).stat().st_mtime_ns
+    cli._byte_compile()
+    assert Path(target).stat().st_mtime_ns == before  # fresh files are left alone

@@ -82,7 +82,8 @@ def _load_without_refresh() -> None:
     would) and its C helpers. Whatever compiles (a cache miss, a plug-in's law) still refreshes
     first, as numba's compiler does that itself (``CompilerBase``), as does a lowering lookup.
     What a loaded function's environment needs is still imported: numba's ``np.linalg`` module
-    for code that uses it (~0.2 s), with scipy's Cython BLAS and LAPACK, here loaded alone.
+    for code that uses it (~0.2 s), with scipy's Cython BLAS and LAPACK, here loaded alone. And
+    numba's timing events on LLVM calls are off while a load runs (see the body).
 
     Only numba's method is replaced, by the same body without the refresh, and only where it has
     the shape assumed here (numba 0.59 to at least 0.68); otherwise numba is left as it is.
@@ -97,12 +98,31 @@ def _load_without_refresh() -> None:
     if not callable(getattr(rtsys, "initialize", None)):
         return
 
+    import llvmlite.binding.ffi as ffi
+
+    llvm_lock = getattr(getattr(ffi, "lib", None), "_lock", None)
+    if not (isinstance(getattr(llvm_lock, "_cblist", None), list) and hasattr(llvm_lock, "_lock")):
+        llvm_lock = None
+
     def load_overload(self, sig, target_context):
         rtsys.initialize(target_context)  # (a no-op once done)
         if not _lapack_loaded:
             _load_lapack()
-        with self._guard_against_spurious_io_errors():
-            return self._load_overload(sig, target_context)
+        if llvm_lock is None:
+            with self._guard_against_spurious_io_errors():
+                return self._load_overload(sig, target_context)
+        # numba times every call into LLVM by two events (for its compile statistics), and a
+        # load makes ~7,700 such calls (the defined symbols of each library: their names and
+        # linkage, one call each): 0.1-0.3 s of a process's loads. The events are off while it
+        # loads, taken under LLVM's own lock, so that no call under way sees one event only
+        with llvm_lock._lock:
+            callbacks, llvm_lock._cblist = llvm_lock._cblist, []
+        try:
+            with self._guard_against_spurious_io_errors():
+                return self._load_overload(sig, target_context)
+        finally:
+            with llvm_lock._lock:
+                llvm_lock._cblist = callbacks
 
     _lapack_loaded = False
 
