@@ -396,20 +396,24 @@ def _ensure_compiled() -> None:
     _byte_compile()
 
 
-def _byte_compile() -> None:
-    """srfm's own sources as bytecode, where Python is told to write none (PYTHONDONTWRITEBYTECODE,
-    ``-B``) and the installation is editable (``pip install -e .``; a regular install has its
-    bytecode from pip): otherwise every process compiles srfm's ~50 modules again, 0.2-0.3 s of
-    each command's start (measured on the import of `srfm run`'s modules). Only stale files are
-    written (a check of ~2 ms); an unwritable installation keeps compiling in memory."""
+def _byte_compile(folder: Path | None = None) -> None:
+    """srfm's own sources (``folder``: the package) as bytecode where Python is told to write none
+    (PYTHONDONTWRITEBYTECODE, ``-B``): an editable install (``pip install -e .``) has none of its
+    own, so every process compiled srfm's ~55 modules again, 0.2-0.3 s of each command's start
+    (measured on the import of `srfm run`'s modules); a regular install has its bytecode from pip,
+    which writes it whatever that setting says, and so does this, once. Only stale files are
+    written (a check of 2-6 ms), by the source's timestamp (as Python's own import checks them,
+    also under SOURCE_DATE_EPOCH); an unwritable installation keeps compiling in memory."""
     import sys
 
     if not sys.dont_write_bytecode:
         return
     import compileall
+    import py_compile
 
     with contextlib.suppress(OSError):
-        compileall.compile_dir(Path(__file__).parent, quiet=2)
+        compileall.compile_dir(folder or Path(__file__).parent, quiet=2,
+                               invalidation_mode=py_compile.PycInvalidationMode.TIMESTAMP)
 
 
 @app.command()

@@ -1,23 +1,27 @@
 """scipy's LAPACK, loaded without the rest of scipy.linalg.
 
 The compiled code calls LAPACK through ``scipy.linalg.cython_lapack``: srfm's own Riccati solve
-by the routines' addresses, numba's ``np.linalg`` by importing that module by name at its first
-call. Importing it the usual way runs ``scipy/linalg/__init__.py`` first, which imports all of
-scipy.linalg and scipy's array-API layer: 0.17-0.34 s of every process that computes a run,
-for one extension module whose own import takes 10 ms. :func:`load` imports the extension module
-alone, from its file, and enters it in ``sys.modules`` under its own name, where numba's import
-by name and every later ``import scipy.linalg.cython_lapack`` find it; ``cython_blas`` too, which
-numba's ``np.linalg`` module imports when compiled code that uses it is loaded. Loading it also loads
+by the routines' addresses, numba by importing ``scipy.linalg.cython_blas`` and ``cython_lapack``
+by name (its ``np.linalg`` module when it is imported, as the environment of loaded code that
+uses np.linalg; its C helpers at their first call). Importing them the usual way runs
+``scipy/linalg/__init__.py`` first, which imports all of scipy.linalg and scipy's array-API
+layer: 0.17-0.34 s of every process that computes a run, for two extension modules whose own
+import takes 10 ms. :func:`load` imports the two extension modules alone, from their files,
+and enters them in ``sys.modules`` under their own names, where numba's imports by name and
+every later ``import scipy.linalg.cython_lapack`` find them; if scipy.linalg is imported later,
+they become its attributes, as an import of them would have made them. Loading them also loads
 scipy's OpenBLAS, so a thread limit set afterwards (threadpoolctl) covers that library.
 
-If the file is not where scipy has always put it, or anything else fails, the module is imported
+If a file is not where scipy has always put it, or anything else fails, the module is imported
 the usual way: the cost comes back, nothing else changes.
 """
 
 from __future__ import annotations
 
+import contextlib
 import ctypes
 import importlib
+import importlib.abc
 import importlib.machinery
 import importlib.util
 import sys
@@ -39,7 +43,34 @@ def load():
             if name not in sys.modules:
                 if "scipy.linalg" in sys.modules or _load_alone(name) is None:
                     importlib.import_module(name)
+        if "scipy.linalg" not in sys.modules and not any(isinstance(f, _Attach) for f in sys.meta_path):
+            sys.meta_path.insert(0, _Attach())
         return sys.modules[NAME]
+
+
+class _Attach(importlib.abc.MetaPathFinder):
+    """Once, at the import of scipy.linalg after :func:`load`: the modules loaded alone become
+    its attributes when its ``__init__`` has run (its own loader does the import)."""
+
+    def find_spec(self, name, path=None, target=None):
+        if name != "scipy.linalg":
+            return None
+        with contextlib.suppress(ValueError):
+            sys.meta_path.remove(self)
+        spec = importlib.machinery.PathFinder.find_spec(name, path, target)
+        loader = getattr(spec, "loader", None)
+        if loader is None or not hasattr(loader, "exec_module"):
+            return spec
+        run = loader.exec_module
+
+        def exec_module(module):
+            run(module)
+            for full in MODULES:
+                if full in sys.modules:
+                    setattr(module, full.rpartition(".")[2], sys.modules[full])
+
+        loader.exec_module = exec_module  # (this spec's own loader object: its class and resources stay)
+        return spec
 
 
 def _load_alone(name: str):

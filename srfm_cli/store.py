@@ -56,7 +56,7 @@ FORCE_FILE = ".force"  # a `srfm run --force` under way (or interrupted): older 
 
 BATCH_RUNS = 100  # runs per batch (two files: at most one file per 50 runs)
 BATCH_SECONDS = 60.0  # a batch is written once its first run has waited this long (what a kill can lose)
-BATCH_SAMPLES = 400_000  # or once it holds this many samples (its memory: ~60 columns x 8 bytes each)
+BATCH_SAMPLES = 400_000  # or once it holds this many samples (a bound on its file: ~60 columns x 8 bytes each)
 GROUP_SAMPLES = 4096  # a row group closes after the run that brings it to this many samples
 # where a run's samples are in its batch file (null in a store of srfm 0.3: a file per run)
 LOCATION = ("timeseries_group", "timeseries_offset", "timeseries_rows")
@@ -746,7 +746,7 @@ class BatchWriter:
     A batch's row groups are compressed and written as they fill, to a temporary file that the
     batch's completion renames into place: the study's last batch has at most one group left
     to write when the runs end (the main job's 42 runs of 2,001 samples: 0.64 s of compression
-    after the last run, before this), and a batch holds in memory only its open group."""
+    after the last run, before this)."""
 
     _names = itertools.count()
 
@@ -773,17 +773,21 @@ class BatchWriter:
             batch = self.pending.get(key)
             if batch is None:
                 batch = self.pending[key] = _OpenBatch(self.store.folder, key, next(self._names))
-            try:
-                batch.add(run_id, summary, block)
-            except BaseException:  # (a full disk): the batch is lost, its runs are computed again next time
-                del self.pending[key]
-                batch.discard()
-                self.samples = sum(b.samples for b in self.pending.values())
-                raise
             self.samples += 0 if block is None else len(block)
             self.added += 1
             if self.since is None:
                 self.since = time.monotonic()
+            try:
+                batch.add(run_id, summary, block)
+            except StoreError:  # (a full disk): the batch is lost, its runs are computed again next time
+                del self.pending[key]
+                batch.discard()
+                self.samples = sum(b.samples for b in self.pending.values())
+                if not self.pending:
+                    self.since = None
+                raise
+            # (an interrupt while a group is written leaves the batch whole and pending, its open
+            # group with it: the writer's last flush stores it)
             if self.samples >= BATCH_SAMPLES or time.monotonic() - self.since >= BATCH_SECONDS:
                 self._flush()
             elif len(batch.entries) >= BATCH_RUNS:  # this set of columns is a full batch: the others wait
@@ -831,37 +835,41 @@ class BatchWriter:
 
 
 class _OpenBatch:
-    """A batch being filled: its runs' summaries and where their samples went, and for runs with
-    a time series a Parquet writer on a temporary file in ``timeseries/`` (opened with its first
-    row group) and the open group's blocks."""
+    """A batch being filled: its runs' summaries and where their samples went, their blocks, and
+    for runs with a time series a Parquet writer on a temporary file in ``timeseries/`` (opened
+    with its first row group)."""
 
     def __init__(self, folder: Path, columns: tuple[str, ...], number: int):
         self.columns = columns
         self.entries: list = []  # (run id, summary, (group, offset, rows) or None)
         self.samples = 0
-        self._group: list = []  # (entry index, block) of the open row group
-        self._group_samples = 0
+        self._blocks: list = []  # (entry index, block) of every run with samples, in order
+        self._open = 0  # where the open row group starts in _blocks
+        self._open_samples = 0
         self._groups = 0
         self._out = None
+        self._broken = False  # a group's write was interrupted: whether it is in the file is not known
         self._tmp = folder / TS_DIR / f"open-{os.getpid()}-{number}.parquet.tmp"
 
     def add(self, run_id: str, summary: dict, block: np.ndarray | None) -> None:
         self.entries.append((run_id, summary, None))
         if block is None:
             return
-        self._group.append((len(self.entries) - 1, block))
-        self._group_samples += len(block)
+        self._blocks.append((len(self.entries) - 1, block))
+        self._open_samples += len(block)
         self.samples += len(block)
-        if self._group_samples >= GROUP_SAMPLES:
+        if self._open_samples >= GROUP_SAMPLES and not self._broken:
             self._write_group()
 
-    def _write_group(self) -> None:
-        """The open group's runs as one row group (float samples do not repeat: only the run id is
+    def _write_group(self, end: int | None = None) -> None:
+        """The open group's runs (up to ``end`` of the blocks) as one row group (float samples do not repeat: only the run id is
         dictionary-encoded; byte-stream split takes the floats' bytes apart for zstd (-10% here);
         statistics for the run id only: min/max of a float column per group would cost ~55 bytes a
         column and a group). zstd level 3: within 1% of level 9's size (12.2 against 12.1 kB a
-        2 s run), at a third of its time."""
-        group, self._group, self._group_samples = self._group, [], 0
+        2 s run), at a third of its time. An interrupt (Ctrl-C) that lands in the write leaves the
+        file's content unknown: the batch is then written again whole when it completes."""
+        end = len(self._blocks) if end is None else end
+        group = self._blocks[self._open : end]
         schema = pa.schema([("run_id", pa.string()), *[(c, pa.float64()) for c in self.columns]])
         counts = [len(b) for _, b in group]
         arrays = [_run_id_array([self.entries[i][0] for i, _ in group], counts)]
@@ -874,19 +882,34 @@ class _OpenBatch:
                                              use_byte_stream_split=list(self.columns))
             self._out.write_table(pa.Table.from_arrays(arrays, schema=schema), row_group_size=sum(counts))
         except OSError as exc:
-            raise StoreError(f"{self._tmp.parent}: cannot write ({getattr(exc, 'strerror', None) or exc})") from None
+            raise StoreError(f"{self._tmp.parent}: cannot write a batch of time series "
+                             f"({getattr(exc, 'strerror', None) or exc})") from None
+        except BaseException:
+            self._broken = True
+            raise
         offset = 0
         for (i, _), n in zip(group, counts, strict=True):
             run_id, summary, _ = self.entries[i]
             self.entries[i] = (run_id, summary, (self._groups, offset, n))
             offset += n
         self._groups += 1
+        self._open = end
+        self._open_samples = sum(len(b) for _, b in self._blocks[end:])
 
     def close(self, path: Path) -> None:
         """Write the open group, close the file and rename it to ``path``. A failure leaves neither
         a torn file nor the temporary one, and raises StoreError naming the path and the cause."""
         try:
-            if self._group:
+            if self._broken:  # from the start, in the same groups
+                self.discard()
+                self._broken, self._open, self._groups = False, 0, 0
+                size = 0
+                for j, (_, block) in enumerate(self._blocks):
+                    size += len(block)
+                    if size >= GROUP_SAMPLES:
+                        self._write_group(j + 1)
+                        size = 0
+            if self._open < len(self._blocks):
                 self._write_group()
             out, self._out = self._out, None
             out.close()
@@ -898,7 +921,8 @@ class _OpenBatch:
             raise
 
     def discard(self) -> None:
-        """Drop the batch: its temporary file goes (its runs are computed again by the next run)."""
+        """Drop the batch's file: the temporary file goes (its runs are computed again by the next
+        run, unless the batch is written again)."""
         out, self._out = self._out, None
         with contextlib.suppress(Exception):
             if out is not None:

@@ -2,6 +2,7 @@
 LQR must be: the Riccati residual, the stabilising solution, and the cases without one."""
 
 import math
+import textwrap
 
 import numpy as np
 import pytest
@@ -123,6 +124,35 @@ def test_a_fresh_process_binds_lapack_before_its_first_solve():
     assert out.returncode == 0, out.stderr[-2000:]
     status, p = out.stdout.split()
     assert int(status) == riccati.CARE_OK and float(p) == pytest.approx(1.0 + math.sqrt(2.0), rel=1e-13)
+
+
+def test_scipy_s_cython_lapack_loads_alone_and_scipy_linalg_still_imports_whole():
+    # srfm_cli.lapack loads scipy's Cython BLAS and LAPACK without scipy.linalg (0.17-0.34 s); the
+    # compiled code's first load does so itself (a run without the fast part, through simulate()
+    # alone, imports no scipy.linalg), the routines' addresses are numba's, and a later import of
+    # scipy.linalg gets both modules as its attributes and works
+    import subprocess
+    import sys
+
+    code = textwrap.dedent("""
+        import sys
+        from srfm_cli.controllers import make_controller
+        from srfm_cli.params import ScenarioParams
+        from srfm_cli.simulate import RunConfig, simulate
+        r = simulate(RunConfig(scenario=ScenarioParams(t_end=0.5), controller=make_controller("nmpc_lqr", {"lqr": False})))
+        print(r.status, "scipy.linalg" in sys.modules, "scipy.linalg.cython_blas" in sys.modules)
+        from srfm_cli import lapack
+        from numba.extending import get_cython_function_address
+        print(all(lapack.address(n) == get_cython_function_address(lapack.NAME, n) for n in ("dgees", "dgeev", "zgesvd")))
+        import numpy as np
+        import scipy.linalg
+        print(scipy.linalg.cython_lapack is sys.modules[lapack.NAME],
+              scipy.linalg.cython_blas is sys.modules["scipy.linalg.cython_blas"],
+              float(scipy.linalg.solve(2.0 * np.eye(2), np.ones(2))[0]))
+    """)
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert out.stdout.split("\n")[:3] == ["ok False True", "True", "True True 0.5"], out.stdout
 
 
 @pytest.mark.parametrize("eps", [1e-6, 1e-5, 1e-4])

@@ -377,7 +377,9 @@ def test_a_study_run_loads_neither_pandas_nor_scipy_linalg_nor_numba_s_compiler(
     # loaded alone) and the lowering implementations that numba's refresh before a cache load
     # imports (0.4-0.45 s with the rest of the refresh), of which compiled code loaded from the
     # cache needs only those its environments live in (np.linalg's). The runs computed that way are
-    # equal to the bit to the same runs computed in this process, where numba has compiled
+    # equal to the bit to the same runs computed in this process (the same machine code, whose
+    # loads in this test process may have had the refresh or not: what is checked is that code
+    # loaded without it runs as it should), and numba's timing callbacks are back after the loads
     from srfm_cli.simulate import ensure_compiled, simulate
 
     ensure_compiled()  # (the cache is there: the subprocess only loads)
@@ -785,7 +787,7 @@ def test_a_batch_s_row_groups_are_written_as_they_fill(tmp_path, monkeypatch):
     monkeypatch.setattr(store_mod, "GROUP_SAMPLES", 10)
     folder = tmp_path / "study"
     store = StudyStore(folder)
-    store.prepare("", b"{}")
+    store.prepare("", b"{\"runs\": []}")
     columns = ("t", "x")
     blocks = {f"r{i}": np.asfortranarray(np.column_stack([np.arange(6.0) + 10 * i, np.full(6, i + 0.5)]))
               for i in range(5)}
@@ -796,7 +798,7 @@ def test_a_batch_s_row_groups_are_written_as_they_fill(tmp_path, monkeypatch):
             open_files = list((folder / "timeseries").glob("*.tmp"))
             # runs 0-1 make the first group (12 samples >= 10), 2-3 the second; run 4 stays open
             assert len(open_files) == (0 if i == 0 else 1)
-            assert len(batch._group) == (i + 1) % 2 and [e[2] is not None for e in batch.entries] == \
+            assert len(batch._blocks) - batch._open == (i + 1) % 2 and [e[2] is not None for e in batch.entries] == \
                 [j < i + 1 - (i + 1) % 2 for j in range(i + 1)]
         assert not list((folder / "timeseries").glob("*.parquet"))  # nothing in place before the batch is done
     assert not list(folder.rglob("*.tmp"))
@@ -812,22 +814,111 @@ def test_a_batch_s_row_groups_are_written_as_they_fill(tmp_path, monkeypatch):
 
 def test_a_run_leaves_srfm_s_bytecode_where_python_writes_none(tmp_path, monkeypatch):
     # under PYTHONDONTWRITEBYTECODE (or -B) an editable install would compile srfm's modules
-    # again in every process (0.2-0.3 s of each start): `srfm run` writes their bytecode, stale
-    # files only, as pip does for a regular install
+    # again in every process (0.2-0.3 s of each start): `srfm run`'s set-up (_ensure_compiled)
+    # writes their bytecode, by timestamp (also under SOURCE_DATE_EPOCH, where compileall would
+    # write checked hashes, stale at every check), stale files only; on a copy of the sources
     import importlib.util
+    import shutil
 
     from srfm_cli import cli
 
-    package = Path(cli.__file__).parent
-    target = importlib.util.cache_from_source(str(package / "errors.py"))
-    Path(target).unlink(missing_ok=True)
+    package = tmp_path / "srfm_cli"
+    shutil.copytree(Path(cli.__file__).parent, package, ignore=shutil.ignore_patterns("__pycache__"))
+    sources = sorted(package.rglob("*.py"))
+    calls = []
+    real = cli._byte_compile
+    monkeypatch.setattr(cli, "_byte_compile", lambda: calls.append(1) or real(package))
     monkeypatch.setattr(sys, "dont_write_bytecode", True)
-    cli._byte_compile()
-    assert Path(target).exists()
-    for source in package.rglob("*.py"):
-        cached = Path(importlib.util.cache_from_source(str(source)))
-        header = cached.read_bytes()[8:12]  # the source's mtime, as the import checks it
-        assert int.from_bytes(header, "little") == int(source.stat().st_mtime) & 0xFFFFFFFF, source
-    before = Path(target).stat().st_mtime_ns
-    cli._byte_compile()
-    assert Path(target).stat().st_mtime_ns == before  # fresh files are left alone
+    monkeypatch.setenv("SOURCE_DATE_EPOCH", "1")
+    cli._ensure_compiled()
+    assert calls == [1]
+    for source in sources:
+        data = Path(importlib.util.cache_from_source(str(source))).read_bytes()
+        assert int.from_bytes(data[4:8], "little") == 0, source  # flags: timestamp-based
+        assert int.from_bytes(data[8:12], "little") == int(source.stat().st_mtime) & 0xFFFFFFFF, source
+    written = {s: Path(importlib.util.cache_from_source(str(s))).stat().st_mtime_ns for s in sources}
+    cli._ensure_compiled()
+    assert {s: Path(importlib.util.cache_from_source(str(s))).stat().st_mtime_ns for s in sources} == written
+    monkeypatch.setattr(sys, "dont_write_bytecode", False)  # Python writes its own: nothing to do here
+    shutil.rmtree(package / "__pycache__")
+    cli._ensure_compiled()
+    assert not (package / "__pycache__").exists()
+
+
+def test_an_interrupt_while_a_group_is_written_keeps_the_batch_whole(tmp_path, monkeypatch):
+    # Ctrl-C lands as a run's add writes a row group (with --jobs 1, loky and Dask the runs are
+    # added on the main thread): whether that group reached the file is not known, so the batch
+    # stays pending and is written again whole by the writer's last flush: every run added is
+    # stored, each sample once, where its summary says
+    from srfm_cli import store as store_mod
+
+    monkeypatch.setattr(store_mod, "GROUP_SAMPLES", 1000)
+    real = store_mod.pq.ParquetWriter
+    calls = []
+
+    class Interrupted(real):
+        def write_table(self, *args, **kw):
+            out = super().write_table(*args, **kw)
+            calls.append(1)
+            if len(calls) == 2:
+                raise KeyboardInterrupt  # as SIGINT arriving while pyarrow wrote (GIL released)
+            return out
+
+    monkeypatch.setattr(store_mod.pq, "ParquetWriter", Interrupted)
+    folder = tmp_path / "study"
+    store = StudyStore(folder)
+    store.prepare("", b"{\"runs\": []}")
+    blocks = {f"r{i}": np.asfortranarray(np.column_stack([np.arange(600.0) + 1000 * i, np.full(600, float(i))]))
+              for i in range(6)}
+    added = []
+    with pytest.raises(KeyboardInterrupt), store.batches() as writer:
+        for rid, block in blocks.items():
+            writer.add(rid, {"status": "ok"}, ("t", "x"), block)
+            added.append(rid)
+    assert added == ["r0", "r1", "r2"]  # the fourth add wrote the second group and was interrupted
+    store.rebuild_index()
+    assert store.stored_ids() == {"r0", "r1", "r2", "r3"}
+    (series,) = (folder / "timeseries").iterdir()
+    assert pq.read_metadata(series).num_rows == 4 * 600  # no group twice
+    for row in pq.read_table(folder / "runs").to_pylist():
+        assert np.array_equal(samples(folder, row)[["t", "x"]].to_numpy(), blocks[row["run_id"]])
+    assert not list(folder.rglob("*.tmp"))
+
+
+def test_a_disk_that_fills_as_a_row_group_is_written_is_one_line_and_a_rerun_completes(tmp_path, monkeypatch):
+    # groups of one run (each add writes its run's group): the disk fills at the fourth group,
+    # in the middle of the second batch; one line, exit 2, no temporary or torn file, and a
+    # rerun after space is freed completes the study
+    import errno
+
+    from srfm_cli import store as store_mod
+    from srfm_cli.simulate import ensure_compiled
+
+    ensure_compiled()
+    real = store_mod.pq.ParquetWriter
+    writes = []
+
+    class FillingWriter(real):
+        def write_table(self, *args, **kw):
+            writes.append(1)
+            if len(writes) > 3:
+                raise OSError(errno.ENOSPC, "No space left on device")
+            return super().write_table(*args, **kw)
+
+    study = tiny_study(tmp_path)
+    root = tmp_path / "results"
+    monkeypatch.setattr(store_mod, "BATCH_RUNS", 2)
+    monkeypatch.setattr(store_mod, "GROUP_SAMPLES", 1)
+    monkeypatch.setattr(store_mod.pq, "ParquetWriter", FillingWriter)
+    r = CliRunner().invoke(app, ["run", str(study), "--results", str(root), "-q", "--jobs", "1"])
+    assert r.exit_code == 2, r.output
+    lines = r.stderr.splitlines()
+    assert len(lines) == 1 and "No space left on device" in lines[0] and str(root / "tiny") in lines[0], r.stderr
+    assert not list(root.rglob("*.tmp"))
+    for p in root.rglob("*.parquet"):
+        pq.read_metadata(p)  # nothing torn
+    folder = root / "tiny"
+    assert len(StudyStore(folder).stored_ids()) == 2  # the first batch
+    monkeypatch.undo()
+    r = CliRunner().invoke(app, ["run", str(study), "--results", str(root), "-q"])
+    assert r.exit_code == 0 and "computed 4, kept 2 already stored" in r.output, r.output

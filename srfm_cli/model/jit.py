@@ -85,14 +85,17 @@ def _load_without_refresh() -> None:
     for code that uses it (~0.2 s), with scipy's Cython BLAS and LAPACK, here loaded alone. And
     numba's timing events on LLVM calls are off while a load runs (see the body).
 
-    Only numba's method is replaced, by the same body without the refresh, and only where it has
-    the shape assumed here (numba 0.59 to at least 0.68); otherwise numba is left as it is.
+    Only numba's method is replaced, and only where it has the shape assumed here (its body is
+    the same in numba 0.59 to 0.68); the replacement takes this path for srfm's own functions on
+    the CPU (those :class:`PackageCacheLocator` finds) and hands every other load (a plug-in's
+    law, a library caller's code, another target) to numba's own method, refresh included.
     """
     cache = caching.Cache
     load = getattr(cache, "load_overload", None)
     if getattr(load, "_srfm", False) or not all(
             hasattr(cache, name) for name in ("_load_overload", "_guard_against_spurious_io_errors")):
         return
+    from numba.core.cpu import CPUContext
     from numba.core.runtime import rtsys
 
     if not callable(getattr(rtsys, "initialize", None)):
@@ -105,6 +108,9 @@ def _load_without_refresh() -> None:
         llvm_lock = None
 
     def load_overload(self, sig, target_context):
+        if not (isinstance(getattr(getattr(self, "_impl", None), "locator", None), PackageCacheLocator)
+                and isinstance(target_context, CPUContext)):
+            return load(self, sig, target_context)
         rtsys.initialize(target_context)  # (a no-op once done)
         if not _lapack_loaded:
             _load_lapack()
@@ -115,20 +121,24 @@ def _load_without_refresh() -> None:
         # load makes ~7,700 such calls (the defined symbols of each library: their names and
         # linkage, one call each): 0.1-0.3 s of a process's loads. The events are off while it
         # loads, taken under LLVM's own lock, so that no call under way sees one event only
+        # (the list itself stays: a callback registered meanwhile is kept)
         with llvm_lock._lock:
-            callbacks, llvm_lock._cblist = llvm_lock._cblist, []
+            callbacks = llvm_lock._cblist[:]
+            llvm_lock._cblist.clear()
         try:
             with self._guard_against_spurious_io_errors():
                 return self._load_overload(sig, target_context)
         finally:
             with llvm_lock._lock:
-                llvm_lock._cblist = callbacks
+                llvm_lock._cblist[:0] = callbacks
 
     _lapack_loaded = False
 
     def _load_lapack():
-        # cached code that uses np.linalg makes numba import scipy.linalg's Cython BLAS and LAPACK
-        # modules, which by the usual import is all of scipy.linalg: loaded alone (srfm_cli.lapack)
+        # numba imports scipy.linalg's Cython BLAS and LAPACK modules by name (its np.linalg module
+        # when it is imported, as the environment of loaded code that uses np.linalg; its C
+        # helpers at their first call), which by the usual import is all of scipy.linalg: they
+        # are loaded alone first (srfm_cli.lapack)
         nonlocal _lapack_loaded
         from .. import lapack
 
