@@ -439,6 +439,26 @@ def test_a_worker_batch_runs_with_one_blas_thread_whatever_the_process_allows(tm
     assert before == 2 or os.cpu_count() == 1  # the limit the batch overrode (where BLAS can have two)
 
 
+def run_until_the_disk_is_full(tmp_path, monkeypatch, **settings):
+    """`srfm run` of the tiny study in batches of two runs (and the store's other ``settings``) on
+    a disk that the caller's patches fill: one line naming the study's folder and the cause, exit
+    2, no temporary or torn file. Returns (the study file, the results root)."""
+    from srfm_cli import store as store_mod
+
+    study = tiny_study(tmp_path)
+    root = tmp_path / "results"
+    for name, value in {"BATCH_RUNS": 2, **settings}.items():
+        monkeypatch.setattr(store_mod, name, value)
+    r = CliRunner().invoke(app, ["run", str(study), "--results", str(root), "-q", "--jobs", "1"])
+    assert r.exit_code == 2, r.output
+    lines = r.stderr.splitlines()
+    assert len(lines) == 1 and "No space left on device" in lines[0] and str(root / "tiny") in lines[0], r.stderr
+    assert not list(root.rglob("*.tmp"))
+    for p in root.rglob("*.parquet"):
+        pq.read_metadata(p)  # nothing torn
+    return study, root
+
+
 def test_a_full_disk_is_one_line_leaves_nothing_torn_and_a_rerun_completes(tmp_path, monkeypatch):
     # batches of two runs (not 100); the disk fills after two batches (their time series and
     # their summaries): one line naming the file and the cause, exit 2; no temporary or torn
@@ -474,18 +494,9 @@ def test_a_full_disk_is_one_line_leaves_nothing_torn_and_a_rerun_completes(tmp_p
                 raise OSError(errno.ENOSPC, "No space left on device")
             return super().write_table(*args, **kw)
 
-    study = tiny_study(tmp_path)
-    root = tmp_path / "results"
-    monkeypatch.setattr(store_mod, "BATCH_RUNS", 2)
     monkeypatch.setattr(store_mod, "_written", filling)
     monkeypatch.setattr(store_mod.pq, "ParquetWriter", FillingWriter)
-    r = CliRunner().invoke(app, ["run", str(study), "--results", str(root), "-q", "--jobs", "1"])
-    assert r.exit_code == 2, r.output
-    lines = r.stderr.splitlines()
-    assert len(lines) == 1 and "No space left on device" in lines[0] and str(root / "tiny") in lines[0], r.stderr
-    assert not list(root.rglob("*.tmp"))
-    for p in root.rglob("*.parquet"):
-        pq.read_metadata(p)  # nothing torn
+    study, root = run_until_the_disk_is_full(tmp_path, monkeypatch)
     folder = root / "tiny"
     summaries, series = batch_names(folder)
     assert summaries == series and len(summaries) == 2  # the third batch's time series did not fit
@@ -905,18 +916,8 @@ def test_a_disk_that_fills_as_a_row_group_is_written_is_one_line_and_a_rerun_com
                 raise OSError(errno.ENOSPC, "No space left on device")
             return super().write_table(*args, **kw)
 
-    study = tiny_study(tmp_path)
-    root = tmp_path / "results"
-    monkeypatch.setattr(store_mod, "BATCH_RUNS", 2)
-    monkeypatch.setattr(store_mod, "GROUP_SAMPLES", 1)
     monkeypatch.setattr(store_mod.pq, "ParquetWriter", FillingWriter)
-    r = CliRunner().invoke(app, ["run", str(study), "--results", str(root), "-q", "--jobs", "1"])
-    assert r.exit_code == 2, r.output
-    lines = r.stderr.splitlines()
-    assert len(lines) == 1 and "No space left on device" in lines[0] and str(root / "tiny") in lines[0], r.stderr
-    assert not list(root.rglob("*.tmp"))
-    for p in root.rglob("*.parquet"):
-        pq.read_metadata(p)  # nothing torn
+    study, root = run_until_the_disk_is_full(tmp_path, monkeypatch, GROUP_SAMPLES=1)
     folder = root / "tiny"
     assert len(StudyStore(folder).stored_ids()) == 2  # the first batch
     monkeypatch.undo()
