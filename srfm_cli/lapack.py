@@ -18,7 +18,6 @@ the usual way: the cost comes back, nothing else changes.
 
 from __future__ import annotations
 
-import contextlib
 import ctypes
 import importlib
 import importlib.abc
@@ -43,31 +42,50 @@ def load():
             if name not in sys.modules:
                 if "scipy.linalg" in sys.modules or _load_alone(name) is None:
                     importlib.import_module(name)
-        if "scipy.linalg" not in sys.modules and not any(isinstance(f, _Attach) for f in sys.meta_path):
+        if "scipy.linalg" in sys.modules:  # (imported meanwhile by a fallback above)
+            _attach(sys.modules["scipy.linalg"])
+        elif not any(isinstance(f, _Attach) for f in sys.meta_path):
             sys.meta_path.insert(0, _Attach())
         return sys.modules[NAME]
 
 
+def _attach(package) -> None:
+    for full in MODULES:
+        if full in sys.modules:
+            setattr(package, full.rpartition(".")[2], sys.modules[full])
+
+
 class _Attach(importlib.abc.MetaPathFinder):
-    """Once, at the import of scipy.linalg after :func:`load`: the modules loaded alone become
-    its attributes when its ``__init__`` has run (its own loader does the import)."""
+    """At the import of scipy.linalg after :func:`load`: the modules loaded alone become its
+    attributes once its ``__init__`` has run. The spec is the one the finders after this one give
+    (this one only wraps its loader's ``exec_module``); a spec looked up without an import, or an
+    import that fails, leaves it in place for the next import; after one that succeeds it answers
+    nothing (it stays in ``sys.meta_path``: removing it while another thread imports could make
+    that import skip a finder)."""
+
+    done = False
 
     def find_spec(self, name, path=None, target=None):
-        if name != "scipy.linalg":
+        if name != "scipy.linalg" or self.done:
             return None
-        with contextlib.suppress(ValueError):
-            sys.meta_path.remove(self)
-        spec = importlib.machinery.PathFinder.find_spec(name, path, target)
-        loader = getattr(spec, "loader", None)
-        if loader is None or not hasattr(loader, "exec_module"):
+        finders = sys.meta_path
+        later = finders[finders.index(self) + 1 :] if self in finders else []
+        for finder in later:
+            find = getattr(finder, "find_spec", None)
+            spec = find(name, path, target) if find is not None else None
+            if spec is not None:
+                break
+        else:
+            return None
+        loader = spec.loader
+        run = getattr(loader, "exec_module", None)
+        if run is None:
             return spec
-        run = loader.exec_module
 
         def exec_module(module):
             run(module)
-            for full in MODULES:
-                if full in sys.modules:
-                    setattr(module, full.rpartition(".")[2], sys.modules[full])
+            _attach(module)
+            self.done = True
 
         loader.exec_module = exec_module  # (this spec's own loader object: its class and resources stay)
         return spec

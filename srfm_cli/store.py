@@ -779,15 +779,15 @@ class BatchWriter:
                 self.since = time.monotonic()
             try:
                 batch.add(run_id, summary, block)
-            except StoreError:  # (a full disk): the batch is lost, its runs are computed again next time
+            except Exception:  # (a full disk): the batch is lost, its runs are computed again next time
                 del self.pending[key]
                 batch.discard()
                 self.samples = sum(b.samples for b in self.pending.values())
                 if not self.pending:
                     self.since = None
                 raise
-            # (an interrupt while a group is written leaves the batch whole and pending, its open
-            # group with it: the writer's last flush stores it)
+            # (an interrupt (Ctrl-C) while a group is written leaves the batch whole and pending:
+            # the writer's last flush stores it)
             if self.samples >= BATCH_SAMPLES or time.monotonic() - self.since >= BATCH_SECONDS:
                 self._flush()
             elif len(batch.entries) >= BATCH_RUNS:  # this set of columns is a full batch: the others wait
@@ -826,7 +826,7 @@ class BatchWriter:
         if batch.columns:
             batch.close(self.store.folder / rel)
         rows = []
-        for run_id, summary, loc in batch.entries:
+        for run_id, summary, loc, _ in batch.entries:
             where = {"timeseries": rel, **dict(zip(LOCATION, loc, strict=True))} if loc is not None else \
                 {"timeseries": None, **dict.fromkeys(LOCATION)}
             # the run id first, as in a row of the index
@@ -835,46 +835,47 @@ class BatchWriter:
 
 
 class _OpenBatch:
-    """A batch being filled: its runs' summaries and where their samples went, their blocks, and
-    for runs with a time series a Parquet writer on a temporary file in ``timeseries/`` (opened
-    with its first row group)."""
+    """A batch being filled: its runs (summary, where their samples went, their block), and for
+    runs with a time series a Parquet writer on a temporary file in ``timeseries/`` (opened with
+    its first row group). The blocks stay until the batch is complete, as before groups were
+    written as they fill: after an interrupt the batch is written again from them."""
 
     def __init__(self, folder: Path, columns: tuple[str, ...], number: int):
         self.columns = columns
-        self.entries: list = []  # (run id, summary, (group, offset, rows) or None)
+        self.entries: list = []  # (run id, summary, (group, offset, rows) or None, block or None)
         self.samples = 0
-        self._blocks: list = []  # (entry index, block) of every run with samples, in order
-        self._open = 0  # where the open row group starts in _blocks
+        self._open = 0  # the first entry of the open row group
         self._open_samples = 0
         self._groups = 0
         self._out = None
-        self._broken = False  # a group's write was interrupted: whether it is in the file is not known
+        self._broken = False  # a group's write was interrupted: what the file holds is not known
         self._tmp = folder / TS_DIR / f"open-{os.getpid()}-{number}.parquet.tmp"
 
     def add(self, run_id: str, summary: dict, block: np.ndarray | None) -> None:
-        self.entries.append((run_id, summary, None))
+        self.entries.append((run_id, summary, None, block))  # (one step: an interrupt leaves the run in or out)
         if block is None:
             return
-        self._blocks.append((len(self.entries) - 1, block))
         self._open_samples += len(block)
         self.samples += len(block)
         if self._open_samples >= GROUP_SAMPLES and not self._broken:
             self._write_group()
 
     def _write_group(self, end: int | None = None) -> None:
-        """The open group's runs (up to ``end`` of the blocks) as one row group (float samples do not repeat: only the run id is
-        dictionary-encoded; byte-stream split takes the floats' bytes apart for zstd (-10% here);
-        statistics for the run id only: min/max of a float column per group would cost ~55 bytes a
-        column and a group). zstd level 3: within 1% of level 9's size (12.2 against 12.1 kB a
-        2 s run), at a third of its time. An interrupt (Ctrl-C) that lands in the write leaves the
-        file's content unknown: the batch is then written again whole when it completes."""
-        end = len(self._blocks) if end is None else end
-        group = self._blocks[self._open : end]
+        """The open group's runs (the entries up to ``end``) as one row group (float samples do not
+        repeat: only the run id is dictionary-encoded; byte-stream split takes the floats' bytes
+        apart for zstd (-10% here); statistics for the run id only: min/max of a float column per
+        group would cost ~55 bytes a column and a group). zstd level 3: within 1% of level 9's
+        size (12.2 against 12.1 kB a 2 s run), at a third of its time. An interrupt (Ctrl-C)
+        anywhere from the write to the group's bookkeeping leaves the batch broken: it is then
+        written again whole when it completes."""
+        end = len(self.entries) if end is None else end
+        group = [(i, e[3]) for i, e in enumerate(self.entries[self._open : end], self._open) if e[3] is not None]
         schema = pa.schema([("run_id", pa.string()), *[(c, pa.float64()) for c in self.columns]])
         counts = [len(b) for _, b in group]
         arrays = [_run_id_array([self.entries[i][0] for i, _ in group], counts)]
         for c in range(len(self.columns)):
             arrays.append(_float_array(np.concatenate([b[:, c] for _, b in group])))
+        self._broken = True
         try:
             if self._out is None:
                 self._out = pq.ParquetWriter(self._tmp, schema, compression="zstd", compression_level=3,
@@ -884,17 +885,15 @@ class _OpenBatch:
         except OSError as exc:
             raise StoreError(f"{self._tmp.parent}: cannot write a batch of time series "
                              f"({getattr(exc, 'strerror', None) or exc})") from None
-        except BaseException:
-            self._broken = True
-            raise
         offset = 0
         for (i, _), n in zip(group, counts, strict=True):
-            run_id, summary, _ = self.entries[i]
-            self.entries[i] = (run_id, summary, (self._groups, offset, n))
+            run_id, summary, _, block = self.entries[i]
+            self.entries[i] = (run_id, summary, (self._groups, offset, n), block)
             offset += n
         self._groups += 1
         self._open = end
-        self._open_samples = sum(len(b) for _, b in self._blocks[end:])
+        self._open_samples = sum(len(e[3]) for e in self.entries[end:] if e[3] is not None)
+        self._broken = False
 
     def close(self, path: Path) -> None:
         """Write the open group, close the file and rename it to ``path``. A failure leaves neither
@@ -904,12 +903,12 @@ class _OpenBatch:
                 self.discard()
                 self._broken, self._open, self._groups = False, 0, 0
                 size = 0
-                for j, (_, block) in enumerate(self._blocks):
-                    size += len(block)
+                for j, entry in enumerate(self.entries):
+                    size += 0 if entry[3] is None else len(entry[3])
                     if size >= GROUP_SAMPLES:
                         self._write_group(j + 1)
                         size = 0
-            if self._open < len(self._blocks):
+            if any(e[3] is not None for e in self.entries[self._open :]):
                 self._write_group()
             out, self._out = self._out, None
             out.close()

@@ -144,7 +144,9 @@ def test_scipy_s_cython_lapack_loads_alone_and_scipy_linalg_still_imports_whole(
         from srfm_cli import lapack
         from numba.extending import get_cython_function_address
         print(all(lapack.address(n) == get_cython_function_address(lapack.NAME, n) for n in ("dgees", "dgeev", "zgesvd")))
+        import importlib.util
         import numpy as np
+        importlib.util.find_spec("scipy.linalg")  # (a look-up without an import changes nothing)
         import scipy.linalg
         print(scipy.linalg.cython_lapack is sys.modules[lapack.NAME],
               scipy.linalg.cython_blas is sys.modules["scipy.linalg.cython_blas"],

@@ -809,7 +809,7 @@ def test_a_batch_s_row_groups_are_written_as_they_fill(tmp_path, monkeypatch):
             open_files = list((folder / "timeseries").glob("*.tmp"))
             # runs 0-1 make the first group (12 samples >= 10), 2-3 the second; run 4 stays open
             assert len(open_files) == (0 if i == 0 else 1)
-            assert len(batch._blocks) - batch._open == (i + 1) % 2 and [e[2] is not None for e in batch.entries] == \
+            assert len(batch.entries) - batch._open == (i + 1) % 2 and [e[2] is not None for e in batch.entries] == \
                 [j < i + 1 - (i + 1) % 2 for j in range(i + 1)]
         assert not list((folder / "timeseries").glob("*.parquet"))  # nothing in place before the batch is done
     assert not list(folder.rglob("*.tmp"))
@@ -890,7 +890,8 @@ def test_an_interrupt_while_a_group_is_written_keeps_the_batch_whole(tmp_path, m
     store.rebuild_index()
     assert store.stored_ids() == {"r0", "r1", "r2", "r3"}
     (series,) = (folder / "timeseries").iterdir()
-    assert pq.read_metadata(series).num_rows == 4 * 600  # no group twice
+    meta = pq.read_metadata(series)
+    assert meta.num_rows == 4 * 600 and meta.num_row_groups == 2  # no group twice; the groups as without the interrupt
     for row in pq.read_table(folder / "runs").to_pylist():
         assert np.array_equal(samples(folder, row)[["t", "x"]].to_numpy(), blocks[row["run_id"]])
     assert not list(folder.rglob("*.tmp"))
@@ -923,3 +924,31 @@ def test_a_disk_that_fills_as_a_row_group_is_written_is_one_line_and_a_rerun_com
     monkeypatch.undo()
     r = CliRunner().invoke(app, ["run", str(study), "--results", str(root), "-q"])
     assert r.exit_code == 0 and "computed 4, kept 2 already stored" in r.output, r.output
+
+
+def test_a_batch_whose_group_fails_unexpectedly_is_dropped_alone(tmp_path, monkeypatch):
+    # an error other than an interrupt in a group's write (here MemoryError) drops that batch
+    # (its runs are computed again by the next run), and the other pending batches are stored
+    from srfm_cli import store as store_mod
+
+    monkeypatch.setattr(store_mod, "GROUP_SAMPLES", 10)
+    real = store_mod.pq.ParquetWriter
+
+    class Failing(real):
+        def write_table(self, table, *args, **kw):
+            if table.column("run_id")[0].as_py() == "b0":
+                raise MemoryError
+            return super().write_table(table, *args, **kw)
+
+    monkeypatch.setattr(store_mod.pq, "ParquetWriter", Failing)
+    folder = tmp_path / "study"
+    store = StudyStore(folder)
+    store.prepare("", b"{\"runs\": []}")
+    block = np.asfortranarray(np.ones((6, 1)))
+    with pytest.raises(MemoryError), store.batches() as writer:
+        writer.add("b0", {"status": "ok"}, ("x",), block)
+        writer.add("a0", {"status": "ok"}, ("y",), block)  # another set of columns: another batch
+        writer.add("b1", {"status": "ok"}, ("x",), block)  # b's group of 12 samples fails
+    store.rebuild_index()
+    assert store.stored_ids() == {"a0"}
+    assert not list(folder.rglob("*.tmp"))
