@@ -140,18 +140,73 @@ def _run_id_array(ids: list[str], counts: list[int]) -> pa.Array:
 
 
 def _rows_table(rows: list[dict]) -> pa.Table:
-    """A table of JSON-able rows (columns in the first row's key order, a missing key null):
-    Arrow's JSON reader, reading them as one block (up to 1 GiB, a few hundred thousand runs)
-    so that every column's type is inferred from all rows: ints among floats become float64,
-    ints with nulls stay int64, and a column of strings stays a string column (the reader
-    would otherwise take date-like strings for timestamps)."""
+    """A table of JSON-able rows (columns in the first row's key order, a missing key null, a
+    non-finite number null), every column's type inferred from all rows: ints among floats
+    become float64, ints with nulls stay int64, a column of strings stays a string column.
+
+    A column of numbers, booleans or strings is built from its buffers (70-110 us a summary
+    row of ~110 values; ``pa.array`` would import pandas, ~0.5 s a process); any other column
+    (lists, tables, values of different kinds, an int beyond int64) sends the rows through
+    Arrow's JSON reader as before (400-700 us a row), whose rules decide then."""
+    if not rows:
+        return pa.table({})
+    keys = dict.fromkeys(k for row in rows for k in row)
+    columns = {}
+    for key in keys:
+        column = _column([row.get(key) for row in rows])
+        if column is None:
+            return _rows_table_json(rows, keys)
+        columns[key] = column
+    return pa.table(columns)
+
+
+def _column(values: list) -> pa.Array | None:
+    """One column of :func:`_rows_table` from its buffers, or None where the JSON reader's rules
+    are needed: null, bool, int64, float64 (NaN and infinities null) or string."""
+    values = [None if isinstance(v, float) and not math.isfinite(v) else v for v in values]
+    kinds = {type(v) for v in values} - {type(None)}
+    n = len(values)
+    valid = np.array([v is not None for v in values], dtype=bool)
+    if not kinds:
+        return pa.nulls(n)
+    if kinds == {str}:
+        return _strings([v if v is not None else "" for v in values], valid)
+    if kinds == {bool}:
+        data = np.array([v is True for v in values], dtype=bool)
+        return pa.Array.from_buffers(pa.bool_(), n, [_bits(valid), _bits(data)])
+    if kinds == {int}:
+        try:
+            data = np.array([v if v is not None else 0 for v in values], dtype=np.int64)
+        except OverflowError:
+            return None
+        return pa.Array.from_buffers(pa.int64(), n, [_bits(valid), pa.py_buffer(data)])
+    if kinds <= {int, float, np.float64}:
+        data = np.array([v if v is not None else np.nan for v in values], dtype=float)
+        return pa.Array.from_buffers(pa.float64(), n, [_bits(valid), pa.py_buffer(data)])
+    return None
+
+
+def _bits(mask: np.ndarray) -> pa.Buffer:
+    """Arrow's bitmap (validity or boolean values) of the boolean ``mask``."""
+    return pa.py_buffer(np.packbits(mask, bitorder="little"))
+
+
+def _strings(values: list[str], valid: np.ndarray) -> pa.Array:
+    data = [v.encode() for v in values]
+    offsets = np.zeros(len(data) + 1, dtype=np.int64)
+    np.cumsum([len(d) for d in data], out=offsets[1:])
+    kind, offsets = (pa.string(), offsets.astype(np.int32)) if offsets[-1] < 2**31 else (pa.large_string(), offsets)
+    return pa.Array.from_buffers(kind, len(data), [_bits(valid), pa.py_buffer(offsets), pa.py_buffer(b"".join(data))])
+
+
+def _rows_table_json(rows: list[dict], keys: dict) -> pa.Table:
+    """:func:`_rows_table` by Arrow's JSON reader, reading the rows as one block (up to 1 GiB, a
+    few hundred thousand runs) so that every column's type is inferred from all rows (with the
+    strings typed explicitly: the reader would take date-like strings for timestamps)."""
     import io
 
     import pyarrow.json as pj
 
-    if not rows:
-        return pa.table({})
-    keys = dict.fromkeys(k for row in rows for k in row)
     values = {k: [row[k] for row in rows if row.get(k) is not None] for k in keys}
     text = [k for k, v in values.items() if v and all(isinstance(x, str) for x in v)]
     schema = pa.schema([(k, pa.string()) for k in text])

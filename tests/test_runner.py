@@ -344,6 +344,43 @@ def test_run_index_equals_what_pandas_builds_from_the_same_summaries(tmp_path):
     assert types["tail"] == pa.null() and pa.types.is_list(types["cell"])
 
 
+SUMMARY_CASES = {  # columns of summary rows whose types a batch must infer from all its rows
+    "ints among floats": [1, 2.5, None],
+    "ints with a null": [1, None, 3],
+    "an int and NaN": [math.nan, 1, None],  # the NaN is null: the column stays int64
+    "only infinities": [math.inf, -math.inf, None],
+    "a numpy float": [np.float64(2.5), 1, None],
+    "booleans": [True, None, False],
+    "date-like text": ["2024-01-01", None, "é€"],
+    "empty text": ["", None, "x"],
+    "all null": [None, None, None],
+    "an int beyond int64": [2**70, 1, None],
+    "lists": [[1, 2], [1.5, math.inf], []],
+    "tables": [{"x": 1, "y": 2.0}, {"x": 3, "y": math.nan}, None],
+}
+
+
+@pytest.mark.parametrize("case", SUMMARY_CASES)
+def test_summary_rows_get_the_types_and_values_of_arrows_json_reader(case):
+    # the summary batch's table is built from buffers where it can; Arrow's JSON reader (the
+    # path before, and the fallback) is the reference for every column's type and values
+    from srfm_cli.store import _rows_table, _rows_table_json
+
+    values = SUMMARY_CASES[case]
+    rows = [{"run_id": f"r{i}", "v": v} for i, v in enumerate(values)]
+    rows[1]["late"] = 4.0  # a key the first row lacks: null there
+    got, want = _rows_table(rows), _rows_table_json(rows, dict.fromkeys(k for row in rows for k in row))
+    assert got.schema == want.schema and got.to_pylist() == want.to_pylist(), (got.schema, want.schema)
+
+
+def test_summary_rows_of_mixed_kinds_fail_as_arrows_json_reader_does():
+    from srfm_cli.store import _rows_table
+
+    for values in ([True, 2], [1, "x"]):
+        with pytest.raises(pa.ArrowInvalid, match="changed from"):
+            _rows_table([{"v": v} for v in values])
+
+
 def test_the_run_index_keeps_the_study_sweep_order_and_no_lock_is_left(tmp_path):
     # a text-valued sweep key after a numeric one: the index (and so the report's cells) keep the
     # study's [sweep] order; the writer's lock file goes with the writer

@@ -25,6 +25,7 @@ from typing import ClassVar
 import numpy as np
 
 from ..errors import ParameterError
+from ..model import kernel as k
 from ..model.modes import mode_shapes
 from ..model.robot import Model
 from ..model.split import fast_subsystem, reference_design_model
@@ -139,8 +140,13 @@ def reference_weights(model, q, deflection: float, base: float, attitude: float,
 
 def _unit_energy(model: Model, deflection: float) -> float:
     """The strain energy of link 1's first cantilever mode at the tip deflection ``deflection`` [J]."""
-    tip_value = mode_shapes(np.array([1.0]), model.modes)[0, 0]  # first cantilever mode at the tip (2.0)
-    return 0.5 * model.K_FF[0, 0] * (deflection / tip_value) ** 2
+    return 0.5 * model.p[k.offsets(model.modes)[10]] * (deflection / _first_mode_tip(model.modes)) ** 2
+
+
+@lru_cache(maxsize=8)
+def _first_mode_tip(modes: int) -> float:
+    """The first cantilever mode at the tip (2.0)."""
+    return float(mode_shapes(np.array([1.0]), modes)[0, 0])
 
 
 def uncontrollable_modes(A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: np.ndarray, rel: float = 1e-9) -> list[complex]:

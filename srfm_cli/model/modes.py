@@ -108,8 +108,16 @@ def _gauss_legendre(points: int) -> tuple[np.ndarray, np.ndarray]:
 
 def modal_stiffness(ei: float, length: float, n: int) -> np.ndarray:
     """Diagonal modal stiffness K_jj = EI (beta_j / L)^4 L [N/m] (eq 17 with orthogonal modes)."""
+    return _modal_stiffness(float(ei), float(length), int(n)).copy()
+
+
+@lru_cache(maxsize=256)
+def _modal_stiffness(ei: float, length: float, n: int) -> np.ndarray:
+    # (cached: a study's draws scale the masses, not EI, and every run packs four robots)
     beta = np.array(cantilever_roots(n))
-    return ei * (beta / length) ** 4 * length
+    out = ei * (beta / length) ** 4 * length
+    out.setflags(write=False)
+    return out
 
 
 def clamped_frequencies(ei: float, mass: float, length: float, n: int) -> np.ndarray:

@@ -29,11 +29,15 @@ def coordinate_names(modes: int) -> tuple[str, ...]:
 def modal_damping(robot: RobotParams) -> np.ndarray:
     """Modal damping coefficients c_j = 2 zeta sqrt(K_jj m_j) [N s/m], m_j = rho L the
     modal mass of the clamped mode, i.e. zeta of each clamped-beam frequency (docs/model.md)."""
-    out = []
-    for ei, m, L in ((robot.EI1, robot.mL1, robot.L1), (robot.EI2, robot.mL2, robot.L2)):
-        kj = modal_stiffness(ei, L, robot.modes)
-        out.append(2.0 * robot.damping_ratio * np.sqrt(kj * m))
-    return np.concatenate(out)
+    return _damping(robot, *_stiffness(robot))
+
+
+def _stiffness(robot: RobotParams) -> tuple[np.ndarray, np.ndarray]:
+    return modal_stiffness(robot.EI1, robot.L1, robot.modes), modal_stiffness(robot.EI2, robot.L2, robot.modes)
+
+
+def _damping(robot: RobotParams, k1: np.ndarray, k2: np.ndarray) -> np.ndarray:
+    return np.concatenate([2.0 * robot.damping_ratio * np.sqrt(kj * m) for kj, m in ((k1, robot.mL1), (k2, robot.mL2))])
 
 
 def pack(robot: RobotParams) -> np.ndarray:
@@ -79,10 +83,9 @@ def _pack(robot: RobotParams) -> np.ndarray:
         p[mo : mo + nb] = m * M[0]  # rho int b_k dx = M_0k since b_0 = 1
         p[to : to + nb] = tip
         p[so : so + N] = slope
-    p[o[10] : o[10] + 2 * N] = np.concatenate(
-        [modal_stiffness(robot.EI1, robot.L1, N), modal_stiffness(robot.EI2, robot.L2, N)]
-    )
-    p[o[11] : o[11] + 2 * N] = modal_damping(robot)
+    k1, k2 = _stiffness(robot)
+    p[o[10] : o[10] + N], p[o[10] + N : o[10] + 2 * N] = k1, k2
+    p[o[11] : o[11] + 2 * N] = _damping(robot, k1, k2)
     return p
 
 
@@ -119,7 +122,8 @@ class Model:
     @cached_property
     def eps(self) -> float:
         """Singular-perturbation parameter eps = 1 / sqrt(min K_FF) (Section 4)."""
-        return 1.0 / np.sqrt(np.min(np.diag(self.K_FF)))
+        o = k.offsets(self.modes)[10]
+        return 1.0 / np.sqrt(np.min(self.p[o : o + 2 * self.modes]))
 
     def _check(self, q, qd=None):
         q = np.ascontiguousarray(q, dtype=float)
