@@ -1,15 +1,17 @@
 """The cost of a run outside its integration, and of the fast part's design in it.
 
-    python benchmarks/bench_design.py [--runs 400] [--reps 300]
+    python benchmarks/bench_design.py [--runs 400] [--reps 300] [--only design,per-run]
 
 - design: the reference-shift design at the campaign's capture poses (a fresh robot and pose per
   run, so never cached): the whole compiled design (`riccati.design_gain`) and scipy's
   `solve_continuous_are` on the same matrices (what versions before 0.6.0 called, with numpy's
   PBH test besides), with the largest relative gain difference and the Riccati residuals;
 - per run: the campaign's short runs (2 s, capture at 0.5 s, both composites; seeded deltas) in
-  this process on one thread, the wall time per run and the part of it outside the integrator's
-  compiled segments (explicit and Radau; design, capture, audit, metrics, the run's table and every Python step
-  between), after 20 runs that load the compiled code.
+  this process on one thread, as `srfm run` computes and stores them, after 20 runs that load the
+  compiled code: the wall time per run, the part in the integrator's compiled segments (explicit
+  and Radau), and the rest: the run's set-up, design, capture, audit, metrics and summary row (and
+  every Python step between), and the store's part (the run's share of a batch: its row group,
+  its summary row in the batch's table, the files).
 
 One BLAS thread throughout, as under `srfm run`.
 """
@@ -73,14 +75,10 @@ def design(reps: int) -> None:
 
 def per_run(runs: int) -> None:
     import srfm_cli.integrator as ig
-    from srfm_cli.simulate import simulate
-    from srfm_cli.study import load_study
-
-    with tempfile.TemporaryDirectory() as tmp:
-        path = Path(tmp) / "campaign.toml"
-        path.write_text(campaign_study("campaign", runs + 20))
-        configs = [r.config for r in load_study(path).runs]
     import srfm_cli.simulate as sim
+    from srfm_cli.runner import _compute
+    from srfm_cli.store import StudyStore
+    from srfm_cli.study import load_study
 
     inside = [0.0]
 
@@ -94,29 +92,44 @@ def per_run(runs: int) -> None:
 
     segments = (ig.rk_segment, sim.radau_segment)  # (the explicit one through ig, Radau imported by name)
     ig.rk_segment, sim.radau_segment = (timed(s) for s in segments)
-    try:
-        for config in configs[:20]:
-            simulate(config)
-        inside[0] = 0.0
-        t = time.perf_counter()
-        for config in configs[20:]:
-            simulate(config)
-        wall = time.perf_counter() - t
-    finally:
-        ig.rk_segment, sim.radau_segment = segments
-    n = len(configs) - 20
-    print(f"per run, {n} short runs on one thread: {wall / n * 1e3:.1f} ms, of which outside the integration "
-          f"{(wall - inside[0]) / n * 1e3:.2f} ms")
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / "campaign.toml"
+        path.write_text(campaign_study("campaign", runs + 20))
+        study = load_study(path)
+        store = StudyStore(Path(tmp) / "results" / study.name)
+        store.prepare(study.text, study.resolved_bytes())
+        try:
+            with store.batches() as writer:
+                for run in study.runs[:20]:
+                    _compute(study.name, run)
+                inside[0] = computing = 0.0
+                t = time.perf_counter()
+                for run in study.runs[20:]:
+                    c = time.perf_counter()
+                    run_id, _, row, columns, block = _compute(study.name, run)  # simulate() and the summary row
+                    computing += time.perf_counter() - c
+                    writer.add(run_id, row, columns, block)  # its share of a batch (written every 50 runs)
+                wall = time.perf_counter() - t
+        finally:
+            ig.rk_segment, sim.radau_segment = segments
+    n = len(study.runs) - 20
+    print(f"per run, {n} short runs on one thread: {wall / n * 1e3:.1f} ms, of which the integration "
+          f"{inside[0] / n * 1e3:.2f} ms and outside it {(wall - inside[0]) / n * 1e3:.2f} ms: the run's set-up, "
+          f"design, audit and metrics {(computing - inside[0]) / n * 1e3:.2f} ms, the store's part "
+          f"{(wall - computing) / n * 1e3:.2f} ms")
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--runs", type=int, default=400)
     ap.add_argument("--reps", type=int, default=300)
+    ap.add_argument("--only", default="design,per-run", help="what to time: design, per-run or both")
     args = ap.parse_args()
     with threadpool_limits(limits=1, user_api="blas"):
-        design(args.reps)
-        per_run(args.runs)
+        if "design" in args.only.split(","):
+            design(args.reps)
+        if "per-run" in args.only.split(","):
+            per_run(args.runs)
 
 
 if __name__ == "__main__":

@@ -44,27 +44,46 @@ def channel_metrics(t: np.ndarray, columns: dict[str, np.ndarray], t_from: float
     if not np.any(m):
         return out
     mt = tail_mask(t, t_from, tail)
-    for name in SHIFT_CHANNELS:
-        if name in columns:
-            mx, _, med, _, tmx, _ = _abs_stats(np.ascontiguousarray(columns[name]), m, mt)
-            out[f"{name}_max"], out[f"{name}_median"], out[f"{name}_tail_max"] = mx, med, tmx
-    for name in ERROR_CHANNELS:
-        stats = _abs_stats(np.ascontiguousarray(columns[name]), m, mt)
-        for key, v in zip(ERROR_STATS, stats, strict=True):
+    shifts = [name for name in SHIFT_CHANNELS if name in columns]
+    channels = [*shifts, *ERROR_CHANNELS]
+    stats = _abs_stats_rows(np.stack([columns[name] for name in channels]), m, mt).tolist()
+    for name, (mx, _, med, _, tmx, _) in zip(shifts, stats[: len(shifts)], strict=True):
+        out[f"{name}_max"], out[f"{name}_median"], out[f"{name}_tail_max"] = mx, med, tmx
+    for name, row in zip(ERROR_CHANNELS, stats[len(shifts):], strict=True):
+        for key, v in zip(ERROR_STATS, row, strict=True):
             out[f"{name}_{key}"] = v
     effort = effort_all = 0.0
-    tt = np.ascontiguousarray(t)
-    whole = np.ones(len(t), dtype=np.bool_)
-    for name in INPUTS:
-        u = np.ascontiguousarray(columns[name])
-        peak, rms, part = _input_stats(tt, u, m)
+    inputs = _input_stats_rows(np.ascontiguousarray(t), np.stack([columns[name] for name in INPUTS]), m).tolist()
+    for name, (peak, rms, part, peak_all, rms_all, part_all) in zip(INPUTS, inputs, strict=True):
         out[f"{name}_peak"], out[f"{name}_rms"] = peak, rms
         effort += part
-        peak, rms, part = _input_stats(tt, u, whole)
-        out[f"{name}_peak_all"], out[f"{name}_rms_all"] = peak, rms
-        effort_all += part
+        out[f"{name}_peak_all"], out[f"{name}_rms_all"] = peak_all, rms_all
+        effort_all += part_all
     out["effort"] = effort
     out["effort_all"] = effort_all
+    return out
+
+
+@njit(cache=True, nogil=True)
+def _abs_stats_rows(X, m, mt):
+    """:func:`_abs_stats` of every row of X, one row of six per channel (one compiled call for
+    the run's channels: 14 calls from Python cost ~0.1 ms of the GIL per run)."""
+    out = np.empty((X.shape[0], 6))
+    for i in range(X.shape[0]):
+        out[i, 0], out[i, 1], out[i, 2], out[i, 3], out[i, 4], out[i, 5] = _abs_stats(X[i].copy(), m, mt)
+    return out
+
+
+@njit(cache=True, nogil=True)
+def _input_stats_rows(t, U, m):
+    """:func:`_input_stats` of every row of U where m, then over every sample: (peak, rms,
+    energy, peak_all, rms_all, energy_all) per input."""
+    whole = np.ones(t.shape[0], dtype=np.bool_)
+    out = np.empty((U.shape[0], 6))
+    for i in range(U.shape[0]):
+        u = U[i].copy()
+        out[i, 0], out[i, 1], out[i, 2] = _input_stats(t, u, m)
+        out[i, 3], out[i, 4], out[i, 5] = _input_stats(t, u, whole)
     return out
 
 

@@ -461,7 +461,7 @@ def _simulate(config: RunConfig, wall0: float) -> RunResult:
                       for a, b in zip(edges[:-1], edges[1:], strict=True)]
         segments = split
 
-    y = np.r_[q0, qd0, np.zeros(nz), np.zeros(ig.NAUX)]
+    y = np.concatenate([q0, qd0, np.zeros(nz + ig.NAUX)])
     counters = np.zeros(3, dtype=np.int64)
     u_hold = np.zeros(5 + ctrl.law_states)  # the zero-order hold's current sample (input, law-state rates)
     law = ctrl.compiled_law()

@@ -66,4 +66,4 @@ class NmpcLqr(Composite):
         require(self, ("rp",), lambda v: v >= 0, "a non-negative weight")
 
     def law_parameters(self, design) -> np.ndarray:
-        return np.r_[self.horizon, np.full(5, self.qp), np.full(5, self.rp)]
+        return np.array([self.horizon, *(self.qp,) * 5, *(self.rp,) * 5], dtype=float)

@@ -133,5 +133,5 @@ class SmcLqr(Composite):
             raise ParameterError(f"gain_bound: expected 'relative' or 'printed', got {self.gain_bound!r}")
 
     def law_parameters(self, design) -> np.ndarray:
-        return np.r_[np.full(5, self.lambda_), np.full(5, self.boundary_layer), np.full(5, self.alpha),
-                     self.pi_bar, self.q2, self.r2, self.tau_max, BOUNDS[self.gain_bound]]
+        return np.array([*(self.lambda_,) * 5, *(self.boundary_layer,) * 5, *(self.alpha,) * 5, self.pi_bar, self.q2,
+                         self.r2, self.tau_max, BOUNDS[self.gain_bound]], dtype=float)
