@@ -108,14 +108,14 @@ def per_run(runs: int) -> None:
                     c = time.perf_counter()
                     run_id, _, row, columns, block = _compute(study.name, run)  # simulate() and the summary row
                     computing += time.perf_counter() - c
-                    writer.add(run_id, row, columns, block)  # its share of a batch (written every 50 runs)
-                wall = time.perf_counter() - t
+                    writer.add(run_id, row, columns, block)  # its share of a batch (written every 100 runs)
+            wall = time.perf_counter() - t  # (the last batch written)
         finally:
             ig.rk_segment, sim.radau_segment = segments
     n = len(study.runs) - 20
     print(f"per run, {n} short runs on one thread: {wall / n * 1e3:.1f} ms, of which the integration "
           f"{inside[0] / n * 1e3:.2f} ms and outside it {(wall - inside[0]) / n * 1e3:.2f} ms: the run's set-up, "
-          f"design, audit and metrics {(computing - inside[0]) / n * 1e3:.2f} ms, the store's part "
+          f"design, audit, metrics and summary row {(computing - inside[0]) / n * 1e3:.2f} ms, the store's part "
           f"{(wall - computing) / n * 1e3:.2f} ms")
 
 

@@ -144,13 +144,16 @@ def _rows_table(rows: list[dict]) -> pa.Table:
     non-finite number null), every column's type inferred from all rows: ints among floats
     become float64, ints with nulls stay int64, a column of strings stays a string column.
 
-    A column of numbers, booleans or strings is built from its buffers (70-110 us a summary
+    A column of numbers, booleans or strings is built from its buffers (110-240 us a summary
     row of ~110 values; ``pa.array`` would import pandas, ~0.5 s a process); any other column
-    (lists, tables, values of different kinds, an int beyond int64) sends the rows through
-    Arrow's JSON reader as before (400-700 us a row), whose rules decide then."""
+    (lists, tables, values of different kinds, an int beyond int64 or a float's range, text that
+    is not UTF-8 or over 2 GiB) sends the whole batch through Arrow's JSON reader as before
+    (460-700 us a row), whose rules decide then."""
     if not rows:
         return pa.table({})
     keys = dict.fromkeys(k for row in rows for k in row)
+    if not keys:
+        return _rows_table_json(rows, keys)
     columns = {}
     for key in keys:
         column = _column([row.get(key) for row in rows])
@@ -181,7 +184,10 @@ def _column(values: list) -> pa.Array | None:
             return None
         return pa.Array.from_buffers(pa.int64(), n, [_bits(valid), pa.py_buffer(data)])
     if kinds <= {int, float, np.float64}:
-        data = np.array([v if v is not None else np.nan for v in values], dtype=float)
+        try:
+            data = np.array([v if v is not None else np.nan for v in values], dtype=float)
+        except OverflowError:
+            return None
         return pa.Array.from_buffers(pa.float64(), n, [_bits(valid), pa.py_buffer(data)])
     return None
 
@@ -191,12 +197,18 @@ def _bits(mask: np.ndarray) -> pa.Buffer:
     return pa.py_buffer(np.packbits(mask, bitorder="little"))
 
 
-def _strings(values: list[str], valid: np.ndarray) -> pa.Array:
-    data = [v.encode() for v in values]
+def _strings(values: list[str], valid: np.ndarray) -> pa.Array | None:
+    """A string column, or None for text that is not UTF-8 (a lone surrogate) or over 2 GiB."""
+    try:
+        data = [v.encode() for v in values]
+    except UnicodeEncodeError:
+        return None
     offsets = np.zeros(len(data) + 1, dtype=np.int64)
     np.cumsum([len(d) for d in data], out=offsets[1:])
-    kind, offsets = (pa.string(), offsets.astype(np.int32)) if offsets[-1] < 2**31 else (pa.large_string(), offsets)
-    return pa.Array.from_buffers(kind, len(data), [_bits(valid), pa.py_buffer(offsets), pa.py_buffer(b"".join(data))])
+    if offsets[-1] >= 2**31:
+        return None
+    return pa.Array.from_buffers(pa.string(), len(data), [_bits(valid), pa.py_buffer(offsets.astype(np.int32)),
+                                                          pa.py_buffer(b"".join(data))])
 
 
 def _rows_table_json(rows: list[dict], keys: dict) -> pa.Table:
@@ -207,7 +219,8 @@ def _rows_table_json(rows: list[dict], keys: dict) -> pa.Table:
 
     import pyarrow.json as pj
 
-    values = {k: [row[k] for row in rows if row.get(k) is not None] for k in keys}
+    # (a NaN is null there too: a date-like text column with a NaN stays text)
+    values = {k: [row[k] for row in rows if _json_safe(row.get(k)) is not None] for k in keys}
     text = [k for k, v in values.items() if v and all(isinstance(x, str) for x in v)]
     schema = pa.schema([(k, pa.string()) for k in text])
     data = "\n".join(json.dumps(_json_safe(row)) for row in rows).encode() + b"\n"

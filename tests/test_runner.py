@@ -357,6 +357,14 @@ SUMMARY_CASES = {  # columns of summary rows whose types a batch must infer from
     "an int beyond int64": [2**70, 1, None],
     "lists": [[1, 2], [1.5, math.inf], []],
     "tables": [{"x": 1, "y": 2.0}, {"x": 3, "y": math.nan}, None],
+    "date-like text and NaN": ["2024-01-01", math.nan, None],  # text: the NaN is null, not a number
+    "an int beyond a float": [10**400, 1.5, None],
+    "the int64 limits": [2**63 - 1, -(2**63), None],
+    "an int above 2**53 among floats": [2**53 + 1, 0.5, None],
+    "negative zero": [-0.0, 0.0, None],
+    "text with NUL": ["a\x00b", None, "c"],
+    "a column of 20 with nulls": [i if i % 3 else None for i in range(20)],  # bitmaps of 3 bytes
+    "a float column of 20 with NaN": [i / 7 if i % 4 else math.nan for i in range(20)],
 }
 
 
@@ -370,7 +378,25 @@ def test_summary_rows_get_the_types_and_values_of_arrows_json_reader(case):
     rows = [{"run_id": f"r{i}", "v": v} for i, v in enumerate(values)]
     rows[1]["late"] = 4.0  # a key the first row lacks: null there
     got, want = _rows_table(rows), _rows_table_json(rows, dict.fromkeys(k for row in rows for k in row))
-    assert got.schema == want.schema and got.to_pylist() == want.to_pylist(), (got.schema, want.schema)
+    # (repr: -0.0 and 0.0 compare equal)
+    assert got.schema == want.schema and repr(got.to_pylist()) == repr(want.to_pylist()), (got.schema, want.schema)
+
+
+def test_summary_rows_of_numbers_text_and_flags_skip_the_json_reader(monkeypatch):
+    # a batch of summary rows as runs give them is built from buffers: the JSON reader (4x the
+    # time) is not called
+    from srfm_cli import store
+
+    def refuse(rows, keys):
+        raise AssertionError("the JSON reader was used")
+
+    monkeypatch.setattr(store, "_rows_table_json", refuse)
+    rows = [{"run_id": f"r{i}", "status": "ok" if i % 2 else "diverged", "delta": 0.1 * i, "steps": 100 + i,
+             "method_switch_t": math.nan, "e_max": None if i == 3 else 1e-3 * i, "warning": "", "in_study": True}
+            for i in range(12)]
+    table = store._rows_table(rows)
+    assert table.num_rows == 12 and table.schema.field("method_switch_t").type == pa.null()
+    assert table.column("e_max").null_count == 1 and table.column("steps").type == pa.int64()
 
 
 def test_summary_rows_of_mixed_kinds_fail_as_arrows_json_reader_does():
@@ -379,6 +405,9 @@ def test_summary_rows_of_mixed_kinds_fail_as_arrows_json_reader_does():
     for values in ([True, 2], [1, "x"]):
         with pytest.raises(pa.ArrowInvalid, match="changed from"):
             _rows_table([{"v": v} for v in values])
+    with pytest.raises(pa.ArrowInvalid, match="surrogate"):  # text that is not UTF-8
+        _rows_table([{"v": "\ud800"}, {"v": "x"}])
+    assert _rows_table([{}, {}]).num_rows == 2  # rows without a key: as many rows as the reader gives
 
 
 def test_the_run_index_keeps_the_study_sweep_order_and_no_lock_is_left(tmp_path):
