@@ -13,7 +13,9 @@ best and the median wall time of each are printed with their ratio.
 
 - ceiling: the main job's runs in this one process with the compiled code loaded, on one
   thread and on two (alternating): what two cores give the runs' own work, without start-up,
-  store or progress bar; the shell figures above cannot beat it.
+  store or progress bar; the shell figures above cannot beat it. Then the same runs in one
+  process alone against two processes at once, each computing all of them: what the machine's
+  two cores give this work with no GIL shared (the threads' ceiling cannot beat that either).
 
 Last, the engine's overhead per run with ``--jobs 1``: the main job's wall time minus the
 runs' own simulate() time, per run (start-up included), and the cost of writing a run's files.
@@ -89,7 +91,10 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--reps", type=int, default=3)
     ap.add_argument("--only", default="main,short,mc,ceiling")
+    ap.add_argument("--alone-at", type=float, help=argparse.SUPPRESS)  # (a process of the cores figure)
     args = ap.parse_args()
+    if args.alone_at is not None:
+        return _alone(args.alone_at)
     only = set(args.only.split(","))
     with tempfile.TemporaryDirectory() as tmp:
         res = Path(tmp) / "results"
@@ -118,6 +123,7 @@ def main() -> None:
             print(f"  statuses {runs.status.value_counts().to_dict()}; runs that switched to Radau: {switched}")
         if "ceiling" in only:
             _ceiling(args.reps)
+            _cores(args.reps)
     _write_cost()
 
 
@@ -141,6 +147,45 @@ def _ceiling(reps: int) -> None:
                     list(pool.map(simulate, configs))
                 walls[jobs].append(time.perf_counter() - t)
     show("ceiling: the main job's runs in one process, code loaded", walls)
+
+
+def _cores(reps: int) -> None:
+    """The main job's runs in one process alone, and in two processes at once (each computing all
+    of them on one thread): what this machine's two cores give the runs themselves, with no GIL
+    shared. A thread backend cannot beat it."""
+    def launch(start: float) -> subprocess.Popen:
+        return subprocess.Popen([sys.executable, __file__, "--alone-at", repr(start)], cwd=ROOT, text=True,
+                                stdout=subprocess.PIPE)
+
+    def pair() -> list[float]:
+        start = time.time() + 8  # (the start waits for the imports)
+        return [float(p.communicate()[0]) for p in [launch(start), launch(start)]]
+
+    for rep in range(reps):  # (alone first, then the pair first: the machine drifts within minutes)
+        if rep % 2 == 0:
+            alone, both = float(launch(time.time() + 8).communicate()[0]), pair()
+        else:
+            both, alone = pair(), float(launch(time.time() + 8).communicate()[0])
+        print(f"cores: the main job's runs in one process {alone:.2f} s alone, {both[0]:.2f} and {both[1]:.2f} s "
+              f"in two processes at once: two cores give {2 * alone / max(both):.2f}x")
+
+
+def _alone(start: float) -> None:
+    """One process of :func:`_cores`: the main job's runs from ``start`` (time.time()) on; prints
+    their wall time."""
+    from threadpoolctl import threadpool_limits
+
+    from srfm_cli.simulate import simulate
+    from srfm_cli.study import load_study
+
+    configs = [r.config for r in load_study(ROOT / "studies" / "uncertainty.toml").runs]
+    with threadpool_limits(limits=1, user_api="blas"):
+        simulate(configs[0])  # the compiled code loaded
+        time.sleep(max(0.0, start - time.time()))
+        t = time.perf_counter()
+        for config in configs:
+            simulate(config)
+    print(time.perf_counter() - t)
 
 
 def _write_cost() -> None:
