@@ -70,7 +70,7 @@ def _abs_stats_rows(X, m, mt):
     the run's channels: 14 calls from Python cost ~0.1 ms of the GIL per run)."""
     out = np.empty((X.shape[0], 6))
     for i in range(X.shape[0]):
-        out[i, 0], out[i, 1], out[i, 2], out[i, 3], out[i, 4], out[i, 5] = _abs_stats(X[i].copy(), m, mt)
+        out[i, 0], out[i, 1], out[i, 2], out[i, 3], out[i, 4], out[i, 5] = _abs_stats(X[i], m, mt)
     return out
 
 
@@ -81,7 +81,7 @@ def _input_stats_rows(t, U, m):
     whole = np.ones(t.shape[0], dtype=np.bool_)
     out = np.empty((U.shape[0], 6))
     for i in range(U.shape[0]):
-        u = U[i].copy()
+        u = U[i]
         out[i, 0], out[i, 1], out[i, 2] = _input_stats(t, u, m)
         out[i, 3], out[i, 4], out[i, 5] = _input_stats(t, u, whole)
     return out

@@ -25,7 +25,6 @@ from typing import ClassVar
 import numpy as np
 
 from ..errors import ParameterError
-from ..model import kernel as k
 from ..model.modes import mode_shapes
 from ..model.robot import Model
 from ..model.split import fast_subsystem, reference_design_model
@@ -140,7 +139,7 @@ def reference_weights(model, q, deflection: float, base: float, attitude: float,
 
 def _unit_energy(model: Model, deflection: float) -> float:
     """The strain energy of link 1's first cantilever mode at the tip deflection ``deflection`` [J]."""
-    return 0.5 * model.p[k.offsets(model.modes)[10]] * (deflection / _first_mode_tip(model.modes)) ** 2
+    return 0.5 * model.stiffness[0] * (deflection / _first_mode_tip(model.modes)) ** 2
 
 
 @lru_cache(maxsize=8)

@@ -103,6 +103,8 @@ def _load_without_refresh() -> None:
 
     import llvmlite.binding.ffi as ffi
 
+    from .. import lapack
+
     llvm_lock = getattr(getattr(ffi, "lib", None), "_lock", None)
     if not (isinstance(getattr(llvm_lock, "_cblist", None), list) and hasattr(llvm_lock, "_lock")):
         llvm_lock = None
@@ -112,8 +114,11 @@ def _load_without_refresh() -> None:
                 and isinstance(target_context, CPUContext)):
             return load(self, sig, target_context)
         rtsys.initialize(target_context)  # (a no-op once done)
-        if not _lapack_loaded:
-            _load_lapack()
+        # numba imports scipy.linalg's Cython BLAS and LAPACK modules by name (its np.linalg module
+        # when it is imported, as the environment of loaded code that uses np.linalg; its C
+        # helpers at their first call), which by the usual import is all of scipy.linalg: they
+        # are loaded alone first (a dictionary lookup once done)
+        lapack.load()
         if llvm_lock is None:
             with self._guard_against_spurious_io_errors():
                 return self._load_overload(sig, target_context)
@@ -131,19 +136,6 @@ def _load_without_refresh() -> None:
         finally:
             with llvm_lock._lock:
                 llvm_lock._cblist[:0] = callbacks
-
-    _lapack_loaded = False
-
-    def _load_lapack():
-        # numba imports scipy.linalg's Cython BLAS and LAPACK modules by name (its np.linalg module
-        # when it is imported, as the environment of loaded code that uses np.linalg; its C
-        # helpers at their first call), which by the usual import is all of scipy.linalg: they
-        # are loaded alone first (srfm_cli.lapack)
-        nonlocal _lapack_loaded
-        from .. import lapack
-
-        lapack.load()
-        _lapack_loaded = True
 
     load_overload._srfm = True
     load_overload.__doc__ = load.__doc__

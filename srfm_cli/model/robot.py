@@ -108,10 +108,15 @@ class Model:
         return self.robot.modes
 
     @property
+    def stiffness(self) -> np.ndarray:
+        """The diagonal of K_FF [N/m]: a view of the packed vector (do not change it)."""
+        o = k.offsets(self.modes)[10]
+        return self.p[o : o + 2 * self.modes]
+
+    @property
     def K_FF(self) -> np.ndarray:
         """Modal stiffness matrix [N/m] (diagonal, eq 17)."""
-        o = k.offsets(self.modes)
-        return np.diag(self.p[o[10] : o[10] + 2 * self.modes])
+        return np.diag(self.stiffness)
 
     @property
     def D_FF(self) -> np.ndarray:
@@ -122,8 +127,7 @@ class Model:
     @cached_property
     def eps(self) -> float:
         """Singular-perturbation parameter eps = 1 / sqrt(min K_FF) (Section 4)."""
-        o = k.offsets(self.modes)[10]
-        return 1.0 / np.sqrt(np.min(self.p[o : o + 2 * self.modes]))
+        return 1.0 / np.sqrt(np.min(self.stiffness))
 
     def _check(self, q, qd=None):
         q = np.ascontiguousarray(q, dtype=float)
