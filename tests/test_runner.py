@@ -479,6 +479,69 @@ def test_a_study_run_loads_neither_pandas_nor_scipy_linalg_nor_numba_s_compiler(
         assert np.array_equal(stored.to_numpy(), result.block, equal_nan=True), run.run_id
 
 
+def test_cached_code_loads_without_parsing_its_bitcode_until_a_later_function_links_it():
+    # numba parses a cached library's bitcode at every load, to list its defined symbols (0.18 s
+    # of the 0.39 s a run's loads took); srfm reads them off the object file's symbol table. In a
+    # fresh process: a run's loads parse no bitcode, the symbols read are numba's for every library
+    # loaded, and a function compiled afterwards that calls a loaded one (as a plug-in's law calls
+    # srfm's kernels) links it (its bitcode parsed then) and computes what the loaded one computes
+    from srfm_cli.simulate import ensure_compiled
+
+    ensure_compiled()  # (the cache is there: the subprocess only loads)
+    script = textwrap.dedent("""
+        import llvmlite.binding as ll
+        import numpy as np
+        from numba import njit
+        from numba.core import codegen
+
+        from srfm_cli.model import jit
+        from srfm_cli.params import ImpactParams, ScenarioParams
+        from srfm_cli.simulate import RunConfig, simulate
+        from srfm_cli.trajectory import pack_quintic, quintic
+
+        parsed, states = [], []
+        parse = ll.parse_bitcode
+        ll.parse_bitcode = lambda b: parsed.append(len(b)) or parse(b)
+        srfm_unserialize = codegen.CPUCodeLibrary._unserialize.__func__
+        codegen.CPUCodeLibrary._unserialize = classmethod(
+            lambda cls, cg, state: states.append(state) or srfm_unserialize(cls, cg, state))
+        result = simulate(RunConfig(delta=0.1, impact=ImpactParams(t=0.01, duration=0.01),
+                                    scenario=ScenarioParams(t_end=0.04, move=(0.0, 0.04))))
+        assert result.status == "ok", result.status
+        print("parsed during the run", len(parsed))
+        loaded = [s[2] for s in states if s[1] == "object"]
+        ll.parse_bitcode = parse
+        differ = []
+        for obj, bitcode in loaded:
+            module = ll.parse_bitcode(bitcode)
+            numba_defined = {g.name for g in (*module.functions, *module.global_variables) if not g.is_declaration}
+            if jit._elf_defined_symbols(obj) != numba_defined:
+                differ.append(sorted(numba_defined ^ jit._elf_defined_symbols(obj))[:3])
+        print("libraries", len(loaded), "differ", differ)
+        ll.parse_bitcode = lambda b: parsed.append(len(b)) or parse(b)
+        tr = pack_quintic(np.zeros(5), np.arange(5.0), 0.0, 1.0)
+        a = [np.zeros(5) for _ in range(3)]
+        quintic(tr, 0.3, *a)
+        library = quintic.overloads[quintic.signatures[0]].library
+        pending = "_srfm_bitcode" in library.__dict__
+
+        @njit
+        def caller(tr, t, x, y, z):
+            quintic(tr, t, x, y, z)
+
+        b = [np.zeros(5) for _ in range(3)]
+        caller(tr, 0.3, *b)
+        print("linked", pending, "_srfm_bitcode" in library.__dict__, len(parsed) >= 1,
+              all(np.array_equal(x, y) for x, y in zip(a, b)) and a[0][1] > 0)
+    """)
+    out = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, check=True).stdout
+    lines = out.strip().splitlines()
+    assert lines[-3] == "parsed during the run 0", out
+    n = int(lines[-2].split()[1])
+    assert n >= 8 and lines[-2].endswith("differ []"), out  # (a run calls ~11 functions from Python)
+    assert lines[-1] == "linked True False True True", out
+
+
 def test_a_worker_batch_runs_with_one_blas_thread_whatever_the_process_allows(tmp_path, monkeypatch):
     # a Dask worker started without a nanny lets BLAS use every core, and a multi-threaded LAPACK
     # changes the fast part's design in its last bits (1.2e-9 in every run, measured): the batch

@@ -7,9 +7,13 @@ by the package's content, not by where it lies (see :class:`PackageCacheLocator`
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
+import struct
+import threading
 from pathlib import Path
 
+import numpy as np
 from numba import njit
 from numba.core import caching
 
@@ -120,7 +124,7 @@ def _load_without_refresh() -> None:
         # are loaded alone first (a dictionary lookup once done)
         lapack.load()
         if llvm_lock is None:
-            with self._guard_against_spurious_io_errors():
+            with self._guard_against_spurious_io_errors(), _lazy_linking():
                 return self._load_overload(sig, target_context)
         # numba times every call into LLVM by two events (for its compile statistics), and a
         # load makes ~7,700 such calls (the defined symbols of each library: their names and
@@ -131,7 +135,7 @@ def _load_without_refresh() -> None:
             callbacks = llvm_lock._cblist[:]
             llvm_lock._cblist.clear()
         try:
-            with self._guard_against_spurious_io_errors():
+            with self._guard_against_spurious_io_errors(), _lazy_linking():
                 return self._load_overload(sig, target_context)
         finally:
             with llvm_lock._lock:
@@ -142,7 +146,105 @@ def _load_without_refresh() -> None:
     cache.load_overload = load_overload
 
 
+# Elf64_Sym: name offset, type and binding, visibility, section index, value, size
+_ELF_SYM = np.dtype([("name", "<u4"), ("info", "u1"), ("other", "u1"), ("shndx", "<u2"), ("value", "<u8"),
+                     ("size", "<u8")])
+_LAZY = threading.local()  # .on: srfm's own load under way on this thread
+
+
+@contextlib.contextmanager
+def _lazy_linking():
+    outer = getattr(_LAZY, "on", False)
+    _LAZY.on = True
+    try:
+        yield
+    finally:
+        _LAZY.on = outer
+
+
+def _elf_defined_symbols(obj) -> set[str] | None:
+    """The symbols an ELF-64 little-endian object file defines (section index not undefined,
+    neither section nor file symbols); None for any other format or a table that does not read."""
+    obj = bytes(obj)
+    try:
+        if obj[:6] != b"\x7fELF\x02\x01":
+            return None
+        (shoff,) = struct.unpack_from("<Q", obj, 0x28)
+        shentsize, shnum = struct.unpack_from("<HH", obj, 0x3A)
+        names: set[str] = set()
+        for i in range(shnum):
+            base = shoff + i * shentsize
+            if struct.unpack_from("<I", obj, base + 4)[0] != 2:  # SHT_SYMTAB
+                continue
+            offset, size = struct.unpack_from("<QQ", obj, base + 24)
+            link_base = shoff + struct.unpack_from("<I", obj, base + 40)[0] * shentsize
+            str_offset, str_size = struct.unpack_from("<QQ", obj, link_base + 24)
+            strtab = obj[str_offset:str_offset + str_size]
+            syms = np.frombuffer(obj, _ELF_SYM, size // _ELF_SYM.itemsize, offset)
+            for name, info, section in zip(syms["name"].tolist(), syms["info"].tolist(), syms["shndx"].tolist(),
+                                           strict=True):
+                if section != 0 and info & 0xF not in (3, 4):  # (STT_SECTION, STT_FILE)
+                    names.add(strtab[name:strtab.index(b"\0", name)].decode())
+        return names
+    except (struct.error, ValueError, UnicodeDecodeError):
+        return None
+
+
+def _parse_bitcode_when_linked() -> None:
+    """Load a cached library's machine code without parsing its bitcode.
+
+    numba caches a compiled function as its object code and, beside it, its bitcode, for other
+    functions compiled later that link it in. Its load parses that bitcode every time, to list
+    the library's defined symbols: 0.18 s of the 0.39 s that a run's 11 functions take to load,
+    and ~2,300 calls into LLVM to read their names. For srfm's own loads (see
+    :func:`_load_without_refresh`) the defined symbols are read from the object file's symbol
+    table instead (the same names: checked on every library of a run, and by the test suite),
+    and the bitcode is parsed only if some function compiled later (a plug-in's law) links the
+    library in. Any other object format, and every other load, goes numba's way.
+    """
+    from numba.core import codegen
+
+    lib = codegen.CPUCodeLibrary
+    unserialize = lib.__dict__.get("_unserialize")
+    linking = lib.__dict__.get("_get_module_for_linking")
+    if getattr(linking, "_srfm", False) or not isinstance(unserialize, classmethod) or linking is None or not all(
+            hasattr(lib, name) for name in ("enable_object_caching", "_set_compiled_object", "_finalize_final_module")):
+        return
+    numba_unserialize = unserialize.__func__
+    import llvmlite.binding as ll
+
+    def _unserialize(cls, cg, state):
+        name, kind, data = state
+        engine = getattr(cg, "_engine", None)
+        if not getattr(_LAZY, "on", False) or kind != "object" or not isinstance(
+                getattr(engine, "_defined_symbols", None), set):
+            return numba_unserialize(cls, cg, state)
+        object_code, shared_bitcode = data
+        defined = _elf_defined_symbols(object_code)
+        if defined is None:
+            return numba_unserialize(cls, cg, state)
+        self = cg.create_library(name)
+        assert isinstance(self, cls)
+        self.enable_object_caching()
+        self._set_compiled_object(object_code)
+        self._srfm_bitcode = shared_bitcode
+        self._finalize_final_module()
+        engine._defined_symbols |= defined
+        return self
+
+    def _get_module_for_linking(self):
+        bitcode = self.__dict__.pop("_srfm_bitcode", None)
+        if bitcode is not None and self._shared_module is None:
+            self._shared_module = ll.parse_bitcode(bitcode)
+        return linking(self)
+
+    _get_module_for_linking._srfm = True
+    lib._unserialize = classmethod(_unserialize)
+    lib._get_module_for_linking = _get_module_for_linking
+
+
 _load_without_refresh()
+_parse_bitcode_when_linked()
 
 
 def njit_noref(fn=None, **options):
