@@ -8,8 +8,11 @@ by the package's content, not by where it lies (see :class:`PackageCacheLocator`
 from __future__ import annotations
 
 import contextlib
+import functools
 import hashlib
+import os
 import struct
+import tempfile
 import threading
 from pathlib import Path
 
@@ -31,38 +34,54 @@ class PackageCacheLocator(caching._CacheLocator):
     same sources compiled everything again (~2 minutes). Files outside the package (a plug-in's
     law) keep numba's locators."""
 
-    def __init__(self, py_func, py_file):
-        from .. import compiled_cache_root
-
+    def __init__(self, py_func, py_file, place: tuple[str, str] | None = None):
         self._py_file = py_file
         self._lineno = py_func.__code__.co_firstlineno
-        rel = Path(py_file).resolve().relative_to(PACKAGE).parent
-        # the package's import name too: cached code refers to its modules by name (a copy of the
-        # sources imported under another name, as benchmarks/bench_ab.py does, has its own cache)
-        self._cache_path = str(compiled_cache_root().joinpath(PACKAGE.name, *rel.parts))
+        place = place or _place(py_file)
+        if place is None:
+            raise ValueError(f"{py_file}: not a source file of srfm_cli, or its cache folder cannot be written")
+        self._cache_path, self._stamp = place
 
     def get_cache_path(self):
         return self._cache_path
 
     def get_source_stamp(self):
-        with open(self._py_file, "rb") as fh:
-            return hashlib.sha256(fh.read()).hexdigest()
+        return self._stamp
 
     def get_disambiguator(self):
         return str(self._lineno)
 
     @classmethod
     def from_function(cls, py_func, py_file):
-        try:
-            Path(py_file).resolve().relative_to(PACKAGE)
-        except (ValueError, OSError):
-            return None
-        self = cls(py_func, py_file)
-        try:
-            self.ensure_cache_path()
-        except OSError:  # an unwritable cache: numba's other locators (or none: compiled in memory)
-            return None
-        return self
+        place = _place(py_file)
+        return None if place is None else cls(py_func, py_file, place)
+
+
+@functools.cache
+def _place(py_file: str) -> tuple[str, str] | None:
+    """The cache folder of a source file of the package (made and checked writable) and the
+    file's stamp (the digest of its content); None for a file outside the package or a cache
+    folder that cannot be written (numba's other locators then, or none: compiled in memory).
+    Once per file and process: the package's ~100 compiled functions lie in ~15 files, and
+    finding the place per function (the path resolved twice, a temporary file written, the
+    file read and hashed) cost ~0.3 ms each, 30 ms of every process's start."""
+    from .. import compiled_cache_root
+
+    try:
+        rel = Path(py_file).resolve().relative_to(PACKAGE).parent
+    except (ValueError, OSError):
+        return None
+    # the package's import name too: cached code refers to its modules by name (a copy of the
+    # sources imported under another name, as benchmarks/bench_ab.py does, has its own cache)
+    path = str(compiled_cache_root().joinpath(PACKAGE.name, *rel.parts))
+    try:
+        os.makedirs(path, exist_ok=True)
+        tempfile.TemporaryFile(dir=path).close()  # (numba's check that the folder is writable)
+        with open(py_file, "rb") as fh:
+            stamp = hashlib.sha256(fh.read()).hexdigest()
+    except OSError:
+        return None
+    return path, stamp
 
 
 def _install_locator() -> None:
