@@ -16,9 +16,11 @@ run is ever computed twice at once.
 from __future__ import annotations
 
 import contextlib
+import importlib
 import itertools
 import math
 import os
+import sys
 import threading
 import time
 from collections import Counter
@@ -209,6 +211,8 @@ def _run_locked(study: Study, store: StudyStore, n_jobs: int, backend: str, forc
                 writer.add(run_id, row, columns, block)
                 return status
 
+            if todo:
+                _import_meanwhile("pyarrow.compute")
             for statuses in _execute(study.name, todo, n_jobs, backend, keep) if todo else ():
                 counts.update(statuses)
                 if bar is not None:
@@ -230,6 +234,22 @@ def _run_locked(study: Study, store: StudyStore, n_jobs: int, backend: str, forc
     statuses = Counter(s for r, s in zip(index.column("run_id").to_pylist(), index.column("status").to_pylist(),
                                          strict=True) if r in wanted) if index.num_rows else Counter()
     return RunReport(store.folder, len(ids), len(todo), skipped, dict(statuses), time.perf_counter() - t0, reused)
+
+
+def _import_meanwhile(name: str) -> None:
+    """Import the module ``name`` on a thread of its own while the runs compute: the index's
+    rebuild after the last run sorts and marks its rows with pyarrow.compute, whose import
+    (~60 ms: it wraps ~290 kernels and parses their docstrings) would otherwise follow the last
+    run; meanwhile the runs' threads are mostly in compiled code, free of the GIL. A failed
+    import is left to the later import by name, which raises as usual."""
+    if name in sys.modules:
+        return
+
+    def load():
+        with contextlib.suppress(Exception):
+            importlib.import_module(name)
+
+    threading.Thread(target=load, name="srfm-import", daemon=True).start()
 
 
 def _identity(study: str, run: ResolvedRun) -> dict:

@@ -495,8 +495,6 @@ class StudyStore:
         hold yet (every batch when there is no index of this format), and whether that differs
         from the index on disk; ``seen`` collects the names of the batches read or indexed.
         Reading 1,000 batch files cost ~5 s at 100,000 runs; the index is one file."""
-        import pyarrow.compute as pc
-
         on_disk = {p.name: p for p in self._batches("runs")}
         old = None
         try:
@@ -512,6 +510,8 @@ class StudyStore:
             known = set(old.column(BATCH_COLUMN).to_pylist())
             gone = known - on_disk.keys()  # (removed since, e.g. by hand): their runs are not stored
             if gone:
+                import pyarrow.compute as pc  # (its import, ~60 ms, is not paid where nothing is gone)
+
                 old = old.filter(pc.invert(pc.is_in(old.column(BATCH_COLUMN),
                                                     value_set=_run_id_array(sorted(gone), [1] * len(gone)))))
                 changed = True

@@ -479,6 +479,22 @@ def test_a_study_run_loads_neither_pandas_nor_scipy_linalg_nor_numba_s_compiler(
         assert np.array_equal(stored.to_numpy(), result.block, equal_nan=True), run.run_id
 
 
+def test_finding_the_stored_runs_does_not_import_pyarrow_compute(tmp_path):
+    # every `srfm run` starts by reading which runs are stored; pyarrow.compute's import (~60 ms:
+    # it wraps ~290 kernels and parses their docstrings) was 0.08-0.13 s of that serial start. It
+    # is needed after the last run (the index's rebuild), and imported meanwhile on a thread
+    path = tiny_study(tmp_path)
+    run_study(load_study(path), tmp_path / "r", jobs=1, progress=False)
+    script = textwrap.dedent(f"""
+        import sys
+        from srfm_cli.store import StudyStore
+        stored, stale = StudyStore({str(tmp_path / "r" / "tiny")!r}).stored()
+        print(len(stored), stale, "pyarrow.compute" in sys.modules)
+    """)
+    out = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, check=True).stdout
+    assert out.split() == ["6", "False", "False"], out
+
+
 def test_cached_code_loads_without_parsing_its_bitcode_until_a_later_function_links_it():
     # numba parses a cached library's bitcode at every load, to list its defined symbols (0.18 s
     # of the 0.39 s a run's loads took); srfm reads them off the object file's symbol table. In a
