@@ -228,7 +228,8 @@ def _run_locked(study: Study, store: StudyStore, n_jobs: int, backend: str, forc
     if bar is not None:
         bar.close()
     # the index as it was if nothing changed (every run stored, the same study file)
-    index = store.rebuild_index() if changed or stale or writer.added or force else store.index_table()
+    index = store.rebuild_index(writer.written) if changed or stale or writer.added or force else \
+        store.index_table()
     store.clear_force()
     wanted = set(ids)
     statuses = Counter(s for r, s in zip(index.column("run_id").to_pylist(), index.column("status").to_pylist(),

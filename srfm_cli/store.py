@@ -35,6 +35,7 @@ import os
 import threading
 import time
 from collections import OrderedDict
+from collections.abc import Mapping
 from datetime import datetime
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -57,6 +58,7 @@ FORCE_FILE = ".force"  # a `srfm run --force` under way (or interrupted): older 
 BATCH_RUNS = 100  # runs per batch (two files: at most one file per 50 runs)
 BATCH_SECONDS = 60.0  # a batch is written once its first run has waited this long (what a kill can lose)
 BATCH_SAMPLES = 400_000  # or once it holds this many samples (a bound on its file: ~60 columns x 8 bytes each)
+KEPT_SUMMARIES = 100  # summary batches a writer keeps in memory for the index's rebuild (~10,000 runs, ~15 MB)
 GROUP_SAMPLES = 4096  # a row group closes after the run that brings it to this many samples
 # where a run's samples are in its batch file (null in a store of srfm 0.3: a file per run)
 LOCATION = ("timeseries_group", "timeseries_offset", "timeseries_rows")
@@ -466,12 +468,21 @@ class StudyStore:
             except OSError:
                 return None
 
-    def _summaries(self, paths: list[Path], columns: list[str] | None = None) -> list[tuple[Path, pa.Table]]:
+    def _summaries(self, paths: list[Path], columns: list[str] | None = None,
+                   written: Mapping[str, pa.Table] | None = None) -> list[tuple[Path, pa.Table]]:
         """The summary batches of ``paths`` that read and whose time-series batch (if they name
         one) opens with the row groups they name, oldest first (only ``columns`` and the
-        location's if given)."""
+        location's if given). ``written``: summary tables by batch name that this process wrote
+        (complete: the files were renamed into place), taken as they are instead of read."""
         out = []
         for path in paths:
+            if written is not None and path.name in written:
+                table = written[path.name]
+                if columns is not None:
+                    table = table.select([c for c in dict.fromkeys([*columns, "timeseries", *LOCATION])
+                                          if c in table.column_names])
+                out.append((path, table))
+                continue
             try:
                 with pq.ParquetFile(path) as fh:
                     names = fh.schema_arrow.names
@@ -489,7 +500,8 @@ class StudyStore:
             out.append((path, table))
         return out
 
-    def _current(self, columns: list[str] | None = None, seen: set | None = None) -> tuple[pa.Table, bool]:
+    def _current(self, columns: list[str] | None = None, seen: set | None = None,
+                 written: Mapping[str, pa.Table] | None = None) -> tuple[pa.Table, bool]:
         """The latest stored summary of every run (``columns`` of it, and ``run_id`` and
         ``batch``, its summary batch), from the run index and the summary batches it does not
         hold yet (every batch when there is no index of this format), and whether that differs
@@ -521,7 +533,7 @@ class StudyStore:
                 seen.update(known)
         else:
             new = list(on_disk.values())
-        for path, table in self._summaries(new, columns):
+        for path, table in self._summaries(new, columns, written):
             if seen is not None:
                 seen.add(path.name)
             table = table.drop_columns([c for c in ("in_study", BATCH_COLUMN) if c in table.column_names])
@@ -617,13 +629,15 @@ class StudyStore:
             taken.add(run_id)
         return taken
 
-    def rebuild_index(self) -> pa.Table:
+    def rebuild_index(self, written: Mapping[str, pa.Table] | None = None) -> pa.Table:
         """Rebuild runs.parquet: every stored run's latest summary (the index's rows and the
         summary batches it does not hold yet), in the study's run order, and return it; the
         column ``in_study`` tells the current study's runs from those of earlier versions (which
         stay on disk and in the index: reports show the current study's runs only). Then remove
         the batches that hold no run the index names. Built with pyarrow alone: `srfm run` never
-        imports pandas."""
+        imports pandas. ``written``: the summary batches this process wrote, by name
+        (:attr:`BatchWriter.written`), which are not read back (600 short runs: 0.1 s after the
+        last run)."""
         import pyarrow.compute as pc
 
         order = {}
@@ -631,7 +645,7 @@ class StudyStore:
         if resolved.exists():
             order = {r["run_id"]: i for i, r in enumerate(json.loads(resolved.read_text())["runs"])}
         seen: set[str] = set()
-        table, _ = self._current(seen=seen)
+        table, _ = self._current(seen=seen, written=written)
         if table.num_rows:
             ids = table.column("run_id").to_pylist()
             keep = sorted(range(len(ids)), key=lambda i: (order.get(ids[i], len(order)), str(ids[i])))
@@ -824,6 +838,7 @@ class BatchWriter:
         self.samples = 0
         self.since = None  # when the oldest pending run was added (not exact after a set's batch: earlier)
         self.added = 0  # runs added in all
+        self.written: dict[str, pa.Table] = {}  # the first KEPT_SUMMARIES summary batches written, by name
         self._lock = threading.Lock()
         existing = store._batches("runs")
         self._last = int(existing[-1].name[1:17], 16) if existing else 0
@@ -899,7 +914,10 @@ class BatchWriter:
                 {"timeseries": None, **dict.fromkeys(LOCATION)}
             # the run id first, as in a row of the index
             rows.append({"run_id": run_id, **{k: v for k, v in summary.items() if k != "run_id"}, **where})
-        _atomic_write_table(self.store.folder / SUMMARY_DIR / name, _rows_table(rows))
+        table = _rows_table(rows)
+        _atomic_write_table(self.store.folder / SUMMARY_DIR / name, table)
+        if len(self.written) < KEPT_SUMMARIES:
+            self.written[name] = table
 
 
 class _OpenBatch:

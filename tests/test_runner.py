@@ -3,6 +3,7 @@
 import json
 import math
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -966,6 +967,38 @@ def test_a_batch_s_row_groups_are_written_as_they_fill(tmp_path, monkeypatch):
         got = samples(folder, row)
         assert (got.run_id == row["run_id"]).all()
         assert np.array_equal(got[list(columns)].to_numpy(), blocks[row["run_id"]])
+
+
+def test_the_index_rebuilt_from_the_writer_s_batches_is_the_index_read_from_disk(tmp_path, monkeypatch):
+    # after the last run the index is rebuilt from the summary batches the writer holds (not read
+    # back: 0.1 s at 600 short runs); it must be the index a later process builds from the files,
+    # for every kind of column (null in one batch, ints, text, a run stored twice, a batch of an
+    # earlier process) and the writer keeps no more than KEPT_SUMMARIES batches
+    from srfm_cli import store as store_mod
+
+    monkeypatch.setattr(store_mod, "BATCH_RUNS", 2)
+    monkeypatch.setattr(store_mod, "KEPT_SUMMARIES", 3)
+    folder = tmp_path / "study"
+    store = StudyStore(folder)
+    store.prepare("", json.dumps({"runs": [{"run_id": f"r{i}"} for i in range(7)]}).encode())
+    block = np.asfortranarray(np.column_stack([np.arange(4.0), np.full(4, 0.5)]))
+    with store.batches() as first:
+        first.add("r0", {"status": "ok", "x": 1.0, "label": "old"}, ("t", "x"), block)
+    rows = [{"status": "ok", "x": 0.5 * i, "n": i, "label": None if i < 2 else f"l{i}", "w": None}
+            for i in range(7)]
+    rows[3]["status"] = "diverged"
+    with store.batches() as writer:
+        for i, row in enumerate(rows):
+            writer.add(f"r{i}", row, ("t", "x"), block + i)
+    assert len(writer.written) == 3 < len(list((folder / "runs").iterdir())) - 1  # (4 batches: 3 kept)
+    shutil.copytree(folder, tmp_path / "copy")  # (the same files, not the index rebuilt from memory)
+    from_memory = store.rebuild_index(writer.written)
+    from_disk = StudyStore(tmp_path / "copy").rebuild_index()
+    assert from_memory.equals(from_disk, check_metadata=True) and from_memory.schema == from_disk.schema
+    assert from_memory.column("run_id").to_pylist() == [f"r{i}" for i in range(7)]
+    assert from_memory.column("label").to_pylist() == [None, None, "l2", "l3", "l4", "l5", "l6"]  # (r0's later run)
+    assert pq.read_table(folder / "runs.parquet").equals(pq.read_table(tmp_path / "copy" / "runs.parquet"))
+    assert sorted(p.name for p in folder.rglob("*")) == sorted(p.name for p in (tmp_path / "copy").rglob("*"))
 
 
 def test_a_run_leaves_srfm_s_bytecode_where_python_writes_none(tmp_path, monkeypatch):
