@@ -496,6 +496,51 @@ def test_finding_the_stored_runs_does_not_import_pyarrow_compute(tmp_path):
     assert out.split() == ["6", "False", "False"], out
 
 
+def test_numba_s_runtime_is_compiled_once_then_loaded_from_the_cache():
+    # numba compiles its runtime's own functions (reference counts, the abort of an unresolved
+    # symbol) from IR in every process (63 ms measured); srfm's loads keep them compiled in its
+    # cache. A first process compiles and keeps them, the next loads them, a run computes the same
+    # either way (the compiled code increments and decrements through them), and a file that does
+    # not read is compiled and written again
+    import pickle
+
+    from numba.core.registry import cpu_target
+
+    from srfm_cli.model.jit import runtime_cache_path
+    from srfm_cli.simulate import ensure_compiled
+
+    ensure_compiled()
+    path = runtime_cache_path(cpu_target.target_context.codegen())
+    script = textwrap.dedent("""
+        import hashlib
+        from numba.core.runtime import nrtdynmod
+        made = []
+        create = nrtdynmod.create_nrt_module
+        nrtdynmod.create_nrt_module = lambda ctx: made.append(1) or create(ctx)
+        from srfm_cli.params import ImpactParams, ScenarioParams
+        from srfm_cli.simulate import RunConfig, simulate
+        r = simulate(RunConfig(delta=0.1, impact=ImpactParams(t=0.01, duration=0.01),
+                               scenario=ScenarioParams(t_end=0.04, move=(0.0, 0.04))))
+        print(r.status, len(made), hashlib.sha256(r.block.tobytes()).hexdigest())
+    """)
+
+    def run():
+        return subprocess.run([sys.executable, "-c", script], capture_output=True, text=True,
+                              check=True).stdout.split()[-3:]
+
+    path.unlink(missing_ok=True)
+    first = run()
+    assert first[:2] == ["ok", "1"] and path.is_file(), first
+    state = pickle.loads(path.read_bytes())
+    assert state[:2] == ("nrt", "object") and len(state[2][0]) > 1000  # (its object code)
+    second = run()
+    assert second == ["ok", "0", first[2]], (first, second)
+    path.write_bytes(b"not a pickle")
+    third = run()
+    assert third == ["ok", "1", first[2]] and pickle.loads(path.read_bytes())[:2] == ("nrt", "object")
+    assert not list(path.parent.glob("*.tmp"))
+
+
 def test_cached_code_loads_without_parsing_its_bitcode_until_a_later_function_links_it():
     # numba parses a cached library's bitcode at every load, to list its defined symbols (0.18 s
     # of the 0.39 s a run's loads took); srfm reads them off the object file's symbol table. In a

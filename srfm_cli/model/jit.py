@@ -136,7 +136,9 @@ def _load_without_refresh() -> None:
         if not (isinstance(getattr(getattr(self, "_impl", None), "locator", None), PackageCacheLocator)
                 and isinstance(target_context, CPUContext)):
             return load(self, sig, target_context)
-        rtsys.initialize(target_context)  # (a no-op once done)
+        if not getattr(rtsys, "_init", False):
+            with _lazy_linking():  # (the runtime's own functions from srfm's cache: see _cached_runtime)
+                rtsys.initialize(target_context)
         # numba imports scipy.linalg's Cython BLAS and LAPACK modules by name (its np.linalg module
         # when it is imported, as the environment of loaded code that uses np.linalg; its C
         # helpers at their first call), which by the usual import is all of scipy.linalg: they
@@ -262,8 +264,67 @@ def _parse_bitcode_when_linked() -> None:
     lib._get_module_for_linking = _get_module_for_linking
 
 
+def runtime_cache_path(codegen) -> Path:
+    """Where :func:`_cached_runtime` keeps numba's runtime functions compiled for ``codegen``'s
+    target (its triple, CPU and features: machines that share a cache folder keep one each)."""
+    from .. import compiled_cache_root
+
+    key = hashlib.sha256(repr(codegen.magic_tuple()).encode()).hexdigest()[:16]
+    return compiled_cache_root() / "numba-runtime" / f"nrt-{key}.pickle"
+
+
+def _cached_runtime() -> None:
+    """Load numba's runtime functions (NRT: reference counts, the abort of an unresolved symbol)
+    from srfm's cache instead of compiling them.
+
+    numba compiles them from LLVM IR at the runtime's first initialisation in every process:
+    63 ms measured here, half of what loading a run's 11 cached functions costs otherwise. For
+    srfm's own loads (see :func:`_load_without_refresh`) they are compiled once, kept as their
+    object code (as numba keeps any cached function) and loaded from there. A file that does not
+    read or has another shape is compiled again and rewritten; every other initialisation of the
+    runtime (a plug-in's law compiled first, a library caller's code) goes numba's way.
+    """
+    import pickle
+
+    from numba.core.runtime import nrtdynmod
+
+    compile_nrt = getattr(nrtdynmod, "compile_nrt_functions", None)
+    if getattr(compile_nrt, "_srfm", False) or not callable(getattr(nrtdynmod, "create_nrt_module", None)):
+        return
+
+    def compile_nrt_functions(ctx):
+        if not getattr(_LAZY, "on", False):
+            return compile_nrt(ctx)
+        codegen = ctx.codegen()
+        path = state = None
+        with contextlib.suppress(Exception):  # none yet, or unreadable: compiled (and kept) below
+            path = runtime_cache_path(codegen)
+            state = pickle.loads(path.read_bytes())
+        if isinstance(state, tuple) and len(state) == 3 and state[:2] == ("nrt", "object"):
+            return codegen.unserialize_library(state)
+        ir_module, library = nrtdynmod.create_nrt_module(ctx)
+        library.enable_object_caching()  # (as numba's compiler does for every function it caches)
+        library.add_ir_module(ir_module)
+        library.finalize()
+        if path is not None:  # (written whole, then renamed: a reader never sees part of it)
+            tmp = path.with_name(f"{path.name}.{os.getpid()}.{threading.get_ident()}.tmp")
+            try:
+                path.parent.mkdir(parents=True, exist_ok=True)
+                tmp.write_bytes(pickle.dumps(library.serialize_using_object_code()))
+                os.replace(tmp, path)
+            except (OSError, pickle.PicklingError):
+                with contextlib.suppress(OSError):
+                    tmp.unlink(missing_ok=True)
+        return library
+
+    compile_nrt_functions._srfm = True
+    compile_nrt_functions.__doc__ = compile_nrt.__doc__
+    nrtdynmod.compile_nrt_functions = compile_nrt_functions
+
+
 _load_without_refresh()
 _parse_bitcode_when_linked()
+_cached_runtime()
 
 
 def njit_noref(fn=None, **options):
