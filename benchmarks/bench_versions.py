@@ -13,7 +13,7 @@ best and median wall times are printed per version and jobs, with the ratios.
   50 ms, both composites (the campaign's short runs);
 - mc: benchmarks/bench_study.py's 400-run Monte Carlo study;
 - start (not in the default): a process's serial start, ``--reps`` fresh processes a version
-  alternated: the imports and the study's parse, then its first two runs (short600's), from
+  alternated, after one untimed process each: the imports and the study's parse, then its first two runs (short600's), from
   which the compiled code's load is the first run's time minus the second's.
 """
 
@@ -78,6 +78,8 @@ def start(code: Path | None, study: Path) -> dict[str, float]:
 
 
 def compare_start(versions: dict, study: Path, reps: int) -> None:
+    for code in versions.values():  # (one untimed process each: a cold file cache, a runtime first kept)
+        start(code, study)
     seen = {v: [] for v in versions}
     for rep in range(reps):
         for v in versions if rep % 2 == 0 else list(versions)[::-1]:

@@ -58,7 +58,7 @@ FORCE_FILE = ".force"  # a `srfm run --force` under way (or interrupted): older 
 BATCH_RUNS = 100  # runs per batch (two files: at most one file per 50 runs)
 BATCH_SECONDS = 60.0  # a batch is written once its first run has waited this long (what a kill can lose)
 BATCH_SAMPLES = 400_000  # or once it holds this many samples (a bound on its file: ~60 columns x 8 bytes each)
-KEPT_SUMMARIES = 100  # summary batches a writer keeps in memory for the index's rebuild (~10,000 runs, ~15 MB)
+KEPT_SUMMARIES = 100  # summary batches a writer keeps in memory for the index's rebuild (~10,000 runs, ~22 MB)
 GROUP_SAMPLES = 4096  # a row group closes after the run that brings it to this many samples
 # where a run's samples are in its batch file (null in a store of srfm 0.3: a file per run)
 LOCATION = ("timeseries_group", "timeseries_offset", "timeseries_rows")
@@ -819,6 +819,9 @@ class _Locations:
         return tuple(None if c is None else c[i].as_py() for c in self.columns)
 
 
+_FLAT = (pa.null(), pa.bool_(), pa.int64(), pa.float64(), pa.string())
+
+
 class BatchWriter:
     """Collects finished runs and writes them in batches: the time series of a batch in one
     Parquet file (runs with the same columns together; row groups of whole runs, up to
@@ -838,7 +841,10 @@ class BatchWriter:
         self.samples = 0
         self.since = None  # when the oldest pending run was added (not exact after a set's batch: earlier)
         self.added = 0  # runs added in all
-        self.written: dict[str, pa.Table] = {}  # the first KEPT_SUMMARIES summary batches written, by name
+        # the first KEPT_SUMMARIES summary batches written, by name; only those of flat columns
+        # (null, bool, int64, float64, text), which read back as they are: Arrow's JSON reader
+        # names a list's items and types times otherwise than a Parquet file gives them back
+        self.written: dict[str, pa.Table] = {}
         self._lock = threading.Lock()
         existing = store._batches("runs")
         self._last = int(existing[-1].name[1:17], 16) if existing else 0
@@ -916,7 +922,7 @@ class BatchWriter:
             rows.append({"run_id": run_id, **{k: v for k, v in summary.items() if k != "run_id"}, **where})
         table = _rows_table(rows)
         _atomic_write_table(self.store.folder / SUMMARY_DIR / name, table)
-        if len(self.written) < KEPT_SUMMARIES:
+        if len(self.written) < KEPT_SUMMARIES and all(f.type in _FLAT for f in table.schema):
             self.written[name] = table
 
 

@@ -496,49 +496,64 @@ def test_finding_the_stored_runs_does_not_import_pyarrow_compute(tmp_path):
     assert out.split() == ["6", "False", "False"], out
 
 
-def test_numba_s_runtime_is_compiled_once_then_loaded_from_the_cache():
+def test_numba_s_runtime_is_compiled_once_then_loaded_from_the_cache(tmp_path):
     # numba compiles its runtime's own functions (reference counts, the abort of an unresolved
     # symbol) from IR in every process (63 ms measured); srfm's loads keep them compiled in its
     # cache. A first process compiles and keeps them, the next loads them, a run computes the same
-    # either way (the compiled code increments and decrements through them), and a file that does
-    # not read is compiled and written again
+    # either way (the compiled code increments and decrements through them); a file that does not
+    # read, or whose object code is not what was kept (its checksum), is compiled and written
+    # again. (The file is this test's own: runtime_cache_path is pointed at tmp_path.)
+    import hashlib
     import pickle
 
     from numba.core.registry import cpu_target
 
+    from srfm_cli import compiled_cache_root
     from srfm_cli.model.jit import runtime_cache_path
     from srfm_cli.simulate import ensure_compiled
 
     ensure_compiled()
-    path = runtime_cache_path(cpu_target.target_context.codegen())
-    script = textwrap.dedent("""
+    codegen = cpu_target.target_context.codegen()
+    kept = runtime_cache_path(codegen, "ir")  # keyed on the IR (NUMBA_DEBUG_NRT changes it), target and LLVM
+    assert kept.parent == compiled_cache_root() / "numba-runtime" and kept != runtime_cache_path(codegen, "ir2")
+    path = tmp_path / "nrt.pickle"
+    script = textwrap.dedent(f"""
         import hashlib
-        from numba.core.runtime import nrtdynmod
-        made = []
-        create = nrtdynmod.create_nrt_module
-        nrtdynmod.create_nrt_module = lambda ctx: made.append(1) or create(ctx)
+        from pathlib import Path
+        from numba.core import codegen
+        from srfm_cli.model import jit
+        jit.runtime_cache_path = lambda codegen, ir_text: Path({str(path)!r})
+        compiled = []
+        add = codegen.CPUCodeLibrary.add_ir_module
+        codegen.CPUCodeLibrary.add_ir_module = lambda self, m: compiled.append(self.name) or add(self, m)
         from srfm_cli.params import ImpactParams, ScenarioParams
         from srfm_cli.simulate import RunConfig, simulate
         r = simulate(RunConfig(delta=0.1, impact=ImpactParams(t=0.01, duration=0.01),
                                scenario=ScenarioParams(t_end=0.04, move=(0.0, 0.04))))
-        print(r.status, len(made), hashlib.sha256(r.block.tobytes()).hexdigest())
+        print(r.status, compiled.count("nrt"), hashlib.sha256(r.block.tobytes()).hexdigest())
     """)
 
     def run():
         return subprocess.run([sys.executable, "-c", script], capture_output=True, text=True,
                               check=True).stdout.split()[-3:]
 
-    path.unlink(missing_ok=True)
     first = run()
     assert first[:2] == ["ok", "1"] and path.is_file(), first
-    state = pickle.loads(path.read_bytes())
+    digest, state = pickle.loads(path.read_bytes())
     assert state[:2] == ("nrt", "object") and len(state[2][0]) > 1000  # (its object code)
+    assert digest == hashlib.sha256(pickle.dumps(state[2])).hexdigest()
     second = run()
     assert second == ["ok", "0", first[2]], (first, second)
-    path.write_bytes(b"not a pickle")
-    third = run()
-    assert third == ["ok", "1", first[2]] and pickle.loads(path.read_bytes())[:2] == ("nrt", "object")
-    assert not list(path.parent.glob("*.tmp"))
+    obj, bitcode = state[2]
+    broken = {"not a pickle": b"not a pickle",  # then a kept runtime whose object code changed
+              "a changed object": pickle.dumps((digest, (state[0], state[1], (obj[:-1] + b"x", bitcode)))),
+              "an old layout": pickle.dumps(state)}
+    for why, data in broken.items():
+        path.write_bytes(data)
+        again = run()
+        assert again == ["ok", "1", first[2]], (why, again)
+        assert pickle.loads(path.read_bytes())[1][:2] == ("nrt", "object"), why
+    assert not list(tmp_path.glob("*.tmp"))
 
 
 def test_cached_code_loads_without_parsing_its_bitcode_until_a_later_function_links_it():
@@ -1016,34 +1031,67 @@ def test_a_batch_s_row_groups_are_written_as_they_fill(tmp_path, monkeypatch):
 
 def test_the_index_rebuilt_from_the_writer_s_batches_is_the_index_read_from_disk(tmp_path, monkeypatch):
     # after the last run the index is rebuilt from the summary batches the writer holds (not read
-    # back: 0.1 s at 600 short runs); it must be the index a later process builds from the files,
-    # for every kind of column (null in one batch, ints, text, a run stored twice, a batch of an
-    # earlier process) and the writer keeps no more than KEPT_SUMMARIES batches
+    # back: 0.1 s at 600 short runs); it must be the index a later process builds from the same
+    # files, for every kind of column (null in one batch, ints, text, a run stored twice, a batch
+    # of an earlier writer). The writer keeps no more than KEPT_SUMMARIES batches, and none with
+    # a list (Arrow's JSON reader names a list's items otherwise than a Parquet file gives them
+    # back): those are read back, and only those
     from srfm_cli import store as store_mod
 
     monkeypatch.setattr(store_mod, "BATCH_RUNS", 2)
     monkeypatch.setattr(store_mod, "KEPT_SUMMARIES", 3)
     folder = tmp_path / "study"
     store = StudyStore(folder)
-    store.prepare("", json.dumps({"runs": [{"run_id": f"r{i}"} for i in range(7)]}).encode())
+    store.prepare("", json.dumps({"runs": [{"run_id": f"r{i}"} for i in range(9)]}).encode())
     block = np.asfortranarray(np.column_stack([np.arange(4.0), np.full(4, 0.5)]))
     with store.batches() as first:
         first.add("r0", {"status": "ok", "x": 1.0, "label": "old"}, ("t", "x"), block)
     rows = [{"status": "ok", "x": 0.5 * i, "n": i, "label": None if i < 2 else f"l{i}", "w": None}
             for i in range(7)]
     rows[3]["status"] = "diverged"
-    with store.batches() as writer:
-        for i, row in enumerate(rows):
-            writer.add(f"r{i}", row, ("t", "x"), block + i)
-    assert len(writer.written) == 3 < len(list((folder / "runs").iterdir())) - 1  # (4 batches: 3 kept)
+    rows += [{"status": "ok", "x": 1.0, "n": 7, "sweep": [1.0, 2.0]}, {"status": "ok", "x": 2.0, "n": 8, "sweep": [3.0]}]
+    with store.batches() as writer:  # the lists' batch first: r7 and r8, then r0 ... r6
+        for i in [7, 8, *range(7)]:
+            writer.add(f"r{i}", rows[i], ("t", "x"), block + i)
+    batches = sorted(p.name for p in (folder / "runs").iterdir())
+    # the earlier writer's batch, then 5 written: the lists' not kept, 3 kept, the last beyond the limit
+    assert len(batches) == 6 and sorted(writer.written) == batches[2:5]
     shutil.copytree(folder, tmp_path / "copy")  # (the same files, not the index rebuilt from memory)
+    opened = []
+    real = store_mod.pq.ParquetFile
+    monkeypatch.setattr(store_mod.pq, "ParquetFile", lambda path, *a, **k: opened.append(Path(path)) or real(path, *a, **k))
     from_memory = store.rebuild_index(writer.written)
+    assert sorted(p.name for p in opened if p.parent.name == "runs") == [*batches[:2], batches[5]]
+    monkeypatch.setattr(store_mod.pq, "ParquetFile", real)
     from_disk = StudyStore(tmp_path / "copy").rebuild_index()
     assert from_memory.equals(from_disk, check_metadata=True) and from_memory.schema == from_disk.schema
-    assert from_memory.column("run_id").to_pylist() == [f"r{i}" for i in range(7)]
-    assert from_memory.column("label").to_pylist() == [None, None, "l2", "l3", "l4", "l5", "l6"]  # (r0's later run)
+    assert from_memory.column("run_id").to_pylist() == [f"r{i}" for i in range(9)]
+    assert from_memory.column("label").to_pylist() == [None, None, "l2", "l3", "l4", "l5", "l6", None, None]
+    assert from_memory.column("sweep").to_pylist()[-2:] == [[1.0, 2.0], [3.0]]
     assert pq.read_table(folder / "runs.parquet").equals(pq.read_table(tmp_path / "copy" / "runs.parquet"))
     assert sorted(p.name for p in folder.rglob("*")) == sorted(p.name for p in (tmp_path / "copy").rglob("*"))
+
+
+def test_a_module_imported_meanwhile_is_imported_on_a_thread_of_its_own(tmp_path, monkeypatch):
+    # `srfm run` imports pyarrow.compute (~60 ms) while the runs compute, for the index's rebuild
+    # after the last run: the import happens on a thread, and a study with runs to compute asks
+    # for it (one with every run stored does not)
+    import threading
+
+    from srfm_cli import runner
+
+    (tmp_path / "srfm_probe_module.py").write_text("import threading\nTHREAD = threading.current_thread().name\n")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    runner._import_meanwhile("srfm_probe_module")
+    for t in [t for t in threading.enumerate() if t.name == "srfm-import"]:
+        t.join(10)
+    assert sys.modules["srfm_probe_module"].THREAD == "srfm-import"
+    asked = []
+    monkeypatch.setattr(runner, "_import_meanwhile", asked.append)
+    study = load_study(tiny_study(tmp_path))
+    run_study(study, tmp_path / "r", jobs=1, progress=False)
+    run_study(study, tmp_path / "r", jobs=1, progress=False)
+    assert asked == ["pyarrow.compute"]
 
 
 def test_a_run_leaves_srfm_s_bytecode_where_python_writes_none(tmp_path, monkeypatch):

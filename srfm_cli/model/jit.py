@@ -185,19 +185,24 @@ def _lazy_linking():
 
 def _elf_defined_symbols(obj) -> set[str] | None:
     """The symbols an ELF-64 little-endian object file defines (section index not undefined,
-    neither section nor file symbols); None for any other format or a table that does not read."""
+    neither section nor file symbols); None for any other format, a table that does not read,
+    extended section numbering, or no symbol defined (numba's own way is taken then)."""
     obj = bytes(obj)
     try:
         if obj[:6] != b"\x7fELF\x02\x01":
             return None
         (shoff,) = struct.unpack_from("<Q", obj, 0x28)
         shentsize, shnum = struct.unpack_from("<HH", obj, 0x3A)
+        if shentsize != 64 or shnum == 0:  # (0: more than 0xff00 sections, counted elsewhere)
+            return None
         names: set[str] = set()
         for i in range(shnum):
             base = shoff + i * shentsize
             if struct.unpack_from("<I", obj, base + 4)[0] != 2:  # SHT_SYMTAB
                 continue
             offset, size = struct.unpack_from("<QQ", obj, base + 24)
+            if struct.unpack_from("<Q", obj, base + 56)[0] != _ELF_SYM.itemsize:
+                return None
             link_base = shoff + struct.unpack_from("<I", obj, base + 40)[0] * shentsize
             str_offset, str_size = struct.unpack_from("<QQ", obj, link_base + 24)
             strtab = obj[str_offset:str_offset + str_size]
@@ -206,7 +211,7 @@ def _elf_defined_symbols(obj) -> set[str] | None:
                                            strict=True):
                 if section != 0 and info & 0xF not in (3, 4):  # (STT_SECTION, STT_FILE)
                     names.add(strtab[name:strtab.index(b"\0", name)].decode())
-        return names
+        return names or None
     except (struct.error, ValueError, UnicodeDecodeError):
         return None
 
@@ -221,7 +226,8 @@ def _parse_bitcode_when_linked() -> None:
     :func:`_load_without_refresh`) the defined symbols are read from the object file's symbol
     table instead (the same names: checked on every library of a run, and by the test suite),
     and the bitcode is parsed only if some function compiled later (a plug-in's law) links the
-    library in. Any other object format, and every other load, goes numba's way.
+    library in. Any other object format, and every load outside srfm's (but one nested in srfm's
+    load, which this path serves alike), goes numba's way.
     """
     from numba.core import codegen
 
@@ -254,9 +260,11 @@ def _parse_bitcode_when_linked() -> None:
         return self
 
     def _get_module_for_linking(self):
-        bitcode = self.__dict__.pop("_srfm_bitcode", None)
-        if bitcode is not None and self._shared_module is None:
-            self._shared_module = ll.parse_bitcode(bitcode)
+        bitcode = self.__dict__.get("_srfm_bitcode")
+        if bitcode is not None:
+            if self._shared_module is None:
+                self._shared_module = ll.parse_bitcode(bitcode)
+            del self.__dict__["_srfm_bitcode"]  # (kept until it parsed: a failure can be retried)
         return linking(self)
 
     _get_module_for_linking._srfm = True
@@ -264,13 +272,16 @@ def _parse_bitcode_when_linked() -> None:
     lib._get_module_for_linking = _get_module_for_linking
 
 
-def runtime_cache_path(codegen) -> Path:
-    """Where :func:`_cached_runtime` keeps numba's runtime functions compiled for ``codegen``'s
-    target (its triple, CPU and features: machines that share a cache folder keep one each)."""
+def runtime_cache_path(codegen, ir_text: str) -> Path:
+    """Where :func:`_cached_runtime` keeps numba's runtime functions compiled from ``ir_text``
+    (their IR, which numba's settings such as NUMBA_DEBUG_NRT change) for ``codegen``'s target
+    (its triple, CPU and features) under this LLVM: any of these changed, another file."""
+    import llvmlite.binding as ll
+
     from .. import compiled_cache_root
 
-    key = hashlib.sha256(repr(codegen.magic_tuple()).encode()).hexdigest()[:16]
-    return compiled_cache_root() / "numba-runtime" / f"nrt-{key}.pickle"
+    key = hashlib.sha256(f"{codegen.magic_tuple()!r} {ll.llvm_version_info!r}\n{ir_text}".encode()).hexdigest()
+    return compiled_cache_root() / "numba-runtime" / f"nrt-{key[:16]}.pickle"
 
 
 def _cached_runtime() -> None:
@@ -278,11 +289,13 @@ def _cached_runtime() -> None:
     from srfm's cache instead of compiling them.
 
     numba compiles them from LLVM IR at the runtime's first initialisation in every process:
-    63 ms measured here, half of what loading a run's 11 cached functions costs otherwise. For
-    srfm's own loads (see :func:`_load_without_refresh`) they are compiled once, kept as their
-    object code (as numba keeps any cached function) and loaded from there. A file that does not
-    read or has another shape is compiled again and rewritten; every other initialisation of the
-    runtime (a plug-in's law compiled first, a library caller's code) goes numba's way.
+    63 ms measured here (4 ms of it building the IR), half of what loading a run's 11 cached
+    functions cost otherwise. For srfm's own loads (see :func:`_load_without_refresh`) the IR is
+    built as numba builds it, and the object code compiled from it is kept in the cache (as
+    numba keeps any cached function's), under a name keyed on the IR, the target and LLVM, and
+    loaded from there with its checksum checked. A file that does not read or load is compiled
+    again and rewritten; every other initialisation of the runtime (a plug-in's law compiled
+    first, a library caller's code) goes numba's way.
     """
     import pickle
 
@@ -296,13 +309,13 @@ def _cached_runtime() -> None:
         if not getattr(_LAZY, "on", False):
             return compile_nrt(ctx)
         codegen = ctx.codegen()
-        path = state = None
-        with contextlib.suppress(Exception):  # none yet, or unreadable: compiled (and kept) below
-            path = runtime_cache_path(codegen)
-            state = pickle.loads(path.read_bytes())
-        if isinstance(state, tuple) and len(state) == 3 and state[:2] == ("nrt", "object"):
-            return codegen.unserialize_library(state)
         ir_module, library = nrtdynmod.create_nrt_module(ctx)
+        path = None
+        with contextlib.suppress(Exception):  # none yet, unreadable, or not a kept runtime: compiled below
+            path = runtime_cache_path(codegen, str(ir_module))
+            digest, state = pickle.loads(path.read_bytes())
+            if state[:2] == ("nrt", "object") and digest == hashlib.sha256(pickle.dumps(state[2])).hexdigest():
+                return codegen.unserialize_library(state)
         library.enable_object_caching()  # (as numba's compiler does for every function it caches)
         library.add_ir_module(ir_module)
         library.finalize()
@@ -310,11 +323,14 @@ def _cached_runtime() -> None:
             tmp = path.with_name(f"{path.name}.{os.getpid()}.{threading.get_ident()}.tmp")
             try:
                 path.parent.mkdir(parents=True, exist_ok=True)
-                tmp.write_bytes(pickle.dumps(library.serialize_using_object_code()))
+                state = library.serialize_using_object_code()
+                tmp.write_bytes(pickle.dumps((hashlib.sha256(pickle.dumps(state[2])).hexdigest(), state)))
                 os.replace(tmp, path)
-            except (OSError, pickle.PicklingError):
+            except BaseException as exc:
                 with contextlib.suppress(OSError):
                     tmp.unlink(missing_ok=True)
+                if not isinstance(exc, OSError | pickle.PicklingError):
+                    raise
         return library
 
     compile_nrt_functions._srfm = True
