@@ -843,7 +843,8 @@ class BatchWriter:
         self.added = 0  # runs added in all
         # the first KEPT_SUMMARIES summary batches written, by name; only those of flat columns
         # (null, bool, int64, float64, text), which read back as they are: Arrow's JSON reader
-        # names a list's items and types times otherwise than a Parquet file gives them back
+        # types a list as list<item: ...> and date-like text as timestamp[s], which a Parquet
+        # file gives back as list<element: ...> and timestamp[ms]
         self.written: dict[str, pa.Table] = {}
         self._lock = threading.Lock()
         existing = store._batches("runs")

@@ -522,7 +522,9 @@ def test_numba_s_runtime_is_compiled_once_then_loaded_from_the_cache(tmp_path):
         from pathlib import Path
         from numba.core import codegen
         from srfm_cli.model import jit
-        jit.runtime_cache_path = lambda codegen, ir_text: Path({str(path)!r})
+        keys = []
+        jit.runtime_cache_path = lambda codegen, ir_text: keys.append(hashlib.sha256(ir_text.encode()).hexdigest()) \
+            or Path({str(path)!r})
         compiled = []
         add = codegen.CPUCodeLibrary.add_ir_module
         codegen.CPUCodeLibrary.add_ir_module = lambda self, m: compiled.append(self.name) or add(self, m)
@@ -530,12 +532,18 @@ def test_numba_s_runtime_is_compiled_once_then_loaded_from_the_cache(tmp_path):
         from srfm_cli.simulate import RunConfig, simulate
         r = simulate(RunConfig(delta=0.1, impact=ImpactParams(t=0.01, duration=0.01),
                                scenario=ScenarioParams(t_end=0.04, move=(0.0, 0.04))))
+        print(keys)
         print(r.status, compiled.count("nrt"), hashlib.sha256(r.block.tobytes()).hexdigest())
     """)
+    from numba.core.runtime import nrtdynmod
 
-    def run():
-        return subprocess.run([sys.executable, "-c", script], capture_output=True, text=True,
-                              check=True).stdout.split()[-3:]
+    ir_key = hashlib.sha256(str(nrtdynmod.create_nrt_module(cpu_target.target_context)[0]).encode()).hexdigest()
+
+    def run():  # the run's status, NRT modules compiled, the run's digest; the IR keyed is this one's
+        lines = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True,
+                               check=True).stdout.strip().splitlines()
+        assert eval(lines[-2]) == [ir_key], lines  # (the key is the same in every process)
+        return lines[-1].split()
 
     first = run()
     assert first[:2] == ["ok", "1"] and path.is_file(), first
@@ -1082,6 +1090,7 @@ def test_a_module_imported_meanwhile_is_imported_on_a_thread_of_its_own(tmp_path
 
     (tmp_path / "srfm_probe_module.py").write_text("import threading\nTHREAD = threading.current_thread().name\n")
     monkeypatch.syspath_prepend(str(tmp_path))
+    monkeypatch.delitem(sys.modules, "srfm_probe_module", raising=False)  # (imported here, every time)
     runner._import_meanwhile("srfm_probe_module")
     for t in [t for t in threading.enumerate() if t.name == "srfm-import"]:
         t.join(10)

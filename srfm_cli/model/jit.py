@@ -226,8 +226,8 @@ def _parse_bitcode_when_linked() -> None:
     :func:`_load_without_refresh`) the defined symbols are read from the object file's symbol
     table instead (the same names: checked on every library of a run, and by the test suite),
     and the bitcode is parsed only if some function compiled later (a plug-in's law) links the
-    library in. Any other object format, and every load outside srfm's (but one nested in srfm's
-    load, which this path serves alike), goes numba's way.
+    library in. Any other object format, and every load outside srfm's, goes numba's way (a load
+    nested in one of srfm's, such as numba's runtime, takes this path too).
     """
     from numba.core import codegen
 
@@ -315,6 +315,8 @@ def _cached_runtime() -> None:
             path = runtime_cache_path(codegen, str(ir_module))
             digest, state = pickle.loads(path.read_bytes())
             if state[:2] == ("nrt", "object") and digest == hashlib.sha256(pickle.dumps(state[2])).hexdigest():
+                # (what can raise here does before the object reaches the engine: the engine's
+                # own failure to link an object ends the process, which the checksum guards)
                 return codegen.unserialize_library(state)
         library.enable_object_caching()  # (as numba's compiler does for every function it caches)
         library.add_ir_module(ir_module)
@@ -326,10 +328,10 @@ def _cached_runtime() -> None:
                 state = library.serialize_using_object_code()
                 tmp.write_bytes(pickle.dumps((hashlib.sha256(pickle.dumps(state[2])).hexdigest(), state)))
                 os.replace(tmp, path)
-            except BaseException as exc:
+            except BaseException as exc:  # (keeping it is best-effort: the runtime is live already)
                 with contextlib.suppress(OSError):
                     tmp.unlink(missing_ok=True)
-                if not isinstance(exc, OSError | pickle.PicklingError):
+                if not isinstance(exc, Exception):
                     raise
         return library
 
