@@ -474,20 +474,21 @@ class StudyStore:
         one) opens with the row groups they name, oldest first (only ``columns`` and the
         location's if given). ``written``: summary tables by batch name that this process wrote
         (complete: the files were renamed into place), taken as they are instead of read."""
+        def wanted(names: list[str]) -> list[str] | None:
+            return None if columns is None else \
+                [c for c in dict.fromkeys([*columns, "timeseries", *LOCATION]) if c in names]
+
         out = []
         for path in paths:
             if written is not None and path.name in written:
                 table = written[path.name]
                 if columns is not None:
-                    table = table.select([c for c in dict.fromkeys([*columns, "timeseries", *LOCATION])
-                                          if c in table.column_names])
+                    table = table.select(wanted(table.column_names))
                 out.append((path, table))
                 continue
             try:
                 with pq.ParquetFile(path) as fh:
-                    names = fh.schema_arrow.names
-                    table = fh.read(None if columns is None else
-                                    [c for c in dict.fromkeys([*columns, "timeseries", *LOCATION]) if c in names])
+                    table = fh.read(wanted(fh.schema_arrow.names))
                 if "timeseries" in table.column_names:
                     names = {x for x in table.column("timeseries").to_pylist() if x is not None}
                     groups = (max((g for g in table.column(LOCATION[0]).to_pylist() if g is not None), default=-1)
