@@ -125,6 +125,9 @@ def main() -> None:
     ap.add_argument("--reps", type=int, default=300)
     ap.add_argument("--only", default="design,per-run", help="what to time: design, per-run or both")
     args = ap.parse_args()
+    from srfm_cli import lapack
+
+    lapack.load()  # scipy's OpenBLAS too, before the limit, as `srfm run` does (else every design sets it)
     with threadpool_limits(limits=1, user_api="blas"):
         if "design" in args.only.split(","):
             design(args.reps)

@@ -78,8 +78,11 @@ def start(code: Path | None, study: Path) -> dict[str, float]:
 
 
 def compare_start(versions: dict, study: Path, reps: int) -> None:
-    for code in versions.values():  # (one untimed process each: a cold file cache, a runtime first kept)
-        start(code, study)
+    for code in versions.values():
+        # each version's bytecode written first, as `srfm run` writes it (where Python is told to
+        # write none, a checkout never run through `srfm run` compiled its sources in every process)
+        subprocess.run([sys.executable, "-m", "compileall", "-q", str((code or ROOT) / "srfm_cli")], check=True)
+        start(code, study)  # (one untimed process each: a cold file cache, a runtime first kept)
     seen = {v: [] for v in versions}
     for rep in range(reps):
         for v in versions if rep % 2 == 0 else list(versions)[::-1]:

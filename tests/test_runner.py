@@ -509,7 +509,7 @@ def test_numba_s_runtime_is_compiled_once_then_loaded_from_the_cache(tmp_path):
     from numba.core.registry import cpu_target
 
     from srfm_cli import compiled_cache_root
-    from srfm_cli.model.jit import runtime_cache_path
+    from srfm_cli.model.loading import runtime_cache_path
     from srfm_cli.simulate import ensure_compiled
 
     ensure_compiled()
@@ -521,9 +521,9 @@ def test_numba_s_runtime_is_compiled_once_then_loaded_from_the_cache(tmp_path):
         import hashlib
         from pathlib import Path
         from numba.core import codegen
-        from srfm_cli.model import jit
+        from srfm_cli.model import loading
         keys = []
-        jit.runtime_cache_path = lambda codegen, ir_text: keys.append(hashlib.sha256(ir_text.encode()).hexdigest()) \
+        loading.runtime_cache_path = lambda codegen, ir_text: keys.append(hashlib.sha256(ir_text.encode()).hexdigest()) \
             or Path({str(path)!r})
         compiled = []
         add = codegen.CPUCodeLibrary.add_ir_module
@@ -579,7 +579,7 @@ def test_cached_code_loads_without_parsing_its_bitcode_until_a_later_function_li
         from numba import njit
         from numba.core import codegen
 
-        from srfm_cli.model import jit
+        from srfm_cli.model import loading
         from srfm_cli.params import ImpactParams, ScenarioParams
         from srfm_cli.simulate import RunConfig, simulate
         from srfm_cli.trajectory import pack_quintic, quintic
@@ -600,8 +600,8 @@ def test_cached_code_loads_without_parsing_its_bitcode_until_a_later_function_li
         for obj, bitcode in loaded:
             module = ll.parse_bitcode(bitcode)
             numba_defined = {g.name for g in (*module.functions, *module.global_variables) if not g.is_declaration}
-            if jit._elf_defined_symbols(obj) != numba_defined:
-                differ.append(sorted(numba_defined ^ jit._elf_defined_symbols(obj))[:3])
+            if loading._elf_defined_symbols(obj) != numba_defined:
+                differ.append(sorted(numba_defined ^ loading._elf_defined_symbols(obj))[:3])
         print("libraries", len(loaded), "differ", differ)
         ll.parse_bitcode = lambda b: parsed.append(len(b)) or parse(b)
         tr = pack_quintic(np.zeros(5), np.arange(5.0), 0.0, 1.0)
@@ -626,6 +626,56 @@ def test_cached_code_loads_without_parsing_its_bitcode_until_a_later_function_li
     assert n >= 8 and lines[-2].endswith("differ []"), out  # (a run calls ~11 functions from Python)
     assert lines[-1] == "linked True False True True", out
 
+
+def test_a_runs_load_imports_none_of_numbas_lowering_modules_and_computes_the_same():
+    # a loaded function's environment names the module it was written in, and numba's rebuild
+    # imports it: numba's lowering modules (np.arrayobj, np.linalg, cpython.unicode ...), 0.15 s
+    # of every process's first run. srfm's loads give such an environment a dictionary of its
+    # module's name alone (nopython code never reads the rest). In fresh processes: a run loads
+    # without importing them and computes the same to the bit as one whose process imported
+    # them first (numba's own rebuild, the real dictionaries); the environments rebuilt lazily
+    # keep their names; a function compiled afterwards that uses np.linalg (its
+    # lowering imported then) and calls a loaded function computes right
+    from srfm_cli.simulate import ensure_compiled
+
+    ensure_compiled()
+    script = textwrap.dedent("""
+        import hashlib, json, sys
+        import numpy as np
+        if sys.argv[1] == "imported":
+            import numba.np.arrayobj, numba.np.linalg, numba.cpython.unicode, numba.np.arraymath  # noqa
+        from numba import njit
+        from numba.core.environment import Environment
+        from srfm_cli.params import ImpactParams, ScenarioParams
+        from srfm_cli.simulate import RunConfig, simulate
+        lowering = ("numba.np.arrayobj", "numba.np.linalg", "numba.cpython.unicode", "numba.np.arraymath")
+        r = simulate(RunConfig(delta=0.1, impact=ImpactParams(t=0.01, duration=0.01),
+                               scenario=ScenarioParams(t_end=0.04, move=(0.0, 0.04))))
+        imported = [m for m in lowering if m in sys.modules]
+        lazy = [e for e in list(Environment._memo.values()) if list(e.globals) == ["__name__"]]
+
+        @njit
+        def solve_twice(a, b):
+            return np.linalg.solve(a, b) * 2.0
+
+        a, b = np.array([[4.0, 1.0], [1.0, 3.0]]), np.array([1.0, 2.0])
+        print(json.dumps({"status": r.status, "imported": imported, "lazy": len(lazy),
+                          "lazy modules": sorted({e.globals["__name__"] for e in lazy}),
+                          "named": all(e.env_name for e in lazy),
+                          "run": hashlib.sha256(r.block.tobytes()).hexdigest(), "metrics": repr(sorted(r.metrics.items())),
+                          "later compile": bool(np.allclose(solve_twice(a, b), 2.0 * np.linalg.solve(a, b)))}))
+    """)
+    lazy, imported = (json.loads(subprocess.run([sys.executable, "-c", script, how], capture_output=True, text=True,
+                                                check=True).stdout.strip().splitlines()[-1])
+                      for how in ("lazy", "imported"))
+    assert lazy["status"] == imported["status"] == "ok" and lazy["imported"] == [], lazy
+    assert lazy["run"] == imported["run"] and lazy["metrics"] == imported["metrics"]  # the same run, to the bit
+    assert lazy["lazy"] >= 100 and lazy["named"] and all(m.startswith("numba.") for m in lazy["lazy modules"]), lazy
+    assert {"numba.np.arrayobj", "numba.np.linalg"} <= set(lazy["lazy modules"]), lazy
+    # (modules imported first: numba's rebuild, their dictionaries)
+    assert not set(imported["lazy modules"]) & {"numba.np.arrayobj", "numba.np.linalg", "numba.cpython.unicode",
+                                                "numba.np.arraymath"}, imported
+    assert lazy["later compile"] and imported["later compile"]
 
 def test_a_worker_batch_runs_with_one_blas_thread_whatever_the_process_allows(tmp_path, monkeypatch):
     # a Dask worker started without a nanny lets BLAS use every core, and a multi-threaded LAPACK
