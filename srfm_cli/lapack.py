@@ -49,6 +49,23 @@ def load():
         return sys.modules[NAME]
 
 
+_controller = None  # threadpoolctl's controller of this process's BLAS libraries (see blas_controller)
+
+
+def blas_controller(fresh: bool = False):
+    """threadpoolctl's controller of the BLAS libraries this process has loaded (scipy's OpenBLAS
+    loaded first, by :func:`load`), built once and shared: building one scans every loaded
+    library (~25 ms). ``fresh``: scan again (`srfm run` does, when it sets the process's limit,
+    so that the controller that the designs check later sees every library then loaded)."""
+    global _controller
+    if _controller is None or fresh:
+        from threadpoolctl import ThreadpoolController
+
+        load()
+        _controller = ThreadpoolController()
+    return _controller
+
+
 def _attach(package) -> None:
     for full in MODULES:
         if full in sys.modules:

@@ -90,15 +90,12 @@ def _run_batch(study: str, runs: list[ResolvedRun]) -> list[tuple]:
     whatever the worker was started with (a Dask worker without a nanny, say, lets BLAS use
     every core), so that the fast part's designs and with them the runs are equal to the bit on
     every worker."""
-    from threadpoolctl import threadpool_limits
-
     from . import lapack
-
-    lapack.load()  # scipy's OpenBLAS, loaded now so that the limit covers it
 
     global _BLAS_LIMITED
     if not _BLAS_LIMITED:  # for the worker's whole life: batches on threads of one worker overlap
-        threadpool_limits(limits=1, user_api="blas")
+        # (scipy's OpenBLAS loaded first, so that the limit covers it)
+        lapack.blas_controller(fresh=True).limit(limits=1, user_api="blas")
         _BLAS_LIMITED = True
     return [_compute(study, run) for run in runs]
 
@@ -303,16 +300,14 @@ def _threads(work: Callable[[ResolvedRun], str], todo: list[ResolvedRun], n_jobs
     On Ctrl-C (or when the consumer stops early) the runs not started are cancelled and the
     ones under way finish and are stored (each takes a fraction of a second), then the
     interrupt goes on."""
-    from threadpoolctl import threadpool_limits
-
     from . import lapack
-
-    lapack.load()  # scipy's OpenBLAS, loaded now so that the limit covers it
 
     # one BLAS thread per run: OpenBLAS's own threads spin beside the runs' threads (measured:
     # --jobs 1 took 22 s of CPU for 16 s of wall time, --jobs 2 10% longer than with one); the
-    # command line sets the same limit for the whole process before numpy loads
-    with threadpool_limits(limits=1, user_api="blas"):
+    # command line sets the same limit for the whole process before numpy loads. (scipy's
+    # OpenBLAS loaded first, so that the limit covers it; the controller is the one the fast
+    # part's designs check)
+    with lapack.blas_controller(fresh=True).limit(limits=1, user_api="blas"):
         yield from _thread_pool(work, todo, n_jobs)
 
 

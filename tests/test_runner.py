@@ -465,10 +465,15 @@ def test_a_study_run_loads_neither_pandas_nor_scipy_linalg_nor_numba_s_compiler(
         print(sorted(m for m in refreshed if m in sys.modules))
         import llvmlite.binding.ffi as ffi  # numba's timing events on LLVM calls: off during a load only
         print(len(ffi.lib._lock._cblist))
+        print(sorted(m for m in ("numpy.ma", "yaml", "numba.np.arrayobj", "numba.np.linalg") if m in sys.modules))
     """)
-    out = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, check=True).stdout
-    lines = out.strip().splitlines()[-4:]
+    out = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, check=True,
+                         cwd=tmp_path).stdout
+    lines = out.strip().splitlines()[-5:]
     assert lines[0] == "[]" and lines[2] == "[]" and int(lines[3]) >= 1, out
+    # nor numpy.ma (numba's typing of a first array argument), PyYAML (numba's configuration
+    # file, where there is none) and the lowering modules that loaded environments name
+    assert lines[4] == "[]", out
     assert eval(lines[1]) == ["scipy.linalg.cython_blas", "scipy.linalg.cython_lapack"], out  # (not the package)
     folder = tmp_path / "r" / "tiny"
     assert len(pd.read_parquet(folder / "runs.parquet")) == 6
@@ -676,6 +681,70 @@ def test_a_runs_load_imports_none_of_numbas_lowering_modules_and_computes_the_sa
     assert not set(imported["lazy modules"]) & {"numba.np.arrayobj", "numba.np.linalg", "numba.cpython.unicode",
                                                 "numba.np.arraymath"}, imported
     assert lazy["later compile"] and imported["later compile"]
+
+def test_an_exact_array_is_typed_as_numba_types_it_and_anything_else_goes_to_numba():
+    # numba's typing of an array checks first that it is no masked array, which imports
+    # numpy.ma (40-60 ms of every process); srfm types an exact np.ndarray itself: the same type
+    # as numba's for every layout, dimension, dtype and writability, and numba's own answer
+    # (an error) for a masked array, an array subclass and an unsupported dtype
+    from numba.core import errors
+    from numba.core.typing.typeof import Purpose, _TypeofContext, typeof_impl
+
+    ours = typeof_impl.dispatch(np.ndarray)
+    assert ours._srfm and ours._numba.__name__ == "_typeof_ndarray"
+    c = _TypeofContext(Purpose.argument)
+    base = np.arange(24.0).reshape(4, 6)
+    frozen = base.copy()
+    frozen.flags.writeable = False
+    arrays = [base, np.asfortranarray(base), base[:, ::2], base[1], np.float64(2.0) * np.ones(()), frozen,
+              np.zeros(3, dtype=np.int64), np.zeros((2, 2), dtype=np.complex128), np.zeros(4, dtype=bool),
+              np.zeros(2, dtype=np.float32), np.zeros((1, 1, 3)), np.zeros(0), np.zeros(2, dtype=object),
+              np.zeros(2, dtype="U3"), np.zeros(2, dtype=[("a", "f8"), ("b", "i4")])]
+    for a in arrays:
+        assert ours(a, c) == ours._numba(a, c), a.dtype
+    assert str(ours(base[:, ::2], c)) == "array(float64, 2d, A)" and ours(frozen, c).mutable is False
+    for odd in (np.ma.masked_array([1.0, 2.0]), np.zeros(2, dtype="V8"), np.zeros(2, dtype=np.longdouble)):
+        with pytest.raises(errors.NumbaError) as numba_error:
+            ours._numba(odd, c)
+        with pytest.raises(type(numba_error.value)):
+            ours(odd, c)
+
+    class Sub(np.ndarray):
+        pass
+
+    sub = np.zeros(3).view(Sub)
+    assert ours(sub, c) == ours._numba(sub, c)
+
+
+def test_numba_reads_its_configuration_file_as_it_would_without_srfm(tmp_path):
+    # numba imports PyYAML (~45 ms) in case a .numba_config.yaml lies in the working folder;
+    # srfm imports numba without it where none does, and numba then finds the file, and
+    # PyYAML, if one is put there later (numba reads it again before it compiles); with one
+    # there from the start it is read at numba's import, as numba reads it
+    script = textwrap.dedent("""
+        import sys
+        from pathlib import Path
+        import srfm_cli.model.jit  # noqa: F401
+        import numba.core.config as config
+        before = ("yaml" in sys.modules, config.DEBUG_CACHE)
+        Path(".numba_config.yaml").write_text("debug_cache: 1\\n")
+        config.reload_config()
+        print(before, config.DEBUG_CACHE, "yaml" in sys.modules)
+    """)
+    env = {k: v for k, v in os.environ.items() if k != "NUMBA_DEBUG_CACHE"}
+    later = tmp_path / "later"
+    later.mkdir()
+    out = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, check=True, cwd=later,
+                         env=env).stdout.strip().splitlines()[-1]
+    assert out == "(False, 0) 1 True", out
+    first = tmp_path / "first"
+    first.mkdir()
+    (first / ".numba_config.yaml").write_text("debug_cache: 1\n")
+    out = subprocess.run([sys.executable, "-c", "import srfm_cli.model.jit, numba.core.config as c; "
+                          "print(c.DEBUG_CACHE)"], capture_output=True, text=True, check=True, cwd=first,
+                         env=env).stdout.strip().splitlines()[-1]
+    assert out == "1", out
+
 
 def test_a_worker_batch_runs_with_one_blas_thread_whatever_the_process_allows(tmp_path, monkeypatch):
     # a Dask worker started without a nanny lets BLAS use every core, and a multi-threaded LAPACK

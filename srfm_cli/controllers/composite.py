@@ -82,9 +82,6 @@ def _scipy_lqr(A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: np.ndarray) -> tu
     return K, P
 
 
-_BLAS = None  # threadpoolctl's controller of this process's BLAS libraries, built on first use
-
-
 @contextlib.contextmanager
 def one_blas_thread():
     """Run a design on one BLAS thread, whatever the process allows: LAPACK's results depend on
@@ -92,19 +89,13 @@ def one_blas_thread():
     (measured: 123 of 600 short runs differed, by up to 4e-6 in a median, between a design on
     one thread and on the machine's two). `srfm run` limits its whole process already (then
     this costs a 2 us check); this covers a design made by a library caller (35 us a design)."""
-    global _BLAS
-    if _BLAS is None:
-        from threadpoolctl import ThreadpoolController
+    from .. import lapack
 
-        from .. import lapack
-
-        lapack.load()  # scipy's OpenBLAS, loaded so that the controller sees it
-
-        _BLAS = ThreadpoolController()
-    if all(lib.num_threads == 1 for lib in _BLAS.lib_controllers if lib.user_api == "blas"):
+    blas = lapack.blas_controller()  # (scipy's OpenBLAS loaded first, so that the controller sees it)
+    if all(lib.num_threads == 1 for lib in blas.lib_controllers if lib.user_api == "blas"):
         yield
         return
-    with _BLAS.limit(limits=1, user_api="blas"):
+    with blas.limit(limits=1, user_api="blas"):
         yield
 
 

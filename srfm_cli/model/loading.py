@@ -1,8 +1,9 @@
 """How srfm's compiled code is found in its cache and loaded (numba's cache locator and load path).
 
 Nothing here changes compiled code, only where it is kept and how a process loads it, so this
-file is not part of the compiled-code cache's key: it is imported by :mod:`srfm_cli.model.jit`,
-which installs what it defines before any of srfm's compiled functions is declared.
+file is not part of the compiled-code cache's key. It is imported with the package
+:mod:`srfm_cli.model` (before numba: see :func:`_import_numba`), and so before any of srfm's
+compiled functions is declared.
 """
 
 from __future__ import annotations
@@ -19,7 +20,43 @@ import weakref
 from pathlib import Path
 
 import numpy as np
-from numba.core import caching
+
+
+class _YamlOnUse:
+    """numba's ``yaml`` module, imported when numba first reads a configuration file with it."""
+
+    def __getattr__(self, name):
+        import yaml
+
+        return getattr(yaml, name)
+
+
+def _import_numba() -> None:
+    """Import numba without PyYAML where it would not read a configuration file with it.
+
+    numba's configuration imports PyYAML (~45 ms) in case a ``.numba_config.yaml`` lies in the
+    working folder. Where none does (and PyYAML is not imported already), numba is imported with
+    PyYAML hidden, then given a stand-in that imports PyYAML at its first use: numba reads the
+    file again before it compiles (``reload_config``), and finds it, and PyYAML, as it would have.
+    """
+    if "numba" in sys.modules or "yaml" in sys.modules or os.path.isfile(".numba_config.yaml"):
+        return
+    import importlib.util
+
+    sys.modules["yaml"] = None  # (an import of it raises ImportError)
+    try:
+        import numba.core.config as config
+    finally:
+        if "yaml" in sys.modules and sys.modules["yaml"] is None:
+            del sys.modules["yaml"]
+    if not getattr(config, "_HAVE_YAML", True) and not hasattr(config, "yaml") and \
+            importlib.util.find_spec("yaml") is not None:
+        config.yaml, config._HAVE_YAML = _YamlOnUse(), True
+
+
+_import_numba()
+
+from numba.core import caching  # noqa: E402
 
 PACKAGE = Path(__file__).resolve().parents[1]
 
@@ -382,7 +419,43 @@ def _environment_without_import() -> None:
     environment._rebuild_env = _rebuild_env
 
 
+def _array_typeof_without_numpy_ma() -> None:
+    """Type an exact NumPy array without importing ``numpy.ma``.
+
+    numba types every argument of a dispatcher's first call in Python, and its typing of an
+    array first refuses a masked array: ``isinstance(val, np.ma.MaskedArray)``, which imports
+    ``numpy.ma`` (40-60 ms: it builds the signatures of ~100 functions) in every process that
+    calls compiled code. An array whose type is exactly ``np.ndarray`` is no masked array (a
+    subclass), so for it the type is made here as numba makes it (its dtype, dimensions, layout
+    and writability; a test holds the two to the same types); any other value, and an
+    unsupported dtype (numba's own error), goes to numba's function.
+    """
+    from numba.core import errors, types
+    from numba.core.typing.typeof import typeof_impl
+    from numba.np import numpy_support
+
+    numba_impl = typeof_impl.dispatch(np.ndarray)
+    code = getattr(numba_impl, "__code__", None)
+    if getattr(numba_impl, "_srfm", False) or code is None or not {
+            "ma", "MaskedArray", "from_dtype", "map_layout", "Array"} <= set(code.co_names):
+        return  # (not the function this stands in for)
+
+    def _typeof_ndarray(val, c):
+        if type(val) is not np.ndarray:
+            return numba_impl(val, c)
+        try:
+            dtype = numpy_support.from_dtype(val.dtype)
+        except errors.NumbaNotImplementedError:
+            return numba_impl(val, c)
+        return types.Array(dtype, val.ndim, numpy_support.map_layout(val), readonly=not val.flags.writeable)
+
+    _typeof_ndarray._srfm = True
+    _typeof_ndarray._numba = numba_impl
+    typeof_impl.register(np.ndarray)(_typeof_ndarray)
+
+
 _load_without_refresh()
 _parse_bitcode_when_linked()
 _cached_runtime()
 _environment_without_import()
+_array_typeof_without_numpy_ma()
