@@ -272,8 +272,24 @@ def _concat(tables: list[pa.Table]) -> pa.Table:
     try:
         return pa.concat_tables(tables, promote_options="permissive")
     except (pa.ArrowInvalid, pa.ArrowTypeError):
+        pass
+    # a batch of srfm 0.6.0 or earlier may hold a date-like text column read as timestamps (the
+    # JSON reader's inference): srfm writes no dates, so such a column is text again (as Arrow
+    # writes a timestamp: "2020-01-01 00:00:00"), beside the text of the other batches
+    tables = [_temporal_as_text(t) for t in tables]
+    try:
+        return pa.concat_tables(tables, promote_options="permissive")
+    except (pa.ArrowInvalid, pa.ArrowTypeError):
         # e.g. a sweep key that holds numbers in one batch and lists in another: as rows
         return _rows_table([row for t in tables for row in t.to_pylist()])
+
+
+def _temporal_as_text(table: pa.Table) -> pa.Table:
+    """``table`` with its date, time and timestamp columns cast to text."""
+    for i, field in enumerate(table.schema):
+        if pa.types.is_temporal(field.type):
+            table = table.set_column(i, field.name, table.column(i).cast(pa.string()))
+    return table
 
 
 class StudyStore:

@@ -411,6 +411,24 @@ def test_summary_rows_of_mixed_kinds_fail_as_arrows_json_reader_does():
     assert _rows_table([{}, {}]).num_rows == 2  # rows without a key: as many rows as the reader gives
 
 
+def test_summary_batches_with_a_date_like_column_read_as_timestamps_join_the_text_of_others():
+    # before the date-like fix, Arrow's JSON reader typed a batch's date-like text column as
+    # timestamps; such a batch beside one holding text in that column failed the index's rebuild
+    # with a TypeError (a datetime given to the JSON encoder). Now the column is text in both,
+    # as Arrow writes a timestamp, and the other columns keep their types
+    import datetime
+
+    from srfm_cli.store import _concat
+
+    old = pa.table({"run_id": ["a"], "label": pa.array([datetime.datetime(2024, 1, 1)]), "e": [1.0]})
+    new = pa.table({"run_id": ["b"], "label": ["b-run"], "e": [2.0]})
+    table = _concat([old, new])
+    assert table.schema.field("label").type == pa.string() and table.schema.field("e").type == pa.float64()
+    assert table.column("label").to_pylist() == ["2024-01-01 00:00:00.000000", "b-run"]
+    alone = _concat([old, old])  # (where the batches agree, nothing is cast)
+    assert pa.types.is_timestamp(alone.schema.field("label").type)
+
+
 def test_the_run_index_keeps_the_study_sweep_order_and_no_lock_is_left(tmp_path):
     # a text-valued sweep key after a numeric one: the index (and so the report's cells) keep the
     # study's [sweep] order; the writer's lock file goes with the writer
