@@ -28,6 +28,38 @@ app = typer.Typer(
 )
 
 
+def console() -> None:
+    """The ``srfm`` command: the application, then the process's end without Python's teardown.
+
+    Once a command has finished, Python's own end of the process (every module's objects freed,
+    numba's and LLVM's among them) took 0.13-0.16 s of every `srfm` process here, a seventh of a
+    study's serial start. The command's work is done and its files closed by then; what the end
+    still owes is done as Python does it (threads that are not daemons finished: if any is still
+    alive, Python's usual end instead; the ``atexit`` functions run; stdout and stderr flushed),
+    then the process exits with the command's code (``os._exit``). As a library (``app`` called
+    from Python) nothing of this happens."""
+    import atexit
+    import sys
+    import threading
+
+    try:
+        app(prog_name="srfm")
+    except SystemExit as exc:
+        code = exc.code
+        run_exit = getattr(atexit, "_run_exitfuncs", None)
+        if run_exit is None or any(t.is_alive() and not t.daemon and t is not threading.main_thread()
+                                   for t in threading.enumerate()):
+            raise
+        if code is not None and not isinstance(code, int):  # (a message: as Python prints it)
+            print(code, file=sys.stderr)
+            code = 1
+        run_exit()
+        for stream in (sys.stdout, sys.stderr):
+            with contextlib.suppress(Exception):  # (a closed pipe, as Python's end ignores it too)
+                stream.flush()
+        os._exit(code or 0)
+
+
 def _fail(exc: Exception, code: int = 2):
     typer.echo(f"srfm: {exc}", err=True)
     raise typer.Exit(code) from None

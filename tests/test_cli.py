@@ -1,6 +1,9 @@
 """The command line as a user meets it: simulate, poles, --version, --help, results roots."""
 
 import re
+import subprocess
+import sys
+import textwrap
 
 import pandas as pd
 import pytest
@@ -19,6 +22,43 @@ cli = CliRunner()
 def test_version():
     r = cli.invoke(app, ["--version"])
     assert r.exit_code == 0 and r.output.strip() == f"srfm {__version__}"
+
+
+CONSOLE = textwrap.dedent("""
+    import atexit, sys, threading, time
+    from srfm_cli.cli import console
+
+    class Teardown:  # freed by Python's end of the process only
+        def __del__(self):
+            sys.__stderr__.write("torn down\\n")
+
+    kept = Teardown()
+    atexit.register(lambda: print("atexit ran", flush=True))
+    if sys.argv[1] == "thread":  # a thread that is not a daemon, still working when the command ends
+        threading.Thread(target=lambda: (time.sleep(0.3), print("thread done", flush=True))).start()
+        sys.argv[1:] = ["--version"]
+    print("buffered", end=" ")  # (flushed at the end)
+    sys.argv = ["srfm", *sys.argv[1:]]
+    console()
+""")
+
+
+@pytest.mark.parametrize("args, code, out, err, teardown", [
+    (["--version"], 0, f"buffered srfm {__version__}\natexit ran", "", False),
+    (["list", "--results", "/nonexistent/results"], 0, "buffered no studies in /nonexistent/results\natexit ran", "",
+     False),
+    (["validate", "/nonexistent/study.toml"], 2, "buffered atexit ran", "srfm: ", False),
+    (["thread"], 0, f"buffered srfm {__version__}\nthread done\natexit ran", "", True),
+])
+def test_the_srfm_command_ends_without_pythons_teardown_once_its_work_is_done(args, code, out, err, teardown):
+    # Python's end of a process (every module's objects freed) took 0.13-0.16 s of every `srfm`
+    # command; `srfm` ends with its code once the atexit functions ran and stdout is flushed, so
+    # an object freed only by that end is never freed. A thread that is not a daemon and is still
+    # alive gets Python's usual end (it finishes first, then the teardown)
+    r = subprocess.run([sys.executable, "-c", CONSOLE, *args], capture_output=True, text=True, timeout=120)
+    assert r.returncode == code, r
+    assert r.stdout.strip() == out, r.stdout
+    assert r.stderr.startswith(err) and ("torn down" in r.stderr) == teardown, r.stderr
 
 
 @pytest.mark.parametrize("command", ["run", "report", "validate", "list", "simulate", "poles"])
