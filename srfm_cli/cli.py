@@ -34,10 +34,12 @@ def console() -> None:
     Once a command has finished, Python's own end of the process (every module's objects freed,
     numba's and LLVM's among them) took 0.13-0.16 s of every `srfm` process here, a seventh of a
     study's serial start. The command's work is done and its files closed by then; what the end
-    still owes is done as Python does it (threads that are not daemons finished: if any is still
-    alive, Python's usual end instead; the ``atexit`` functions run; stdout and stderr flushed),
-    then the process exits with the command's code (``os._exit``). As a library (``app`` called
-    from Python) nothing of this happens."""
+    still owes is done as Python does it, in its order (the threads that are not daemons joined
+    and the executors' exit hooks run, ``threading._shutdown``; the ``atexit`` functions; stdout
+    and stderr flushed), then the process exits with the command's code (``os._exit``). Under a
+    profiler or a debugger (``python -m cProfile -m srfm_cli``: it writes its output after the
+    command returns), or where that part of Python is missing, the end is Python's usual one. As
+    a library (``app`` called from Python) nothing of this happens."""
     import atexit
     import sys
     import threading
@@ -46,16 +48,17 @@ def console() -> None:
         app(prog_name="srfm")
     except SystemExit as exc:
         code = exc.code
-        run_exit = getattr(atexit, "_run_exitfuncs", None)
-        if run_exit is None or any(t.is_alive() and not t.daemon and t is not threading.main_thread()
-                                   for t in threading.enumerate()):
+        shutdown, run_exit = getattr(threading, "_shutdown", None), getattr(atexit, "_run_exitfuncs", None)
+        if shutdown is None or run_exit is None or sys.getprofile() is not None or sys.gettrace() is not None \
+                or threading.current_thread() is not threading.main_thread():
             raise
         if code is not None and not isinstance(code, int):  # (a message: as Python prints it)
             print(code, file=sys.stderr)
             code = 1
+        shutdown()
         run_exit()
         for stream in (sys.stdout, sys.stderr):
-            with contextlib.suppress(Exception):  # (a closed pipe, as Python's end ignores it too)
+            with contextlib.suppress(Exception):  # (a closed pipe: the command's code stands)
                 stream.flush()
         os._exit(code or 0)
 

@@ -274,8 +274,8 @@ def _concat(tables: list[pa.Table]) -> pa.Table:
     except (pa.ArrowInvalid, pa.ArrowTypeError):
         pass
     # a batch of srfm 0.6.0 or earlier may hold a date-like text column read as timestamps (the
-    # JSON reader's inference): srfm writes no dates, so such a column is text again (as Arrow
-    # writes a timestamp: "2020-01-01 00:00:00"), beside the text of the other batches
+    # JSON reader's inference): srfm writes no dates, so such a column is text again, beside the
+    # text of the other batches
     tables = [_temporal_as_text(t) for t in tables]
     try:
         return pa.concat_tables(tables, promote_options="permissive")
@@ -285,10 +285,19 @@ def _concat(tables: list[pa.Table]) -> pa.Table:
 
 
 def _temporal_as_text(table: pa.Table) -> pa.Table:
-    """``table`` with its date, time and timestamp columns cast to text."""
+    """``table`` with its timestamp and date columns as text: "2024-01-01" where every value is a
+    midnight (the text the JSON reader read such a value from; its original spelling is not
+    kept), ISO 8601 ("2024-01-01T12:30:00") otherwise."""
+    import pyarrow.compute as pc
+
     for i, field in enumerate(table.schema):
-        if pa.types.is_temporal(field.type):
-            table = table.set_column(i, field.name, table.column(i).cast(pa.string()))
+        if pa.types.is_timestamp(field.type) or pa.types.is_date(field.type):
+            column = table.column(i)
+            days = column.cast(pa.date32())
+            midnight = pa.types.is_date(field.type) or pc.all(pc.equal(column, days.cast(field.type))).as_py() \
+                is not False
+            text = pc.strftime(days if midnight else column, format="%Y-%m-%d" if midnight else "%Y-%m-%dT%H:%M:%S")
+            table = table.set_column(i, field.name, text)
     return table
 
 

@@ -35,7 +35,13 @@ CONSOLE = textwrap.dedent("""
     kept = Teardown()
     atexit.register(lambda: print("atexit ran", flush=True))
     if sys.argv[1] == "thread":  # a thread that is not a daemon, still working when the command ends
-        threading.Thread(target=lambda: (time.sleep(0.3), print("thread done", flush=True))).start()
+        threading.Thread(target=lambda: (time.sleep(0.5), print("thread done", flush=True))).start()
+        sys.argv[1:] = ["--version"]
+    if sys.argv[1] == "profiled":  # (as under python -m cProfile, which writes its output after)
+        def hook(frame, event, arg):
+            if event == "return" and frame.f_code.co_name == "console":
+                sys.__stderr__.write("console returned\\n")
+        sys.setprofile(hook)
         sys.argv[1:] = ["--version"]
     print("buffered", end=" ")  # (flushed at the end)
     sys.argv = ["srfm", *sys.argv[1:]]
@@ -48,17 +54,18 @@ CONSOLE = textwrap.dedent("""
     (["list", "--results", "/nonexistent/results"], 0, "buffered no studies in /nonexistent/results\natexit ran", "",
      False),
     (["validate", "/nonexistent/study.toml"], 2, "buffered atexit ran", "srfm: ", False),
-    (["thread"], 0, f"buffered srfm {__version__}\nthread done\natexit ran", "", True),
+    (["thread"], 0, f"buffered srfm {__version__}\nthread done\natexit ran", "", False),  # (joined first)
+    (["profiled"], 0, f"buffered srfm {__version__}\natexit ran", "console returned", None),
 ])
 def test_the_srfm_command_ends_without_pythons_teardown_once_its_work_is_done(args, code, out, err, teardown):
     # Python's end of a process (every module's objects freed) took 0.13-0.16 s of every `srfm`
     # command; `srfm` ends with its code once the atexit functions ran and stdout is flushed, so
     # an object freed only by that end is never freed. A thread that is not a daemon and is still
-    # alive gets Python's usual end (it finishes first, then the teardown)
+    # alive is joined first, as Python joins it; under a profiler the end is Python's usual one
     r = subprocess.run([sys.executable, "-c", CONSOLE, *args], capture_output=True, text=True, timeout=120)
     assert r.returncode == code, r
     assert r.stdout.strip() == out, r.stdout
-    assert r.stderr.startswith(err) and ("torn down" in r.stderr) == teardown, r.stderr
+    assert r.stderr.startswith(err) and teardown in (None, "torn down" in r.stderr), r.stderr
 
 
 @pytest.mark.parametrize("command", ["run", "report", "validate", "list", "simulate", "poles"])

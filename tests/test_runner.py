@@ -414,18 +414,25 @@ def test_summary_rows_of_mixed_kinds_fail_as_arrows_json_reader_does():
 def test_summary_batches_with_a_date_like_column_read_as_timestamps_join_the_text_of_others():
     # before the date-like fix, Arrow's JSON reader typed a batch's date-like text column as
     # timestamps; such a batch beside one holding text in that column failed the index's rebuild
-    # with a TypeError (a datetime given to the JSON encoder). Now the column is text in both,
-    # as Arrow writes a timestamp, and the other columns keep their types
-    import datetime
+    # with a TypeError (a datetime given to the JSON encoder). Now the column is text in both
+    # (a midnight as the date it was read from) and the other columns keep their types
+    import io
+
+    import pyarrow.json as pj
 
     from srfm_cli.store import _concat
 
-    old = pa.table({"run_id": ["a"], "label": pa.array([datetime.datetime(2024, 1, 1)]), "e": [1.0]})
+    def old_batch(labels):  # (read as srfm 0.6.0 read a summary batch)
+        return pj.read_json(io.BytesIO("".join(json.dumps({"run_id": f"r{i}", "label": x, "e": 1.0}) + "\n"
+                                               for i, x in enumerate(labels)).encode()))
+
+    dates, times = old_batch(["2024-01-01", "2024-03-05"]), old_batch(["2024-01-01 12:30:00", None])
+    assert pa.types.is_timestamp(dates.schema.field("label").type), dates.schema
     new = pa.table({"run_id": ["b"], "label": ["b-run"], "e": [2.0]})
-    table = _concat([old, new])
+    table = _concat([dates, times, new])
     assert table.schema.field("label").type == pa.string() and table.schema.field("e").type == pa.float64()
-    assert table.column("label").to_pylist() == ["2024-01-01 00:00:00.000000", "b-run"]
-    alone = _concat([old, old])  # (where the batches agree, nothing is cast)
+    assert table.column("label").to_pylist() == ["2024-01-01", "2024-03-05", "2024-01-01T12:30:00", None, "b-run"]
+    alone = _concat([dates, dates])  # (where the batches agree, nothing is cast)
     assert pa.types.is_timestamp(alone.schema.field("label").type)
 
 
@@ -700,6 +707,35 @@ def test_a_runs_load_imports_none_of_numbas_lowering_modules_and_computes_the_sa
                                                 "numba.np.arraymath"}, imported
     assert lazy["later compile"] and imported["later compile"]
 
+def test_loaded_code_that_needs_a_skipped_modules_symbols_gets_the_module_imported(tmp_path):
+    # the lazy environments skip importing numba's modules, but a module's import can give LLVM
+    # symbols that loaded machine code refers to: numba.cpython.hashing's hash secret, which
+    # compiled string hashing reads (without it the load crashed the process: a segmentation
+    # fault). A function of srfm's cache locator that hashes a string, compiled in one process
+    # and loaded in the next, hashes as Python does there, numba.cpython.hashing imported first
+    (tmp_path / "hashmod.py").write_text("from numba import njit\n\n\n@njit(cache=True)\ndef h(s):\n    return hash(s)\n")
+    script = textwrap.dedent(f"""
+        import json, sys
+        from srfm_cli.model import loading
+        module, place = {str(tmp_path / "hashmod.py")!r}, ({str(tmp_path / "cache")!r}, "stamp")
+        srfm_place = loading._place
+        loading._place = lambda py_file: place if py_file == module else srfm_place(py_file)  # srfm's locator
+        calls = []
+        import_skipped = loading._import_skipped
+        loading._import_skipped = lambda: calls.append(sorted(loading._NOT_IMPORTED)) or import_skipped()
+        sys.path.insert(0, {str(tmp_path)!r})
+        import hashmod
+        same = hashmod.h("a string") == hash("a string")
+        print(json.dumps({{"same": same, "hits": sum(hashmod.h.stats.cache_hits.values()), "imported": calls,
+                          "hashing": "numba.cpython.hashing" in sys.modules}}))
+    """)
+    runs = [json.loads(subprocess.run([sys.executable, "-c", script], capture_output=True, text=True,
+                                      check=True).stdout.strip().splitlines()[-1]) for _ in range(2)]
+    assert runs[0]["same"] and runs[0]["hits"] == 0, runs[0]  # (compiled and cached)
+    assert runs[1]["same"] and runs[1]["hits"] == 1 and runs[1]["hashing"], runs[1]  # (loaded by srfm's path)
+    assert len(runs[1]["imported"]) == 1 and "numba.cpython.hashing" in runs[1]["imported"][0], runs[1]
+
+
 def test_an_exact_array_is_typed_as_numba_types_it_and_anything_else_goes_to_numba():
     # numba's typing of an array checks first that it is no masked array, which imports
     # numpy.ma (40-60 ms of every process); srfm types an exact np.ndarray itself: the same type
@@ -714,7 +750,7 @@ def test_an_exact_array_is_typed_as_numba_types_it_and_anything_else_goes_to_num
     base = np.arange(24.0).reshape(4, 6)
     frozen = base.copy()
     frozen.flags.writeable = False
-    arrays = [base, np.asfortranarray(base), base[:, ::2], base[1], np.float64(2.0) * np.ones(()), frozen,
+    arrays = [base, np.asfortranarray(base), base[:, ::2], base[1], np.array(2.0), frozen,
               np.zeros(3, dtype=np.int64), np.zeros((2, 2), dtype=np.complex128), np.zeros(4, dtype=bool),
               np.zeros(2, dtype=np.float32), np.zeros((1, 1, 3)), np.zeros(0), np.zeros(2, dtype=object),
               np.zeros(2, dtype="U3"), np.zeros(2, dtype=[("a", "f8"), ("b", "i4")])]

@@ -139,8 +139,9 @@ def _load_without_refresh() -> None:
     is ready, and what it calls at run time is numba's runtime (initialised here, as the refresh
     would) and its C helpers. Whatever compiles (a cache miss, a plug-in's law) still refreshes
     first, as numba's compiler does that itself (``CompilerBase``), as does a lowering lookup.
-    What a loaded function's environment needs is still imported: numba's ``np.linalg`` module
-    for code that uses it (~0.2 s), with scipy's Cython BLAS and LAPACK, here loaded alone. And
+    The modules that loaded functions' environments name are not imported either (see
+    :func:`_environment_without_import`); scipy's Cython BLAS and LAPACK, which numba's C helpers
+    call, are loaded alone. And
     numba's timing events on LLVM calls are off while a load runs (see the body).
 
     Only numba's method is replaced, and only where it has the shape assumed here (its body is
@@ -218,10 +219,11 @@ def _lazy_linking():
         _LAZY.on = outer
 
 
-def _elf_defined_symbols(obj) -> set[str] | None:
+def _elf_symbols(obj) -> tuple[set[str], set[str]] | None:
     """The symbols an ELF-64 little-endian object file defines (section index not undefined,
-    neither section nor file symbols); None for any other format, a table that does not read,
-    extended section numbering, or no symbol defined (numba's own way is taken then)."""
+    neither section nor file symbols) and those it refers to undefined; None for any other
+    format, a table that does not read, extended section numbering, or no symbol defined
+    (numba's own way is taken then)."""
     obj = bytes(obj)
     try:
         if obj[:6] != b"\x7fELF\x02\x01":
@@ -231,6 +233,7 @@ def _elf_defined_symbols(obj) -> set[str] | None:
         if shentsize != 64 or shnum == 0:  # (0: more than 0xff00 sections, counted elsewhere)
             return None
         names: set[str] = set()
+        undefined: set[str] = set()
         for i in range(shnum):
             base = shoff + i * shentsize
             if struct.unpack_from("<I", obj, base + 4)[0] != 2:  # SHT_SYMTAB
@@ -246,9 +249,17 @@ def _elf_defined_symbols(obj) -> set[str] | None:
                                            strict=True):
                 if section != 0 and info & 0xF not in (3, 4):  # (STT_SECTION, STT_FILE)
                     names.add(strtab[name:strtab.index(b"\0", name)].decode())
-        return names or None
+                elif section == 0 and name:
+                    undefined.add(strtab[name:strtab.index(b"\0", name)].decode())
+        return (names, undefined) if names else None
     except (struct.error, ValueError, UnicodeDecodeError):
         return None
+
+
+def _elf_defined_symbols(obj) -> set[str] | None:
+    """The symbols an ELF object file defines (see :func:`_elf_symbols`)."""
+    symbols = _elf_symbols(obj)
+    return None if symbols is None else symbols[0]
 
 
 def _parse_bitcode_when_linked() -> None:
@@ -282,9 +293,13 @@ def _parse_bitcode_when_linked() -> None:
                 getattr(engine, "_defined_symbols", None), set):
             return numba_unserialize(cls, cg, state)
         object_code, shared_bitcode = data
-        defined = _elf_defined_symbols(object_code)
-        if defined is None:
+        symbols = _elf_symbols(object_code)
+        if symbols is None:
             return numba_unserialize(cls, cg, state)
+        defined, undefined = symbols
+        if _NOT_IMPORTED and not all(name in engine._defined_symbols or name in defined or ll.address_of_symbol(name)
+                                     for name in undefined):
+            _import_skipped()  # (a symbol that a skipped module's import defines: see _environment_without_import)
         self = cg.create_library(name)
         assert isinstance(self, cls)
         self.enable_object_caching()
@@ -375,6 +390,20 @@ def _cached_runtime() -> None:
     nrtdynmod.compile_nrt_functions = compile_nrt_functions
 
 
+_NOT_IMPORTED: set[str] = set()  # numba's modules whose import the lazy environments skipped
+
+
+def _import_skipped() -> None:
+    """Import the modules whose import :func:`_environment_without_import` skipped, for what their
+    import does besides defining their functions (``numba.cpython.hashing`` gives LLVM the hash
+    secret's symbols, which compiled string hashing refers to)."""
+    import importlib
+
+    for name in sorted(_NOT_IMPORTED):
+        importlib.import_module(name)
+    _NOT_IMPORTED.clear()
+
+
 def _environment_without_import() -> None:
     """Rebuild a loaded function's environment without importing numba's module behind it.
 
@@ -389,7 +418,10 @@ def _environment_without_import() -> None:
     the environment of a numba module not yet imported gets ``{"__name__": module}``, its
     constants as numba gives them. An imported module's dictionary is used as numba does; every
     load outside srfm's, and every compilation (which imports what it lowers with), goes
-    numba's way.
+    numba's way. A module's import may also give LLVM symbols that the loaded machine code
+    refers to (``numba.cpython.hashing``: the hash secret of compiled string hashing): a
+    library whose undefined symbols do not all resolve has the skipped modules imported
+    before it is linked (none of a run's 12 libraries has one: their 366 resolve).
     """
     from numba.core import environment
 
@@ -405,6 +437,7 @@ def _environment_without_import() -> None:
             return rebuild(modname, consts, env_name)
         env = env_type._memo.get(env_name)
         if env is None:
+            _NOT_IMPORTED.add(modname)
             env = env_type({"__name__": modname})
             env.consts[:] = consts
             env.env_name = env_name
