@@ -36,10 +36,12 @@ def console() -> None:
     study's serial start. The command's work is done and its files closed by then; what the end
     still owes is done as Python does it, in its order (the threads that are not daemons joined
     and the executors' exit hooks run, ``threading._shutdown``; the ``atexit`` functions; stdout
-    and stderr flushed), then the process exits with the command's code (``os._exit``). Under a
-    profiler or a debugger (``python -m cProfile -m srfm_cli``: it writes its output after the
-    command returns), or where that part of Python is missing, the end is Python's usual one. As
-    a library (``app`` called from Python) nothing of this happens."""
+    and stderr flushed), then the process exits with the command's code (``os._exit``). Only
+    where `srfm` is the program: called from the ``srfm`` script or ``python -m srfm_cli`` (every
+    frame above is a module's body or runpy's), on the main thread, with no profiler, tracer or
+    monitoring tool set and no ``python -i``. A profiler or debugger that runs srfm
+    (``python -m cProfile -m srfm_cli``, pdb, coverage) does its work after the command returns
+    and gets Python's usual end, as does ``app`` called as a library."""
     import atexit
     import sys
     import threading
@@ -49,8 +51,7 @@ def console() -> None:
     except SystemExit as exc:
         code = exc.code
         shutdown, run_exit = getattr(threading, "_shutdown", None), getattr(atexit, "_run_exitfuncs", None)
-        if shutdown is None or run_exit is None or sys.getprofile() is not None or sys.gettrace() is not None \
-                or threading.current_thread() is not threading.main_thread():
+        if shutdown is None or run_exit is None or not _the_program(sys._getframe(1)):
             raise
         if code is not None and not isinstance(code, int):  # (a message: as Python prints it)
             print(code, file=sys.stderr)
@@ -61,6 +62,25 @@ def console() -> None:
             with contextlib.suppress(Exception):  # (a closed pipe: the command's code stands)
                 stream.flush()
         os._exit(code or 0)
+
+
+def _the_program(frame) -> bool:
+    """Whether the caller's ``frame`` is srfm run as the program (see :func:`console`): every frame
+    from it up is a module's body or runpy's, and nothing else watches the process."""
+    import sys
+    import threading
+
+    if sys.flags.inspect or sys.getprofile() is not None or sys.gettrace() is not None or \
+            threading.current_thread() is not threading.main_thread():
+        return False
+    monitoring = getattr(sys, "monitoring", None)  # (Python 3.12: cProfile and coverage may use it)
+    if monitoring is not None and any(monitoring.get_tool(i) is not None for i in range(6)):
+        return False
+    while frame is not None:
+        if frame.f_code.co_name != "<module>" and frame.f_globals.get("__name__") != "runpy":
+            return False
+        frame = frame.f_back
+    return True
 
 
 def _fail(exc: Exception, code: int = 2):

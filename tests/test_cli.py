@@ -68,6 +68,25 @@ def test_the_srfm_command_ends_without_pythons_teardown_once_its_work_is_done(ar
     assert r.stderr.startswith(err) and teardown in (None, "torn down" in r.stderr), r.stderr
 
 
+def test_python_m_srfm_cli_ends_fast_and_under_cprofile_the_profile_is_written(tmp_path):
+    # `python -m srfm_cli` is srfm run as the program: the fast end. Under `python -m cProfile -o`
+    # (which writes the profile after the command returns; from Python 3.12 it is seen only by
+    # the stack of callers, not by sys.getprofile) Python's usual end: the profile is written
+    import os
+
+    (tmp_path / "sitecustomize.py").write_text(  # (an object only Python's teardown frees)
+        "import sys\n\n\nclass _Teardown:\n    def __del__(self):\n        sys.__stderr__.write('torn down\\n')"
+        "\n\n\nkept = _Teardown()\n")
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(tmp_path), *filter(None, [os.environ.get("PYTHONPATH")])])}
+    fast = subprocess.run([sys.executable, "-m", "srfm_cli", "--version"], capture_output=True, text=True, env=env,
+                          cwd=tmp_path, timeout=120)
+    assert fast.returncode == 0 and fast.stdout.strip() == f"srfm {__version__}" and "torn down" not in fast.stderr
+    profiled = subprocess.run([sys.executable, "-m", "cProfile", "-o", str(tmp_path / "out.prof"), "-m", "srfm_cli",
+                               "--version"], capture_output=True, text=True, env=env, cwd=tmp_path, timeout=120)
+    assert profiled.returncode == 0 and "torn down" in profiled.stderr, profiled
+    assert (tmp_path / "out.prof").stat().st_size > 1000
+
+
 @pytest.mark.parametrize("command", ["run", "report", "validate", "list", "simulate", "poles"])
 def test_every_command_has_help_with_an_example(command):
     r = cli.invoke(app, [command, "--help"])

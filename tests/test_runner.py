@@ -712,7 +712,9 @@ def test_loaded_code_that_needs_a_skipped_modules_symbols_gets_the_module_import
     # symbols that loaded machine code refers to: numba.cpython.hashing's hash secret, which
     # compiled string hashing reads (without it the load crashed the process: a segmentation
     # fault). A function of srfm's cache locator that hashes a string, compiled in one process
-    # and loaded in the next, hashes as Python does there, numba.cpython.hashing imported first
+    # and loaded in the next, hashes as Python does there: hashing's environments are rebuilt
+    # as numba rebuilds them (its import), and where a module with symbols is not known as such
+    # (a future numba's), the library's unresolved symbols have the skipped modules imported
     (tmp_path / "hashmod.py").write_text("from numba import njit\n\n\n@njit(cache=True)\ndef h(s):\n    return hash(s)\n")
     script = textwrap.dedent(f"""
         import json, sys
@@ -720,20 +722,30 @@ def test_loaded_code_that_needs_a_skipped_modules_symbols_gets_the_module_import
         module, place = {str(tmp_path / "hashmod.py")!r}, ({str(tmp_path / "cache")!r}, "stamp")
         srfm_place = loading._place
         loading._place = lambda py_file: place if py_file == module else srfm_place(py_file)  # srfm's locator
+        if sys.argv[1] == "unknown":
+            loading._WITH_SYMBOLS = frozenset()
         calls = []
         import_skipped = loading._import_skipped
         loading._import_skipped = lambda: calls.append(sorted(loading._NOT_IMPORTED)) or import_skipped()
         sys.path.insert(0, {str(tmp_path)!r})
         import hashmod
         same = hashmod.h("a string") == hash("a string")
-        print(json.dumps({{"same": same, "hits": sum(hashmod.h.stats.cache_hits.values()), "imported": calls,
+        print(json.dumps({{"same": same, "hits": sum(hashmod.h.stats.cache_hits.values()),
+                          "imported": [c for c in calls if c],
                           "hashing": "numba.cpython.hashing" in sys.modules}}))
     """)
-    runs = [json.loads(subprocess.run([sys.executable, "-c", script], capture_output=True, text=True,
-                                      check=True).stdout.strip().splitlines()[-1]) for _ in range(2)]
-    assert runs[0]["same"] and runs[0]["hits"] == 0, runs[0]  # (compiled and cached)
-    assert runs[1]["same"] and runs[1]["hits"] == 1 and runs[1]["hashing"], runs[1]  # (loaded by srfm's path)
-    assert len(runs[1]["imported"]) == 1 and "numba.cpython.hashing" in runs[1]["imported"][0], runs[1]
+
+    def run(how):
+        return json.loads(subprocess.run([sys.executable, "-c", script, how], capture_output=True, text=True,
+                                         check=True).stdout.strip().splitlines()[-1])
+
+    first = run("known")
+    assert first["same"] and first["hits"] == 0, first  # (compiled and cached)
+    known, unknown = run("known"), run("unknown")
+    for loaded in (known, unknown):  # (loaded by srfm's path)
+        assert loaded["same"] and loaded["hits"] == 1 and loaded["hashing"], loaded
+    assert known["imported"] == [], known  # (hashing imported by its environments' rebuild)
+    assert len(unknown["imported"]) == 1 and "numba.cpython.hashing" in unknown["imported"][0], unknown
 
 
 def test_an_exact_array_is_typed_as_numba_types_it_and_anything_else_goes_to_numba():

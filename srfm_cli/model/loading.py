@@ -295,10 +295,10 @@ def _parse_bitcode_when_linked() -> None:
         object_code, shared_bitcode = data
         symbols = _elf_symbols(object_code)
         if symbols is None:
+            _import_skipped()  # (symbols not read: numba's way whole, see _environment_without_import)
             return numba_unserialize(cls, cg, state)
         defined, undefined = symbols
-        if _NOT_IMPORTED and not all(name in engine._defined_symbols or name in defined or ll.address_of_symbol(name)
-                                     for name in undefined):
+        if _NOT_IMPORTED and not all(_resolves(name, engine) for name in undefined):
             _import_skipped()  # (a symbol that a skipped module's import defines: see _environment_without_import)
         self = cg.create_library(name)
         assert isinstance(self, cls)
@@ -318,6 +318,7 @@ def _parse_bitcode_when_linked() -> None:
         return linking(self)
 
     _get_module_for_linking._srfm = True
+    _unserialize._srfm = True
     lib._unserialize = classmethod(_unserialize)
     lib._get_module_for_linking = _get_module_for_linking
 
@@ -391,12 +392,29 @@ def _cached_runtime() -> None:
 
 
 _NOT_IMPORTED: set[str] = set()  # numba's modules whose import the lazy environments skipped
+_RESOLVED: set[str] = set()  # undefined symbols of loaded objects found to resolve (~30 names, asked per library)
+# numba's modules whose import gives LLVM symbols (the hash secret of compiled string hashing):
+# their environments are rebuilt as numba rebuilds them, on every platform
+_WITH_SYMBOLS = frozenset({"numba.cpython.hashing"})
+
+
+def _resolves(name: str, engine) -> bool:
+    """Whether LLVM resolves an object's undefined symbol ``name``: a library loaded already, a
+    symbol registered with LLVM, or one of the process's."""
+    if name in _RESOLVED or name in engine._defined_symbols:
+        return True
+    import llvmlite.binding as ll
+
+    if ll.address_of_symbol(name):
+        _RESOLVED.add(name)
+        return True
+    return False
 
 
 def _import_skipped() -> None:
     """Import the modules whose import :func:`_environment_without_import` skipped, for what their
-    import does besides defining their functions (``numba.cpython.hashing`` gives LLVM the hash
-    secret's symbols, which compiled string hashing refers to)."""
+    import does besides defining their functions (the symbols a future numba module might give
+    LLVM at its import, beyond those of :data:`_WITH_SYMBOLS`)."""
     import importlib
 
     for name in sorted(_NOT_IMPORTED):
@@ -410,8 +428,8 @@ def _environment_without_import() -> None:
     A compiled function's environment holds its constant Python objects and, as its globals, the
     dictionary of the module it was written in. numba's lowering implementations are such
     modules (``numba.np.arrayobj``, ``numba.np.linalg``, ``numba.cpython.unicode`` ...): loading
-    a run's code rebuilds ~500 environments, ~300 of them of numba's modules, and the rebuild
-    imports each module for its dictionary: 0.15-0.17 s of the 0.33-0.36 s that the load took,
+    a run's code rebuilds 243 distinct environments, 145 of them of 8 numba modules, and the
+    rebuild imports each module for its dictionary: 0.15-0.17 s of the 0.33-0.36 s that the load took,
     paid by the first run of every process. Code compiled in nopython mode never reads those
     globals (only object mode's lowering does; the rest of numba reads only ``__name__``, to
     cache and pickle the environment), so for srfm's own loads (see :func:`_load_without_refresh`)
@@ -419,21 +437,27 @@ def _environment_without_import() -> None:
     constants as numba gives them. An imported module's dictionary is used as numba does; every
     load outside srfm's, and every compilation (which imports what it lowers with), goes
     numba's way. A module's import may also give LLVM symbols that the loaded machine code
-    refers to (``numba.cpython.hashing``: the hash secret of compiled string hashing): a
-    library whose undefined symbols do not all resolve has the skipped modules imported
-    before it is linked (none of a run's 12 libraries has one: their 366 resolve).
+    refers to: ``numba.cpython.hashing`` gives the hash secret of compiled string hashing, and
+    its environments are rebuilt as numba does. For any other such module a future numba may
+    have, a library whose undefined symbols (read off its ELF object with its defined ones) do
+    not all resolve has the skipped modules imported before it is linked (none of a run's 12
+    libraries has one: their 366 undefined symbols resolve), and so does every library whose
+    symbols are not read that way (another object format: numba's own load then). Installed
+    only with :func:`_parse_bitcode_when_linked`, which reads them.
     """
-    from numba.core import environment
+    from numba.core import codegen, environment
 
     rebuild = getattr(environment, "_rebuild_env", None)
     env_type = getattr(environment, "Environment", None)
+    unserialize = codegen.CPUCodeLibrary.__dict__.get("_unserialize")
     if getattr(rebuild, "_srfm", False) or not callable(rebuild) or not isinstance(
-            getattr(env_type, "_memo", None), weakref.WeakValueDictionary):
+            getattr(env_type, "_memo", None), weakref.WeakValueDictionary) or not getattr(
+            getattr(unserialize, "__func__", None), "_srfm", False):
         return
 
     def _rebuild_env(modname, consts, env_name):
         if not (getattr(_LAZY, "on", False) and isinstance(modname, str) and modname.startswith("numba.")
-                and modname not in sys.modules):
+                and modname not in sys.modules and modname not in _WITH_SYMBOLS):
             return rebuild(modname, consts, env_name)
         env = env_type._memo.get(env_name)
         if env is None:
