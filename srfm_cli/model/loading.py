@@ -289,14 +289,14 @@ def _parse_bitcode_when_linked() -> None:
     def _unserialize(cls, cg, state):
         name, kind, data = state
         engine = getattr(cg, "_engine", None)
-        if not getattr(_LAZY, "on", False) or kind != "object" or not isinstance(
-                getattr(engine, "_defined_symbols", None), set):
+        if not getattr(_LAZY, "on", False):
             return numba_unserialize(cls, cg, state)
-        object_code, shared_bitcode = data
-        symbols = _elf_symbols(object_code)
+        symbols = _elf_symbols(data[0]) if kind == "object" and isinstance(
+            getattr(engine, "_defined_symbols", None), set) else None
         if symbols is None:
             _import_skipped()  # (symbols not read: numba's way whole, see _environment_without_import)
             return numba_unserialize(cls, cg, state)
+        object_code, shared_bitcode = data
         defined, undefined = symbols
         if _NOT_IMPORTED and not all(_resolves(name, engine) for name in undefined):
             _import_skipped()  # (a symbol that a skipped module's import defines: see _environment_without_import)
