@@ -546,7 +546,7 @@ def list_(results: ResultsOpt = None):
     except SrfmError as exc:
         _fail(exc)
     if not folders:
-        typer.echo(f"no studies in {root}")
+        typer.echo(f"no studies in {root}" + ("" if root.is_dir() else " (no such folder)"))
         return
     typer.echo(f"{'study':<24} {'runs':>6}  statuses")
     for folder in folders:

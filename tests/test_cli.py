@@ -51,8 +51,8 @@ CONSOLE = textwrap.dedent("""
 
 @pytest.mark.parametrize("args, code, out, err, teardown", [
     (["--version"], 0, f"buffered srfm {__version__}\natexit ran", "", False),
-    (["list", "--results", "/nonexistent/results"], 0, "buffered no studies in /nonexistent/results\natexit ran", "",
-     False),
+    (["list", "--results", "/nonexistent/results"], 0,
+     "buffered no studies in /nonexistent/results (no such folder)\natexit ran", "", False),
     (["validate", "/nonexistent/study.toml"], 2, "buffered atexit ran", "srfm: ", False),
     (["thread"], 0, f"buffered srfm {__version__}\nthread done\natexit ran", "", False),  # (joined first)
     (["profiled"], 0, f"buffered srfm {__version__}\natexit ran", "console returned", None),
@@ -142,8 +142,10 @@ def test_results_option_overrides_the_environment(tmp_path, monkeypatch):
     r = cli.invoke(app, ["run", str(path), "--results", str(opt_root), "-q", "-j", "1"])
     assert r.exit_code == 0, r.output
     assert (opt_root / "tiny" / "runs.parquet").exists() and not env_root.exists()
-    r = cli.invoke(app, ["list"])  # the environment's root: empty
-    assert r.output.strip() == f"no studies in {env_root}"
+    r = cli.invoke(app, ["list"])  # the environment's root: none there yet
+    assert r.output.strip() == f"no studies in {env_root} (no such folder)"
+    env_root.mkdir()
+    assert cli.invoke(app, ["list"]).output.strip() == f"no studies in {env_root}"  # (there, and empty)
 
 
 def test_report_of_several_folders(tmp_path):
