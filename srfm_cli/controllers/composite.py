@@ -88,7 +88,7 @@ def one_blas_thread():
     its thread count in the last bits, and a design at the capture pose changes a run's steps
     (measured: 123 of 600 short runs differed, by up to 4e-6 in a median, between a design on
     one thread and on the machine's two). `srfm run` limits its whole process already (then
-    this costs a 2 us check); this covers a design made by a library caller (35 us a design)."""
+    this costs a ~10 us check, measured); this covers a design made by a library caller (35 us a design)."""
     from .. import lapack
 
     blas = lapack.blas_controller()  # (scipy's OpenBLAS loaded first, so that the controller sees it)

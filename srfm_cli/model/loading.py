@@ -23,7 +23,9 @@ import numpy as np
 
 
 class _YamlOnUse:
-    """numba's ``yaml`` module, imported when numba first reads a configuration file with it."""
+    """numba's ``yaml`` module, imported when numba first reads a configuration file with it.
+    PyYAML is numba's optional dependency, not srfm's: the stand-in is set only where it is
+    installed (see :func:`_import_numba`)."""
 
     def __getattr__(self, name):
         import yaml
