@@ -208,9 +208,9 @@ def _run_locked(study: Study, store: StudyStore, n_jobs: int, backend: str, forc
                 writer.add(run_id, row, columns, block)
                 return status
 
-            if todo:
-                _import_meanwhile("pyarrow.compute")
             for statuses in _execute(study.name, todo, n_jobs, backend, keep) if todo else ():
+                if not counts:  # (the first run is in: the compiled code is loaded)
+                    _import_meanwhile("pyarrow.compute")
                 counts.update(statuses)
                 if bar is not None:
                     failed = sum(v for k, v in counts.items() if k != "ok")
@@ -238,8 +238,10 @@ def _import_meanwhile(name: str) -> None:
     """Import the module ``name`` on a thread of its own while the runs compute: the index's
     rebuild after the last run sorts and marks its rows with pyarrow.compute, whose import
     (~60 ms: it wraps ~290 kernels and parses their docstrings) would otherwise follow the last
-    run; meanwhile the runs' threads are mostly in compiled code, free of the GIL. A failed
-    import is left to the later import by name, which raises as usual."""
+    run; meanwhile the runs' threads are mostly in compiled code, free of the GIL. It starts
+    once the first run is in, not before: beside the first runs' loads of the compiled code and
+    the BLAS libraries' scan, which hold the GIL, it delayed the first runs by ~80 ms (a 2-run
+    study, measured). A failed import is left to the later import by name, which raises as usual."""
     if name in sys.modules:
         return
 

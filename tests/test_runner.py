@@ -1268,7 +1268,8 @@ def test_the_index_rebuilt_from_the_writer_s_batches_is_the_index_read_from_disk
 def test_a_module_imported_meanwhile_is_imported_on_a_thread_of_its_own(tmp_path, monkeypatch):
     # `srfm run` imports pyarrow.compute (~60 ms) while the runs compute, for the index's rebuild
     # after the last run: the import happens on a thread, and a study with runs to compute asks
-    # for it (one with every run stored does not)
+    # for it (one with every run stored does not), once its first run is in (before, the import
+    # held the GIL beside the first runs' loads of the compiled code: ~80 ms later first runs)
     import threading
 
     from srfm_cli import runner
@@ -1280,12 +1281,14 @@ def test_a_module_imported_meanwhile_is_imported_on_a_thread_of_its_own(tmp_path
     for t in [t for t in threading.enumerate() if t.name == "srfm-import"]:
         t.join(10)
     assert sys.modules["srfm_probe_module"].THREAD == "srfm-import"
-    asked = []
-    monkeypatch.setattr(runner, "_import_meanwhile", asked.append)
+    asked, done = [], []
+    monkeypatch.setattr(runner, "_import_meanwhile", lambda name: asked.append((name, len(done))))
+    compute = runner._compute
+    monkeypatch.setattr(runner, "_compute", lambda *a: (compute(*a), done.append(1))[0])  # (counted once finished)
     study = load_study(tiny_study(tmp_path))
+    run_study(study, tmp_path / "r", jobs=2, progress=False)
     run_study(study, tmp_path / "r", jobs=1, progress=False)
-    run_study(study, tmp_path / "r", jobs=1, progress=False)
-    assert asked == ["pyarrow.compute"]
+    assert len(asked) == 1 and asked[0][0] == "pyarrow.compute" and asked[0][1] >= 1, asked
 
 
 def test_a_run_leaves_srfm_s_bytecode_where_python_writes_none(tmp_path, monkeypatch):
