@@ -108,8 +108,12 @@ def _temporary(path: Path) -> Path:
 INDEX_GROUP = 4096  # rows of a row group of the run index (one run's row is read with its group)
 
 
-def _atomic_write_table(path: Path, table: pa.Table, dictionary=True) -> None:
-    _written(path, lambda tmp: pq.write_table(table, tmp, compression="zstd", use_dictionary=dictionary,
+def _atomic_write_table(path: Path, table: pa.Table) -> None:
+    # (no dictionary encoding: a summary's columns are mostly distinct numbers and each run's own
+    # configuration text, which zstd alone packs smaller; measured on 600 short runs' index of
+    # 119 columns, 16.7 -> 9.8 ms to write, 548 -> 471 kB, and 10.1 -> 7.1 ms, 129 -> 115 kB, for
+    # a batch of 100 summary rows)
+    _written(path, lambda tmp: pq.write_table(table, tmp, compression="zstd", use_dictionary=False,
                                               row_group_size=INDEX_GROUP))
 
 
@@ -538,7 +542,10 @@ class StudyStore:
         try:
             names = pq.read_schema(self.runs_path).names
             if BATCH_COLUMN in names:
-                want = None if columns is None else \
+                # every column wanted: the names first, the rest once it is known that some old
+                # row outlives the new batches (none does after a --force: 600 short runs' index
+                # of 119 columns read for nothing, ~25 ms of the study's end)
+                want = ["run_id", BATCH_COLUMN] if columns is None else \
                     [c for c in dict.fromkeys(["run_id", *columns, BATCH_COLUMN]) if c in names]
                 old = _read(self.runs_path, want)
         except Exception:  # noqa: BLE001 - missing, unreadable or of srfm 0.3: from the batches
@@ -553,13 +560,18 @@ class StudyStore:
                 old = old.filter(pc.invert(pc.is_in(old.column(BATCH_COLUMN),
                                                     value_set=_run_id_array(sorted(gone), [1] * len(gone)))))
                 changed = True
-            tables.append(old.drop_columns([c for c in ("in_study",) if c in old.column_names]))
             new = [p for name, p in on_disk.items() if name not in known]
             if seen is not None:
                 seen.update(known)
         else:
             new = list(on_disk.values())
-        for path, table in self._summaries(new, columns, written):
+        fresh = self._summaries(new, columns, written)
+        indexed = old is not None
+        if indexed and columns is None:
+            old = self._outliving(old, fresh, gone)
+        if old is not None:
+            tables.append(old.drop_columns([c for c in ("in_study",) if c in old.column_names]))
+        for path, table in fresh:
             if seen is not None:
                 seen.add(path.name)
             table = table.drop_columns([c for c in ("in_study", BATCH_COLUMN) if c in table.column_names])
@@ -569,7 +581,7 @@ class StudyStore:
             table = _concat(tables)
         except (pa.ArrowInvalid, pa.ArrowTypeError) as exc:
             raise StoreError(f"{self.folder}/{SUMMARY_DIR}: run summaries that do not form one table ({exc})") from None
-        if table.num_rows and len(tables) > 1:  # a run's latest summary: the one of its latest batch
+        if table.num_rows and (len(tables) > 1 or indexed):  # a run's latest summary: the one of its latest batch
             ids = table.column("run_id").to_pylist()
             batch = table.column(BATCH_COLUMN).to_pylist()
             best: dict[str, int] = {}
@@ -580,6 +592,27 @@ class StudyStore:
             if len(best) < len(ids):
                 table = table.take(_int_array(np.array(sorted(best.values()), dtype=np.int64)))
         return table, changed
+
+    def _outliving(self, old: pa.Table, fresh: list[tuple[Path, pa.Table]], gone: set[str]) -> pa.Table | None:
+        """The whole rows of the index on disk whose batch is there (not in ``gone``) and whose
+        run has no later summary in ``fresh`` (the batches the index does not name), found from
+        ``old``, the index's names (run_id, batch); None if there are none. A later batch wins,
+        and a new batch against an indexed one of the same name, as in :meth:`_current`."""
+        latest: dict[str, str] = {}
+        for path, table in fresh:
+            for rid in table.column("run_id").to_pylist():
+                latest[rid] = max(latest.get(rid, path.name), path.name)
+
+        def outliving(table: pa.Table) -> list[int]:
+            ids, batches = table.column("run_id").to_pylist(), table.column(BATCH_COLUMN).to_pylist()
+            return [i for i, (rid, b) in enumerate(zip(ids, batches, strict=True))
+                    if b not in gone and (rid not in latest or b > latest[rid])]
+
+        if not outliving(old):
+            return None
+        whole = _read(self.runs_path)
+        keep = outliving(whole)
+        return whole if len(keep) == whole.num_rows else whole.take(_int_array(np.array(keep, dtype=np.int64)))
 
     def stored_ids(self) -> set[str]:
         """Ids of the runs stored complete (see :meth:`stored`)."""

@@ -209,6 +209,40 @@ def test_an_index_left_out_of_date_is_rebuilt_by_the_next_run(tmp_path):
     assert pd.read_parquet(folder / "runs.parquet").set_index("run_id").loc[rows["run_id"], "e_xb_max"] == 123.0
 
 
+def test_a_forced_rewrite_reads_the_old_index_whole_only_for_rows_that_outlive_it(tmp_path, monkeypatch):
+    # the index's rebuild after a run reads the index on disk; its rows whose runs a newer batch
+    # holds again are dropped, so a --force that redoes every run read 119 columns for nothing
+    # (~25 ms of 600 short runs' end): only the names (run id, batch) are read first, the whole
+    # index only where some row outlives the new batches (a run of an earlier study version)
+    import srfm_cli.store as store_mod
+
+    reads = []
+    real = store_mod._read
+    monkeypatch.setattr(store_mod, "_read", lambda path, columns=None: (
+        reads.append(None if columns is None else tuple(columns)) if Path(path).name == "runs.parquet" else None,
+        real(path, columns))[1])
+    path = tiny_study(tmp_path)
+    folder = tmp_path / "r" / "tiny"
+    run_study(load_study(path), tmp_path / "r", jobs=1, progress=False)
+    before = pq.read_table(folder / "runs.parquet")
+    path.write_text(path.read_text().replace("delta = [-0.1, 0.0, 0.1]", "delta = [0.0, 0.1]"))
+    reads.clear()
+    run_study(load_study(path), tmp_path / "r", jobs=1, force=True, progress=False)
+    assert None in reads, reads  # (the two runs of delta -0.1 outlive: read whole)
+    after = pq.read_table(folder / "runs.parquet")
+    old = before.filter(pa.array([d == -0.1 for d in before.column("delta").to_pylist()]))
+    kept = after.filter(pa.array([not x for x in after.column("in_study").to_pylist()]))
+    assert kept.num_rows == 2 and kept.drop_columns(["in_study"]).equals(old.drop_columns(["in_study"]))
+    assert after.num_rows == 6 and sum(after.column("in_study").to_pylist()) == 4
+    reads.clear()
+    path.write_text(path.read_text().replace("delta = [0.0, 0.1]", "delta = [-0.1, 0.0, 0.1]"))
+    run_study(load_study(path), tmp_path / "r", jobs=1, force=True, progress=False)
+    assert None not in reads and ("run_id", BATCH_COLUMN) in reads, reads  # (no row outlives: the names only)
+    final = pq.read_table(folder / "runs.parquet")
+    assert final.num_rows == 6 and all(final.column("in_study").to_pylist())
+    assert sorted(final.column("run_id").to_pylist()) == sorted(before.column("run_id").to_pylist())
+
+
 def test_force_recomputes(tmp_path):
     study = load_study(tiny_study(tmp_path))
     run_study(study, tmp_path / "r", jobs=1, progress=False)
