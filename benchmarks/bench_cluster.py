@@ -1,6 +1,6 @@
 """A study on a local Dask cluster against the thread backend, and a worker killed mid-study.
 
-    python benchmarks/bench_cluster.py [--runs 200] [--kill-after 4]
+    python benchmarks/bench_cluster.py [--runs 200] [--kill-after SECONDS]
 
 A scheduler and two worker processes of one thread each are started on this machine with the
 `dask` command line, as a cluster's would be: one worker under a nanny, one without (so its
@@ -10,7 +10,9 @@ composites) is run
 1. with the thread backend, ``--jobs 2`` (the reference),
 2. on the cluster (``--backend dask``), wall time of the `srfm run` process,
 3. on the cluster again with ``--force``, the worker without a nanny killed (SIGKILL) after
-   ``--kill-after`` seconds: the study must complete with every run ``ok``,
+   ``--kill-after`` seconds (default: half of 2.'s wall time): the study must complete with
+   every run ``ok``; the line says whether the study was still running when the worker died
+   (a kill after its end tests nothing),
 
 and every run's time series of 2. and 3. is compared with the thread backend's, bit for bit.
 """
@@ -65,7 +67,8 @@ def series(folder: Path) -> dict[str, np.ndarray]:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--runs", type=int, default=200)
-    ap.add_argument("--kill-after", type=float, default=4.0)
+    ap.add_argument("--kill-after", type=float, default=None,
+                    help="seconds into the forced run (default: half the first cluster run's wall time)")
     args = ap.parse_args()
     dask = shutil.which("dask", path=str(Path(sys.executable).parent)) or "dask"
     with tempfile.TemporaryDirectory() as tmp:
@@ -97,13 +100,16 @@ def main() -> None:
             t = time.perf_counter()
             run = subprocess.Popen([sys.executable, "-m", "srfm_cli", "run", str(study), "--results", str(dask_root),
                                     "--backend", "dask", "--scheduler", address, "--force", "-q"], cwd=ROOT)
-            time.sleep(args.kill_after)
+            kill_after = wall / 2 if args.kill_after is None else args.kill_after
+            time.sleep(kill_after)
+            mid = run.poll() is None
             bare.send_signal(signal.SIGKILL)
             code = run.wait()
             wall = time.perf_counter() - t
             got = series(dask_root / "cluster")
             same = sum(np.array_equal(ref[k], got[k]) for k in ref)
-            print(f"dask --force, the worker without a nanny killed after {args.kill_after:g} s: exit {code}, "
+            when = "mid-study" if mid else "after the study had ended: no kill was tested"
+            print(f"dask --force, the worker without a nanny killed after {kill_after:.1f} s ({when}): exit {code}, "
                   f"{wall:.1f} s; {len(got)} runs ok, equal bit for bit to threads: {same} of {len(ref)}", flush=True)
         finally:
             for p in procs:
