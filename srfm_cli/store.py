@@ -596,7 +596,8 @@ class StudyStore:
     def _outliving(self, old: pa.Table, fresh: list[tuple[Path, pa.Table]], gone: set[str]) -> pa.Table | None:
         """The whole rows of the index on disk whose batch is there (not in ``gone``) and whose
         run has no later summary in ``fresh`` (the batches the index does not name), found from
-        ``old``, the index's names (run_id, batch); None if there are none. A later batch wins,
+        ``old``, the index's names (run_id, batch); None if there are none (an index of no rows
+        is given whole, with its columns). A later batch wins,
         and a new batch against an indexed one of the same name, as in :meth:`_current`."""
         latest: dict[str, str] = {}
         for path, table in fresh:
@@ -608,9 +609,9 @@ class StudyStore:
             return [i for i, (rid, b) in enumerate(zip(ids, batches, strict=True))
                     if b not in gone and (rid not in latest or b > latest[rid])]
 
-        if not outliving(old):
+        if old.num_rows and not outliving(old):
             return None
-        whole = _read(self.runs_path)
+        whole = _read(self.runs_path)  # (an index of no rows: read whole, for its columns)
         keep = outliving(whole)
         return whole if len(keep) == whole.num_rows else whole.take(_int_array(np.array(keep, dtype=np.int64)))
 
