@@ -208,8 +208,11 @@ def _run_locked(study: Study, store: StudyStore, n_jobs: int, backend: str, forc
                 writer.add(run_id, row, columns, block)
                 return status
 
+            on_threads = backend == "threads" or n_jobs == 1 and backend == "loky"  # (as _execute runs them)
+            if todo and not on_threads:  # (the runs load their code in other processes)
+                _import_meanwhile("pyarrow.compute")
             for statuses in _execute(study.name, todo, n_jobs, backend, keep) if todo else ():
-                if not counts:  # (the first run is in: the compiled code is loaded)
+                if on_threads and not counts:  # (the first run is in: the threads have loaded their code)
                     _import_meanwhile("pyarrow.compute")
                 counts.update(statuses)
                 if bar is not None:
@@ -238,18 +241,24 @@ def _import_meanwhile(name: str) -> None:
     """Import the module ``name`` on a thread of its own while the runs compute: the index's
     rebuild after the last run sorts and marks its rows with pyarrow.compute, whose import
     (~60 ms: it wraps ~290 kernels and parses their docstrings) would otherwise follow the last
-    run; meanwhile the runs' threads are mostly in compiled code, free of the GIL. It starts
-    once the first run is in, not before: beside the first runs' loads of the compiled code and
-    the BLAS libraries' scan, which hold the GIL, it delayed the first runs by ~80 ms (a 2-run
-    study, measured). A failed import is left to the later import by name, which raises as usual."""
-    if name in sys.modules:
+    run; meanwhile the runs' threads are mostly in compiled code, free of the GIL. Where the runs
+    are on this process's threads it starts once the first run is in, not before: beside the
+    first runs' loads of the compiled code and the BLAS libraries' scan, which hold the GIL, it
+    delayed the first runs by 60-130 ms (a 2-run study, 5 of 6 pairs); where they are in other
+    processes (loky, Dask) it starts with them. A second call while the import is under way
+    does nothing. A failed import is left to the later import by name, which raises as usual."""
+    if name in sys.modules or name in _IMPORTING:
         return
+    _IMPORTING.add(name)
 
     def load():
         with contextlib.suppress(Exception):
             importlib.import_module(name)
 
     threading.Thread(target=load, name="srfm-import", daemon=True).start()
+
+
+_IMPORTING: set[str] = set()  # the modules that _import_meanwhile has started to import
 
 
 def _identity(study: str, run: ResolvedRun) -> dict:

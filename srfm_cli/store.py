@@ -288,6 +288,28 @@ def _concat(tables: list[pa.Table]) -> pa.Table:
         return _rows_table([row for t in tables for row in t.to_pylist()])
 
 
+def _without_batches(table: pa.Table, gone: set[str]) -> pa.Table:
+    """``table``'s rows whose batch is not in ``gone``."""
+    if not gone:
+        return table
+    import pyarrow.compute as pc  # (its import, ~60 ms, is not paid where nothing is gone)
+
+    return table.filter(pc.invert(pc.is_in(table.column(BATCH_COLUMN),
+                                           value_set=_run_id_array(sorted(gone), [1] * len(gone)))))
+
+
+def _outlives(old: pa.Table, fresh: list[tuple[Path, pa.Table]]) -> bool:
+    """Whether some row of ``old`` (run_id, batch: the index's rows) has no later summary in the
+    batches ``fresh``, by :meth:`StudyStore._current`'s rule (the later batch name wins, and the
+    new batch against an indexed one of the same name)."""
+    latest: dict[str, str] = {}
+    for path, table in fresh:
+        for rid in table.column("run_id").to_pylist():
+            latest[rid] = max(latest.get(rid, path.name), path.name)
+    return any(rid not in latest or b > latest[rid]
+               for rid, b in zip(old.column("run_id").to_pylist(), old.column(BATCH_COLUMN).to_pylist(), strict=True))
+
+
 def _temporal_as_text(table: pa.Table) -> pa.Table:
     """``table`` with its timestamp and date columns as text: "2024-01-01" where every value is a
     midnight (the text the JSON reader read such a value from; its original spelling is not
@@ -536,39 +558,44 @@ class StudyStore:
         ``batch``, its summary batch), from the run index and the summary batches it does not
         hold yet (every batch when there is no index of this format), and whether that differs
         from the index on disk; ``seen`` collects the names of the batches read or indexed.
-        Reading 1,000 batch files cost ~5 s at 100,000 runs; the index is one file."""
+        Building the index from the 1,000 summary batches of 100,000 runs takes 14-15 s
+        (`bench_store.py`); the index is one file."""
         on_disk = {p.name: p for p in self._batches("runs")}
-        old = None
-        try:
-            names = pq.read_schema(self.runs_path).names
-            if BATCH_COLUMN in names:
-                # every column wanted: the names first, the rest once it is known that some old
-                # row outlives the new batches (none does after a --force: 600 short runs' index
-                # of 119 columns read for nothing, ~25 ms of the study's end)
-                want = ["run_id", BATCH_COLUMN] if columns is None else \
-                    [c for c in dict.fromkeys(["run_id", *columns, BATCH_COLUMN]) if c in names]
-                old = _read(self.runs_path, want)
-        except Exception:  # noqa: BLE001 - missing, unreadable or of srfm 0.3: from the batches
-            old = None
-        tables, changed = [], old is None
-        if old is not None:
-            known = set(old.column(BATCH_COLUMN).to_pylist())
-            gone = known - on_disk.keys()  # (removed since, e.g. by hand): their runs are not stored
-            if gone:
-                import pyarrow.compute as pc  # (its import, ~60 ms, is not paid where nothing is gone)
-
-                old = old.filter(pc.invert(pc.is_in(old.column(BATCH_COLUMN),
-                                                    value_set=_run_id_array(sorted(gone), [1] * len(gone)))))
-                changed = True
-            new = [p for name, p in on_disk.items() if name not in known]
-            if seen is not None:
-                seen.update(known)
-        else:
-            new = list(on_disk.values())
-        fresh = self._summaries(new, columns, written)
-        indexed = old is not None
-        if indexed and columns is None:
-            old = self._outliving(old, fresh, gone)
+        with contextlib.ExitStack() as stack:
+            old, index, narrow = None, None, False
+            try:
+                index = stack.enter_context(pq.ParquetFile(self.runs_path))
+                names = index.schema_arrow.names
+                if BATCH_COLUMN in names:
+                    # the rebuild after a run that wrote at least as many runs as the index holds
+                    # (a --force) reads the index's names first, and the rest of the same file only
+                    # if some old row outlives the new batches: after a --force none may, and 600
+                    # short runs' index of 119 columns was read for nothing (~25 ms of the end)
+                    narrow = columns is None and bool(written) and \
+                        sum(t.num_rows for t in written.values()) >= index.metadata.num_rows
+                    want = ["run_id", BATCH_COLUMN] if narrow else None if columns is None else \
+                        [c for c in dict.fromkeys(["run_id", *columns, BATCH_COLUMN]) if c in names]
+                    old = index.read(want)
+            except Exception:  # noqa: BLE001 - missing, unreadable or of srfm 0.3: from the batches
+                old = None
+            tables, changed = [], old is None
+            gone: set[str] = set()
+            if old is not None:
+                known = set(old.column(BATCH_COLUMN).to_pylist())
+                gone = known - on_disk.keys()  # (removed since, e.g. by hand): their runs are not stored
+                old = _without_batches(old, gone)
+                changed = bool(gone)
+                new = [p for name, p in on_disk.items() if name not in known]
+                if seen is not None:
+                    seen.update(known)
+            else:
+                new = list(on_disk.values())
+            fresh = self._summaries(new, columns, written)
+            if narrow:
+                # (no old row outlives: the index's columns still take part, as its schema's empty
+                # table; Schema.empty_table would import pandas, ~0.5 s)
+                old = _without_batches(index.read(), gone) if _outlives(old, fresh) else \
+                    pa.Table.from_batches([], schema=index.schema_arrow)
         if old is not None:
             tables.append(old.drop_columns([c for c in ("in_study",) if c in old.column_names]))
         for path, table in fresh:
@@ -581,7 +608,7 @@ class StudyStore:
             table = _concat(tables)
         except (pa.ArrowInvalid, pa.ArrowTypeError) as exc:
             raise StoreError(f"{self.folder}/{SUMMARY_DIR}: run summaries that do not form one table ({exc})") from None
-        if table.num_rows and (len(tables) > 1 or indexed):  # a run's latest summary: the one of its latest batch
+        if table.num_rows and len(tables) > 1:  # a run's latest summary: the one of its latest batch
             ids = table.column("run_id").to_pylist()
             batch = table.column(BATCH_COLUMN).to_pylist()
             best: dict[str, int] = {}
@@ -592,28 +619,6 @@ class StudyStore:
             if len(best) < len(ids):
                 table = table.take(_int_array(np.array(sorted(best.values()), dtype=np.int64)))
         return table, changed
-
-    def _outliving(self, old: pa.Table, fresh: list[tuple[Path, pa.Table]], gone: set[str]) -> pa.Table | None:
-        """The whole rows of the index on disk whose batch is there (not in ``gone``) and whose
-        run has no later summary in ``fresh`` (the batches the index does not name), found from
-        ``old``, the index's names (run_id, batch); None if there are none (an index of no rows
-        is given whole, with its columns). A later batch wins,
-        and a new batch against an indexed one of the same name, as in :meth:`_current`."""
-        latest: dict[str, str] = {}
-        for path, table in fresh:
-            for rid in table.column("run_id").to_pylist():
-                latest[rid] = max(latest.get(rid, path.name), path.name)
-
-        def outliving(table: pa.Table) -> list[int]:
-            ids, batches = table.column("run_id").to_pylist(), table.column(BATCH_COLUMN).to_pylist()
-            return [i for i, (rid, b) in enumerate(zip(ids, batches, strict=True))
-                    if b not in gone and (rid not in latest or b > latest[rid])]
-
-        if old.num_rows and not outliving(old):
-            return None
-        whole = _read(self.runs_path)  # (an index of no rows: read whole, for its columns)
-        keep = outliving(whole)
-        return whole if len(keep) == whole.num_rows else whole.take(_int_array(np.array(keep, dtype=np.int64)))
 
     def stored_ids(self) -> set[str]:
         """Ids of the runs stored complete (see :meth:`stored`)."""

@@ -212,21 +212,32 @@ def test_an_index_left_out_of_date_is_rebuilt_by_the_next_run(tmp_path):
 def test_a_forced_rewrite_reads_the_old_index_whole_only_for_rows_that_outlive_it(tmp_path, monkeypatch):
     # the index's rebuild after a run reads the index on disk; its rows whose runs a newer batch
     # holds again are dropped, so a --force that redoes every run read 119 columns for nothing
-    # (~25 ms of 600 short runs' end): only the names (run id, batch) are read first, the whole
-    # index only where some row outlives the new batches (a run of an earlier study version)
+    # (~25 ms of 600 short runs' end): only the names (run id, batch) are read first, the rest
+    # of the file only where some row outlives the new batches (a run of an earlier study
+    # version); the index's columns and types take part either way (a column of an earlier
+    # srfm that no new batch has stays, null)
     import srfm_cli.store as store_mod
 
     reads = []
-    real = store_mod._read
-    monkeypatch.setattr(store_mod, "_read", lambda path, columns=None: (
-        reads.append(None if columns is None else tuple(columns)) if Path(path).name == "runs.parquet" else None,
-        real(path, columns))[1])
+    real = store_mod.pq.ParquetFile
+
+    def spied(source, *args, **kwargs):
+        fh = real(source, *args, **kwargs)
+        if Path(str(source)).name == "runs.parquet":
+            read = fh.read
+            fh.read = lambda columns=None, **kw: (reads.append(None if columns is None else tuple(columns)),
+                                                  read(columns=columns, **kw))[1]
+        return fh
+
     path = tiny_study(tmp_path)
     folder = tmp_path / "r" / "tiny"
     run_study(load_study(path), tmp_path / "r", jobs=1, progress=False)
+    index = pq.read_table(folder / "runs.parquet")
+    legacy = pa.array([float(i) for i in range(index.num_rows)])
+    pq.write_table(index.add_column(3, "legacy_metric", legacy), folder / "runs.parquet")  # (as an earlier srfm's)
     before = pq.read_table(folder / "runs.parquet")
+    monkeypatch.setattr(store_mod.pq, "ParquetFile", spied)
     path.write_text(path.read_text().replace("delta = [-0.1, 0.0, 0.1]", "delta = [0.0, 0.1]"))
-    reads.clear()
     run_study(load_study(path), tmp_path / "r", jobs=1, force=True, progress=False)
     assert None in reads, reads  # (the two runs of delta -0.1 outlive: read whole)
     after = pq.read_table(folder / "runs.parquet")
@@ -241,6 +252,8 @@ def test_a_forced_rewrite_reads_the_old_index_whole_only_for_rows_that_outlive_i
     final = pq.read_table(folder / "runs.parquet")
     assert final.num_rows == 6 and all(final.column("in_study").to_pylist())
     assert sorted(final.column("run_id").to_pylist()) == sorted(before.column("run_id").to_pylist())
+    assert final.schema.field("legacy_metric").type == pa.float64() and final.column("legacy_metric").null_count == 6
+    assert final.schema.field("error").type == before.schema.field("error").type == pa.string()
 
 
 def test_force_recomputes(tmp_path):
@@ -513,11 +526,12 @@ def test_a_study_run_loads_neither_pandas_nor_scipy_linalg_nor_numba_s_compiler(
     script = textwrap.dedent(f"""
         import sys
         from srfm_cli.cli import app
-        sys.argv = ["srfm", "run", {str(path)!r}, "--results", {str(tmp_path / "r")!r}, "-q", "-j", "2"]
-        try:
-            app()
-        except SystemExit as exc:
-            assert exc.code in (0, None), exc.code
+        for force in ([], ["--force"]):  # (a --force's rebuild of the index too)
+            sys.argv = ["srfm", "run", {str(path)!r}, "--results", {str(tmp_path / "r")!r}, "-q", "-j", "2", *force]
+            try:
+                app()
+            except SystemExit as exc:
+                assert exc.code in (0, None), exc.code
         print(sorted(m for m in sys.modules if m.split(".")[0] == "pandas"))
         print(sorted(m for m in sys.modules if m.startswith("scipy.linalg")))
         refreshed = ("numba.np.random.generator_methods", "numba.typed.typeddict", "numba.core.inline_closurecall")
@@ -1323,6 +1337,10 @@ def test_a_module_imported_meanwhile_is_imported_on_a_thread_of_its_own(tmp_path
     run_study(study, tmp_path / "r", jobs=2, progress=False)
     run_study(study, tmp_path / "r", jobs=1, progress=False)
     assert len(asked) == 1 and asked[0][0] == "pyarrow.compute" and asked[0][1] >= 1, asked
+    # with the runs in worker processes (loky) it is asked once, before any result is in
+    monkeypatch.setattr(runner, "_execute", lambda *a: (asked.append(("results", 0)), iter([["ok"]] * 6))[1])
+    run_study(study, tmp_path / "r", jobs=2, backend="loky", force=True, progress=False)
+    assert [name for name, _ in asked[1:]] == ["pyarrow.compute", "results"], asked
 
 
 def test_a_run_leaves_srfm_s_bytecode_where_python_writes_none(tmp_path, monkeypatch):
