@@ -208,7 +208,7 @@ def _run_locked(study: Study, store: StudyStore, n_jobs: int, backend: str, forc
                 writer.add(run_id, row, columns, block)
                 return status
 
-            on_threads = backend == "threads" or n_jobs == 1 and backend == "loky"  # (as _execute runs them)
+            on_threads = _on_threads(backend, n_jobs)
             if todo and not on_threads:  # (the runs load their code in other processes)
                 _import_meanwhile("pyarrow.compute")
             for statuses in _execute(study.name, todo, n_jobs, backend, keep) if todo else ():
@@ -245,20 +245,16 @@ def _import_meanwhile(name: str) -> None:
     are on this process's threads it starts once the first run is in, not before: beside the
     first runs' loads of the compiled code and the BLAS libraries' scan, which hold the GIL, it
     delayed the first runs by 60-130 ms (a 2-run study, 5 of 6 pairs); where they are in other
-    processes (loky, Dask) it starts with them. A second call while the import is under way
-    does nothing. A failed import is left to the later import by name, which raises as usual."""
-    if name in sys.modules or name in _IMPORTING:
+    processes (loky, Dask) it starts with them. A failed import is left to the later import by
+    name, which raises as usual."""
+    if name in sys.modules:
         return
-    _IMPORTING.add(name)
 
     def load():
         with contextlib.suppress(Exception):
             importlib.import_module(name)
 
     threading.Thread(target=load, name="srfm-import", daemon=True).start()
-
-
-_IMPORTING: set[str] = set()  # the modules that _import_meanwhile has started to import
 
 
 def _identity(study: str, run: ResolvedRun) -> dict:
@@ -288,7 +284,7 @@ def _execute(name: str, todo: list[ResolvedRun], n_jobs: int, backend: str,
     """Compute the runs of ``todo``, hand each to ``keep`` (see :func:`_compute`) and yield their
     statuses in lists as they finish. On threads, each run's thread hands it over itself, so that
     the runs under way when the study is interrupted are kept too."""
-    if backend == "threads" or n_jobs == 1 and backend == "loky":
+    if _on_threads(backend, n_jobs):
         yield from _threads(lambda run: keep(_compute(name, run)), todo, n_jobs)
         return
     from joblib import Parallel, delayed, parallel_config
@@ -303,6 +299,11 @@ def _execute(name: str, todo: list[ResolvedRun], n_jobs: int, backend: str,
         with parallel_config(backend="dask"):
             for computed in Parallel(n_jobs=-1, return_as="generator_unordered")(tasks):
                 yield [keep(c) for c in computed]
+
+
+def _on_threads(backend: str, n_jobs: int) -> bool:
+    """Whether :func:`_execute` computes the runs on threads of this process (one loky job too)."""
+    return backend == "threads" or n_jobs == 1 and backend == "loky"
 
 
 def _threads(work: Callable[[ResolvedRun], str], todo: list[ResolvedRun], n_jobs: int) -> Iterator[list[str]]:
