@@ -184,7 +184,10 @@ def simulate(
     )
     if stored is not None:
         _compare_with_stored(stored, result)
-        _draw_rerun(run[0], run[1], stored, result)
+        try:
+            _draw_rerun(run[0], run[1], stored, result)
+        except SrfmError as exc:  # (a full disk, a read-only results root)
+            _fail(exc)
     m = result.metrics
     if not m or "e_xb_max" not in m:
         raise typer.Exit(1 if result.status != "ok" else 0)

@@ -23,3 +23,8 @@ class SimulationError(SrfmError, RuntimeError):
 
 class StoreError(SrfmError, RuntimeError):
     """The results store is missing, unreadable or inconsistent."""
+
+
+class OutputError(SrfmError, RuntimeError):
+    """A file of a report, a figure or an animation cannot be written (a full disk, a read-only
+    folder)."""

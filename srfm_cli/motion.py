@@ -11,12 +11,14 @@ from __future__ import annotations
 import json
 import math
 import shutil
+import subprocess
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from .errors import StoreError
+from .errors import OutputError, StoreError
+from .files import make_folder, write_whole
 from .model.robot import Model, coordinate_names
 from .params import ImpactParams, RobotParams
 from .store import StudyStore
@@ -160,6 +162,7 @@ def animate(store: StudyStore, run_id: str, out: Path, exaggerate: float = 1.0, 
     every = [scene.pose(i) for i in range(0, len(scene.t), max(1, len(scene.t) // 200))]
     pts = np.vstack([np.vstack([p.corners, p.link1, p.link2]) for p in every] + [scene.desired])
     lo, hi = pts.min(axis=0) - 0.5, pts.max(axis=0) + 0.5
+    make_folder(out.parent)
     fig, ax = plt.subplots(figsize=(6.4, 5.4))
 
     def draw(i):
@@ -177,8 +180,13 @@ def animate(store: StudyStore, run_id: str, out: Path, exaggerate: float = 1.0, 
         ax.set(xlabel="x [m]", ylabel="y [m]")
 
     anim = animation.FuncAnimation(fig, draw, frames=frames)
-    out.parent.mkdir(parents=True, exist_ok=True)
     writer = animation.PillowWriter(fps=fps) if out.suffix.lower() == ".gif" else animation.FFMpegWriter(fps=fps)
-    anim.save(out, writer=writer, dpi=90)
-    plt.close(fig)
+    try:  # (whole or not at all: a full disk leaves no torn animation, OutputError names it)
+        write_whole(out, lambda tmp: anim.save(tmp, writer=writer, dpi=90))
+    except subprocess.CalledProcessError as exc:  # ffmpeg's own failure (matplotlib raises it at the end)
+        said = (exc.stderr or b"").decode(errors="replace").strip().splitlines()
+        raise OutputError(f"{out}: ffmpeg could not write the animation (exit {exc.returncode}"
+                          + (f": {said[-1]}" if said else "") + ")") from None
+    finally:
+        plt.close(fig)
     return out

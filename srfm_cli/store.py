@@ -45,6 +45,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from .errors import StoreError
+from .files import write_whole
 
 if TYPE_CHECKING:
     import pandas as pd
@@ -87,21 +88,13 @@ def _atomic_write_bytes(path: Path, data: bytes) -> None:
 def _written(path: Path, write) -> None:
     """``write(tmp)`` to a temporary file beside ``path``, then rename it to ``path``. A failure (a
     full disk, a read-only root) leaves neither a torn file nor the temporary one, and raises
-    StoreError naming the path and the cause."""
-    tmp = _temporary(path)
-    try:
-        write(tmp)
-        os.replace(tmp, path)
-    except BaseException as exc:  # (pyarrow's IO errors are OSErrors too; Ctrl-C leaves no temporary file)
-        with contextlib.suppress(OSError):
-            tmp.unlink(missing_ok=True)
-        if isinstance(exc, OSError):
-            raise StoreError(f"{path}: cannot write ({getattr(exc, 'strerror', None) or exc})") from None
-        raise
+    StoreError naming the path and the cause (pyarrow's IO errors are OSErrors too)."""
+    write_whole(path, write, _temporary(path), StoreError)
 
 
 def _temporary(path: Path) -> Path:
-    """A temporary name beside ``path``, unique per process and thread."""
+    """A temporary name beside ``path``, unique per process and thread (``*.tmp``: what
+    :meth:`StudyStore.prepare` clears)."""
     return path.with_name(f"{path.name}.{os.getpid()}-{threading.get_ident()}.tmp")
 
 

@@ -2,6 +2,8 @@
 worst cases, the motion, failures, bad stores."""
 
 import re
+import shutil
+from pathlib import Path
 
 import numpy as np
 import pandas as pd
@@ -371,6 +373,61 @@ def test_animate_writes_a_gif_and_refuses_bad_input(swept):
     assert bad.exit_code == 2 and "no run 'nope' in this study folder" in bad.stderr
     wrong = CliRunner().invoke(app, ["animate", str(swept), rid, "--out", str(swept / "x.avi")])
     assert wrong.exit_code == 2 and "expected a .gif or .mp4 file name" in wrong.stderr
+
+
+def test_a_disk_that_fills_while_the_report_is_written_stops_it_with_no_torn_file(swept, tmp_path, monkeypatch):
+    # the fourth figure file finds the disk full after writing a part: the report stops with the
+    # error naming that file, and no file of the report is a part (a torn PNG) or a temporary
+    import errno
+
+    from matplotlib.figure import Figure
+
+    from srfm_cli.errors import OutputError
+    from srfm_cli.report import write_report
+
+    folder = tmp_path / "tiny"
+    shutil.copytree(swept, folder)
+    real, calls = Figure.savefig, []
+
+    def filling(self, fname, *args, **kwargs):
+        calls.append(Path(fname))
+        if len(calls) == 4:
+            Path(fname).write_bytes(b"\x89PNG part")
+            raise OSError(errno.ENOSPC, "No space left on device")
+        return real(self, fname, *args, **kwargs)
+
+    monkeypatch.setattr(Figure, "savefig", filling)
+    with pytest.raises(OutputError) as err:
+        write_report(folder, jobs=1)
+    assert calls[3].parent == folder / "report" / "figures" and calls[3].name.endswith(".tmp.png")
+    named = calls[3].with_name(calls[3].name.split(".")[0] + ".png")  # (NAME.PID-THREAD.tmp.png)
+    assert str(err.value) == f"{named}: cannot write (No space left on device)"
+    left = sorted((folder / "report").rglob("*"))
+    assert not [f for f in left if ".tmp" in f.name]
+    assert not named.exists()  # (the earlier report's file went first: no half-written one in its place)
+    for png in (f for f in left if f.suffix == ".png"):
+        with Image.open(png) as im:
+            im.verify()  # whole files only
+    monkeypatch.setattr(Figure, "savefig", real)
+    res = write_report(folder, jobs=1)  # space freed: the next report is complete
+    assert named.exists() and (folder / "report" / "index.html").exists() and res.ok_runs > 0
+
+
+def test_report_rerun_and_animate_that_cannot_write_say_so_in_one_line(swept, tmp_path):
+    # report/ is a file here, as a read-only or full results root would refuse it: one line naming
+    # the folder and the cause, exit 2, for every command that writes into the study folder
+    folder = tmp_path / "tiny"
+    shutil.copytree(swept, folder, ignore=shutil.ignore_patterns("report"))
+    (folder / "report").write_text("in the way")
+    rid = pd.read_parquet(folder / "runs.parquet", columns=["run_id"]).run_id.iloc[0]
+    cli = CliRunner()
+    for args in (["report", str(folder), "-q"], ["animate", str(folder), rid], ["simulate", "--run", str(folder), rid]):
+        r = cli.invoke(app, args)
+        assert r.exit_code == 2, (args, r.output)
+        lines = r.stderr.strip().splitlines()
+        assert len(lines) == 1 and lines[0].startswith(f"srfm: {folder / 'report'}"), (args, r.stderr)
+        assert "cannot make the folder (" in lines[0] and "Traceback" not in r.output, (args, r.stderr)
+    assert (folder / "report").read_text() == "in the way"
 
 
 def test_tick_labels_keep_a_constant_step_and_at_most_twelve():

@@ -11,6 +11,8 @@ from pathlib import Path
 import numpy as np
 from matplotlib.ticker import Formatter, LogLocator, MaxNLocator, NullLocator
 
+from ..files import make_folder, write_whole
+
 KIND_COLORS = {"nmpc_lqr": "#1f77b4", "smc_lqr": "#ff7f0e", "pd": "#2ca02c", "none": "#7f7f7f"}
 OTHER_COLOR = "#9467bd"
 
@@ -39,11 +41,13 @@ FORMATS = ["png"]  # set per figure task by _run_task: png always, svg on reques
 
 
 def _save(fig, folder: Path, name: str) -> list[Path]:
-    folder.mkdir(parents=True, exist_ok=True)
+    """The figure in every format of FORMATS, each file written whole or not at all (a full disk
+    leaves the report's earlier file, no empty one; OutputError names the file)."""
+    make_folder(folder)
     out = []
     for ext in FORMATS:
         path = folder / f"{name}.{ext}"
-        fig.savefig(path, dpi=100)
+        write_whole(path, lambda tmp: fig.savefig(tmp, dpi=100))
         out.append(path)
     return out
 

@@ -10,6 +10,8 @@ from pathlib import Path
 
 import pandas as pd
 
+from ..errors import OutputError
+from ..files import cause
 from ..store import StudyStore
 from .distributions import distribution_tasks
 from .effort import effort_tasks
@@ -39,7 +41,7 @@ from .statistics import (
     worst_cases,
 )
 from .sweeps import sweep_tasks
-from .tables import _write_table
+from .tables import _write_table, write_text
 from .timeseries import timeseries_tasks
 
 
@@ -100,7 +102,10 @@ def write_report(study_folder: str | Path, progress: bool = False, jobs: int = 0
     out = store.folder / "report"
     figs, tabs = out / "figures", out / "tables"
     for old in (*figs.glob("*"), *tabs.glob("*")) if out.exists() else ():
-        old.unlink()
+        try:
+            old.unlink()
+        except OSError as exc:
+            raise OutputError(f"{old}: cannot remove the earlier report's file ({cause(exc)})") from None
     files: list[Path] = []
     ok = runs[runs.status == "ok"]
     bad = runs[runs.status != "ok"]
@@ -219,15 +224,15 @@ def write_report(study_folder: str | Path, progress: bool = False, jobs: int = 0
                     md.append(f"- {label}: [CSV]({csv}), [Parquet]({parquet})\n")
                     body.append(f'<p>{html.escape(label)}: <a href="{csv}">CSV</a> · <a href="{parquet}">Parquet</a></p>')
     report_md = out / "report.md"
-    report_md.write_text("\n".join(md))
+    write_text(report_md, "\n".join(md))
     files.append(report_md)
     style = ("body{font-family:sans-serif;max-width:1200px;margin:auto;padding:0 1em}"
              "nav ul{columns:2}img{max-width:100%;height:auto}figure{margin:1em 0}"
              "table{border-collapse:collapse;font-size:12px;margin-bottom:1em}td,th{border:1px solid #ccc;"
              "padding:2px 6px}th{background:#f3f3f3}h2{border-bottom:1px solid #ddd;margin-top:2em}")
     index = out / "index.html"
-    index.write_text("<!doctype html><html><head><meta charset='utf-8'><title>srfm report: "
-                     f"{html.escape(title)}</title><style>{style}</style></head><body>" + "\n".join(body)
-                     + "</body></html>")
+    write_text(index, "<!doctype html><html><head><meta charset='utf-8'><title>srfm report: "
+               f"{html.escape(title)}</title><style>{style}</style></head><body>" + "\n".join(body)
+               + "</body></html>")
     files.append(index)
     return ReportResult(out, files, len(ok), len(bad), message)

@@ -7,20 +7,28 @@ from pathlib import Path
 
 import pandas as pd
 
+from ..files import make_folder, write_whole
+
 
 def _write_table(df: pd.DataFrame, folder: Path, name: str, floatfmt: str = ".3g", parquet=False) -> list[Path]:
-    folder.mkdir(parents=True, exist_ok=True)
+    """Each file written whole or not at all (OutputError names the file that could not be)."""
+    make_folder(folder)
     out = []
     csv = folder / f"{name}.csv"
-    df.to_csv(csv, index=False)
+    write_whole(csv, lambda tmp: df.to_csv(tmp, index=False))
     out.append(csv)
     if parquet:
         pq_path = folder / f"{name}.parquet"
-        df.to_parquet(pq_path, index=False)
+        write_whole(pq_path, lambda tmp: df.to_parquet(tmp, index=False))
         out.append(pq_path)
     else:
         md, tex = folder / f"{name}.md", folder / f"{name}.tex"
-        md.write_text(df.to_markdown(index=False, floatfmt=floatfmt) + "\n")
-        tex.write_text(df.to_latex(index=False, float_format=lambda v: format(v, floatfmt), escape=True))
+        write_text(md, df.to_markdown(index=False, floatfmt=floatfmt) + "\n")
+        write_text(tex, df.to_latex(index=False, float_format=lambda v: format(v, floatfmt), escape=True))
         out += [md, tex]
     return out
+
+
+def write_text(path: Path, text: str) -> None:
+    """``text`` into ``path`` (UTF-8), whole or not at all."""
+    write_whole(path, lambda tmp: tmp.write_text(text, encoding="utf-8"))
