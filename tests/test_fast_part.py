@@ -2,6 +2,7 @@
 and the SMC bound forms."""
 
 import math
+import os
 
 import numpy as np
 import pytest
@@ -328,17 +329,35 @@ def test_a_run_is_the_same_to_the_bit_whatever_blas_threads_the_caller_allows():
     # LAPACK's results depend on its thread count in the last bits, and the design at the
     # capture pose changes the run's steps: a library caller whose BLAS may use two threads
     # gets the run `srfm run` (one thread) stores
-    from threadpoolctl import threadpool_limits
+    # (on a machine whose LAPACK runs these small matrices on one thread anyway, the blocks agree
+    # whatever the limit: what the design itself runs on is what the test asserts)
+    from threadpoolctl import threadpool_info, threadpool_limits
 
-    from srfm_cli.controllers import composite
+    from srfm_cli.controllers import composite, riccati
     from srfm_cli.params import ImpactParams
 
-    blocks = {}
+    def blas_threads():
+        return max((p["num_threads"] for p in threadpool_info() if p["user_api"] == "blas"), default=1)
+
+    real, seen = riccati.design_gain, []
+
+    def spy(*args):
+        seen.append(blas_threads())
+        return real(*args)
+
+    blocks, allowed = {}, {}
     for threads in (2, 1):
         composite._reference_design.cache_clear()  # both designs made anew, under each limit
         with threadpool_limits(limits=threads, user_api="blas"):
-            r = simulate(RunConfig(controller=make_controller("smc_lqr"), delta=0.1, impact=ImpactParams(t=0.5),
-                                   scenario=ScenarioParams(t_end=2.0, record_dt=0.05)))
+            allowed[threads] = blas_threads()
+            riccati.design_gain = spy
+            try:
+                r = simulate(RunConfig(controller=make_controller("smc_lqr"), delta=0.1, impact=ImpactParams(t=0.5),
+                                       scenario=ScenarioParams(t_end=2.0, record_dt=0.05)))
+            finally:
+                riccati.design_gain = real
         assert r.status == "ok", r.reason
         blocks[threads] = r.block
     assert np.array_equal(blocks[1], blocks[2])
+    assert len(seen) == 4 and set(seen) == {1}  # two designs a run (start and capture pose), each on one thread
+    assert allowed[2] == 2 or os.cpu_count() == 1  # what the caller allowed (where BLAS can have two)

@@ -886,6 +886,46 @@ def test_a_worker_batch_runs_with_one_blas_thread_whatever_the_process_allows(tm
     assert before == 2 or os.cpu_count() == 1  # the limit the batch overrode (where BLAS can have two)
 
 
+BLAS_SPY = """
+import json, sys
+from threadpoolctl import threadpool_info
+from srfm_cli.controllers import riccati
+def threads():
+    return max((p["num_threads"] for p in threadpool_info() if p["user_api"] == "blas"), default=1)
+seen, real = [], riccati.design_gain
+def spy(*args):
+    seen.append(threads())
+    return real(*args)
+riccati.design_gain = spy
+from srfm_cli.cli import app
+from srfm_cli import lapack
+lapack.load()
+before = threads()
+try:
+    app(["run", sys.argv[1], "--results", sys.argv[2], "-q", "--jobs", "2", "--backend", sys.argv[3]],
+        standalone_mode=False)
+finally:
+    print(json.dumps({"before": before, "seen": seen}))
+"""
+
+
+def test_a_run_designs_on_one_blas_thread_whatever_the_environment_says(tmp_path):
+    # OPENBLAS_NUM_THREADS=2 set by the user stays the process's setting (the command line sets 1
+    # only where nothing is set), and every design of a `srfm run` on threads still runs on one
+    # BLAS thread (loky's and Dask's workers: the worker-batch test above)
+    study = tiny_study(tmp_path)
+    study.write_text(study.read_text().replace('kind = "smc_lqr"\nlqr = false', 'kind = "smc_lqr"'))  # (its LQR)
+    env = {k: v for k, v in os.environ.items() if not k.endswith("_NUM_THREADS")}
+    env.update(OPENBLAS_NUM_THREADS="2", OMP_NUM_THREADS="2", MKL_NUM_THREADS="2")
+    out = subprocess.run([sys.executable, "-c", BLAS_SPY, str(study), str(tmp_path / "r"), "threads"],
+                         capture_output=True, text=True, env=env, timeout=600)
+    assert out.returncode == 0, out.stderr
+    got = json.loads(out.stdout.strip().splitlines()[-1])
+    assert got["before"] == 2 or os.cpu_count() == 1  # what the environment asked for, and got
+    # at least the start pose's design (cached for the study) and one at each of the 3 SMC-LQR runs' capture
+    assert len(got["seen"]) >= 4 and set(got["seen"]) == {1}, got
+
+
 def run_until_the_disk_is_full(tmp_path, monkeypatch, **settings):
     """`srfm run` of the tiny study in batches of two runs (and the store's other ``settings``) on
     a disk that the caller's patches fill: one line naming the study's folder and the cause, exit
