@@ -1,6 +1,6 @@
 """Engine benchmarks: whole studies from the shell, start-up included.
 
-    python benchmarks/bench_study.py [--reps 3] [--only main,short,mc]
+    python benchmarks/bench_study.py [--reps 3] [--only main,short,short600,mc]
 
 Each study runs with ``--jobs 1`` and ``--jobs 2`` (the thread backend, the default),
 alternating, ``--reps`` times each, every time a fresh `srfm run ... --force` process; the
@@ -8,6 +8,8 @@ best and the median wall time of each are printed with their ratio.
 
 - main: `studies/uncertainty.toml`, the main job (2 composites x 21 deltas, 20 s runs).
 - short: 8 runs of 10 s (2 controllers x 4 deltas) with a largest step of 1 ms.
+- short600: a campaign's short runs, 600 seeded draws of delta of a 2 s run with the capture at
+  0.5 s, recorded every 50 ms, both composites (``benchmarks/campaign.py``).
 - mc: a Monte Carlo study of 400 runs: 100 seeded deltas x impact mass 1.0 / 2.5, NMPC and
   SMC without the fast part, otherwise defaults; its statuses are printed too.
 
@@ -18,7 +20,11 @@ best and the median wall time of each are printed with their ratio.
   two cores give this work with no GIL shared (the threads' ceiling cannot beat that either).
 
 Last, the engine's overhead per run with ``--jobs 1``: the main job's wall time minus the
-runs' own simulate() time, per run (start-up included), and the cost of writing a run's files.
+runs' own simulate() time, per run (start-up included), and the cost of writing one run as a
+batch of its own.
+
+Two versions before and after a change: ``bench_versions.py OLD_CHECKOUT`` runs the main job,
+short600 and mc under both, interleaved.
 """
 
 from __future__ import annotations
@@ -34,6 +40,8 @@ from pathlib import Path
 import pandas as pd
 
 ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from campaign import campaign_study  # noqa: E402
 
 SHORT = """
 [study]
@@ -90,7 +98,7 @@ def show(label: str, walls: dict[int, list[float]]) -> None:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--reps", type=int, default=3)
-    ap.add_argument("--only", default="main,short,mc,ceiling")
+    ap.add_argument("--only", default="main,short,short600,mc,ceiling")
     ap.add_argument("--alone-at", type=float, help=argparse.SUPPRESS)  # (a process of the cores figure)
     args = ap.parse_args()
     if args.alone_at is not None:
@@ -111,7 +119,9 @@ def main() -> None:
                   f"statuses {runs.status.value_counts().to_dict()}")
             nothing = srfm("run", "studies/uncertainty.toml", "--results", str(res))
             print(f"  start-up and index alone (every run stored): {nothing:.2f} s")
-        for name, text, label in (("short", SHORT, "8 runs of 10 s, dt 1 ms"), ("mc", MC, "Monte Carlo, 400 runs")):
+        for name, text, label in (("short", SHORT, "8 runs of 10 s, dt 1 ms"),
+                                  ("short600", campaign_study("bench_short600", 600), "600 short runs of 2 s"),
+                                  ("mc", MC, "Monte Carlo, 400 runs")):
             if name not in only:
                 continue
             study = Path(tmp) / f"{name}.toml"
@@ -189,7 +199,9 @@ def _alone(start: float) -> None:
 
 
 def _write_cost() -> None:
-    """Milliseconds to store one run of the paper scenario (its 2,001 samples), best of 20."""
+    """Milliseconds to store one run of the paper scenario (its 2,001 samples) as a batch of its own
+    (its two files: the time series and the summary row), best of 20. In a study a run shares its
+    batch with up to 99 others: ``bench_store.py`` gives that cost."""
     from srfm_cli.controllers import make_controller
     from srfm_cli.simulate import RunConfig, simulate
     from srfm_cli.store import StudyStore
@@ -204,7 +216,7 @@ def _write_cost() -> None:
             t = time.perf_counter()
             store.write_run(f"r{i}", {"run_id": f"r{i}"}, r.columns, r.block)
             best = min(best, time.perf_counter() - t)
-    print(f"writing one run's files ({len(r.timeseries)} samples, {r.timeseries.shape[1]} columns): "
+    print(f"writing one run as a batch of its own ({len(r.timeseries)} samples, {r.timeseries.shape[1]} columns): "
           f"{best * 1e3:.1f} ms (best of 20)")
 
 
