@@ -180,6 +180,8 @@ def test_readme_quick_start_is_what_ci_runs():
     assert "python3 -m pip install -e . && srfm run studies/uncertainty.toml && srfm report" in readme
     test_command = 'python3 -m pip install -e ".[test]" && python3 -m pytest -q'
     assert test_command in readme and test_command in ci
+    main_job = "srfm run studies/uncertainty.toml && srfm report"  # (the test command installed srfm)
+    assert main_job in ci.split(test_command, 1)[1]
     assert len(readme.splitlines()) <= 200
 
 
