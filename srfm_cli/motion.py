@@ -9,6 +9,7 @@ configuration (the robot's dimensions, the object and its velocity before the ca
 from __future__ import annotations
 
 import json
+import logging
 import math
 import shutil
 import subprocess
@@ -181,12 +182,19 @@ def animate(store: StudyStore, run_id: str, out: Path, exaggerate: float = 1.0, 
 
     anim = animation.FuncAnimation(fig, draw, frames=frames)
     writer = animation.PillowWriter(fps=fps) if out.suffix.lower() == ".gif" else animation.FFMpegWriter(fps=fps)
+    # matplotlib logs ffmpeg's whole stderr as a warning before it raises: the error's one line
+    # below says what matters, its last line
+    log = logging.getLogger("matplotlib.animation")
+    level = log.level
+    log.setLevel(logging.ERROR)
     try:  # (whole or not at all: a full disk leaves no torn animation, OutputError names it)
         write_whole(out, lambda tmp: anim.save(tmp, writer=writer, dpi=90))
     except subprocess.CalledProcessError as exc:  # ffmpeg's own failure (matplotlib raises it at the end)
-        said = (exc.stderr or b"").decode(errors="replace").strip().splitlines()
+        said = exc.stderr or ""
+        said = (said.decode(errors="replace") if isinstance(said, bytes) else str(said)).strip().splitlines()
         raise OutputError(f"{out}: ffmpeg could not write the animation (exit {exc.returncode}"
-                          + (f": {said[-1]}" if said else "") + ")") from None
+                          + (f": {said[-1].strip()}" if said else "") + ")") from None
     finally:
+        log.setLevel(level)
         plt.close(fig)
     return out

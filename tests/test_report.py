@@ -1,6 +1,7 @@
 """srfm report from small stores: files, numbers recomputed from Parquet, sweeps and draws,
 worst cases, the motion, failures, bad stores."""
 
+import os
 import re
 import shutil
 from pathlib import Path
@@ -428,6 +429,28 @@ def test_report_rerun_and_animate_that_cannot_write_say_so_in_one_line(swept, tm
         assert len(lines) == 1 and lines[0].startswith(f"srfm: {folder / 'report'}"), (args, r.stderr)
         assert "cannot make the folder (" in lines[0] and "Traceback" not in r.output, (args, r.stderr)
     assert (folder / "report").read_text() == "in the way"
+
+
+def test_an_mp4_that_ffmpeg_cannot_write_is_one_line_and_no_file(swept, tmp_path, monkeypatch, caplog):
+    # an ffmpeg that takes the frames and then fails as on a full disk (matplotlib raises its
+    # CalledProcessError at the end, after logging ffmpeg's stderr as a warning: in a terminal,
+    # Python's last-resort handler prints that on stderr, so it must not be logged)
+    import logging
+
+    fake = tmp_path / "bin" / "ffmpeg"
+    fake.parent.mkdir()
+    fake.write_text("#!/bin/sh\ncat > /dev/null\necho 'frame=  40 fps=0.0' >&2\n"
+                    "echo 'Error opening output files: No space left on device' >&2\nexit 1\n")
+    fake.chmod(0o755)
+    monkeypatch.setenv("PATH", f"{fake.parent}{os.pathsep}{os.environ['PATH']}")
+    rid = pd.read_parquet(swept / "runs.parquet", columns=["run_id"]).run_id.iloc[0]
+    out = tmp_path / "anim" / "a.mp4"
+    r = CliRunner().invoke(app, ["animate", str(swept), rid, "--out", str(out), "--fps", "5"])
+    assert r.exit_code == 2, r.output
+    assert r.stderr.strip().splitlines() == [f"srfm: {out}: ffmpeg could not write the animation (exit 1: Error "
+                                             "opening output files: No space left on device)"]
+    assert list(out.parent.iterdir()) == []  # neither the animation nor its temporary file
+    assert not [rec for rec in caplog.records if rec.name.startswith("matplotlib") and rec.levelno >= logging.WARNING]
 
 
 def test_tick_labels_keep_a_constant_step_and_at_most_twelve():
