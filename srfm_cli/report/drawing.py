@@ -42,7 +42,8 @@ FORMATS = ["png"]  # set per figure task by _run_task: png always, svg on reques
 
 def _save(fig, folder: Path, name: str) -> list[Path]:
     """The figure in every format of FORMATS, each file written whole or not at all (a full disk
-    leaves the report's earlier file, no empty one; OutputError names the file)."""
+    leaves whatever was there before, never an empty or partial file; OutputError names the
+    file)."""
     make_folder(folder)
     out = []
     for ext in FORMATS:
